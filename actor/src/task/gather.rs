@@ -1,0 +1,145 @@
+//! Gather (thesis 5.2, table 5.2): apples (+1) and bombs (−1) placed uniformly in
+//! [−range, range)², each at least `min_initial_distance` from the start position, picked up
+//! within `pickup_radius` of the agent's position after a step; no walls. A picked object
+//! disappears and from then on reads as zeros.
+//!
+//! Observation: body observation ⧺ each object's position relative to the agent (apples first,
+//! then bombs, x then y). Extrinsic reward: +1 per apple, −1 per bomb, nothing else.
+
+use super::{EpisodeStats, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
+use crate::env::{Env, EnvError};
+use rand::Rng;
+
+/// The gather task over a 2-D body.
+pub struct Gather<E: Env> {
+    env: E,
+    spec: TaskSpec,
+    range: f64,
+    min_distance: f64,
+    pickup_radius: f64,
+    objects: Vec<Object>,
+    obs: Vec<f64>,
+    stats: EpisodeStats,
+}
+
+impl<E: Env> Gather<E> {
+    pub fn new(env: E, cfg: &TaskConfig, episode_len: usize) -> Result<Self, EnvError> {
+        if env.pos_dim() != 2 {
+            return Err(EnvError::Config(format!(
+                "gather needs a body that moves in the plane (point_mass or ant), not {}",
+                env.name()
+            )));
+        }
+        let n = cfg.apples + cfg.bombs;
+        let body_obs_dim = env.obs_dim();
+        let spec = TaskSpec {
+            obs_dim: body_obs_dim + 2 * n,
+            body_obs_dim,
+            act_dim: env.act_dim(),
+            pos_dim: 2,
+            episode_len,
+            dt: env.dt(),
+            apples: cfg.apples,
+            bombs: cfg.bombs,
+        };
+        let objects = (0..n)
+            .map(|i| Object {
+                kind: if i < cfg.apples { ObjectKind::Apple } else { ObjectKind::Bomb },
+                pos: [0.0; 2],
+                collected: false,
+            })
+            .collect();
+        let mut task = Self {
+            env,
+            obs: vec![0.0; spec.obs_dim],
+            spec,
+            range: cfg.placement_range,
+            min_distance: cfg.min_initial_distance,
+            pickup_radius: cfg.pickup_radius,
+            objects,
+            stats: EpisodeStats::default(),
+        };
+        task.reset(0);
+        Ok(task)
+    }
+
+    fn refresh_obs(&mut self) {
+        let n = self.spec.body_obs_dim;
+        self.obs[..n].copy_from_slice(self.env.observation());
+        let (x, y) = (self.env.position()[0], self.env.position()[1]);
+        for (rel, o) in self.obs[n..].chunks_exact_mut(2).zip(&self.objects) {
+            if o.collected {
+                rel.fill(0.0);
+            } else {
+                rel[0] = o.pos[0] - x;
+                rel[1] = o.pos[1] - y;
+            }
+        }
+    }
+}
+
+impl<E: Env> Task for Gather<E> {
+    fn spec(&self) -> &TaskSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: u64) {
+        self.env.reset(seed);
+        let mut rng = task_rng(seed);
+        let (x, y) = (self.env.position()[0], self.env.position()[1]);
+        let min_sq = self.min_distance * self.min_distance;
+        for o in &mut self.objects {
+            // Rejection sampling; min_distance < range keeps the acceptance rate high.
+            o.pos = loop {
+                let p =
+                    [rng.random_range(-self.range..self.range), rng.random_range(-self.range..self.range)];
+                if (p[0] - x).powi(2) + (p[1] - y).powi(2) >= min_sq {
+                    break p;
+                }
+            };
+            o.collected = false;
+        }
+        self.stats = EpisodeStats::default();
+        self.refresh_obs();
+    }
+
+    #[inline]
+    fn step(&mut self, action: &[f32]) -> Result<TaskStep, EnvError> {
+        let body = self.env.step(action)?;
+        self.stats.steps += 1;
+        let (x, y) = (self.env.position()[0], self.env.position()[1]);
+        let r_sq = self.pickup_radius * self.pickup_radius;
+        let mut step = TaskStep { body: body.reward, ..Default::default() };
+        for o in self.objects.iter_mut().filter(|o| !o.collected) {
+            if (o.pos[0] - x).powi(2) + (o.pos[1] - y).powi(2) <= r_sq {
+                o.collected = true;
+                match o.kind {
+                    ObjectKind::Apple => step.apples += 1,
+                    ObjectKind::Bomb => step.bombs += 1,
+                }
+            }
+        }
+        step.reward = step.apples as f64 - step.bombs as f64;
+        step.terminal = body.end.is_some();
+        step.truncated = !step.terminal && self.stats.steps >= self.spec.episode_len;
+        step.end = body.end;
+        self.stats.apples += step.apples;
+        self.stats.bombs += step.bombs;
+        self.stats.ret += step.reward;
+        self.refresh_obs();
+        Ok(step)
+    }
+
+    fn observation(&self) -> &[f64] {
+        &self.obs
+    }
+    fn body(&self) -> &dyn Env {
+        &self.env
+    }
+    fn objects(&self) -> &[Object] {
+        &self.objects
+    }
+    fn stats(&self) -> &EpisodeStats {
+        &self.stats
+    }
+}

@@ -1,0 +1,217 @@
+//! Tasks wrap a body with what the agent is asked to do: reach random goals (thesis 5.1) or
+//! gather apples and avoid bombs (thesis 5.2, 5.3). A task owns the episode: its time limit,
+//! its seeded randomness, its extrinsic reward and its counters.
+
+mod gather;
+mod random_goals;
+
+pub use gather::Gather;
+pub use random_goals::RandomGoals;
+
+use crate::env::{BodyConfig, BodyKind, EndReason, Env, EnvError, RewardTerms, make_body};
+use serde::{Deserialize, Serialize};
+
+/// Which task to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskKind {
+    RandomGoals,
+    Gather,
+}
+
+/// The `[task]` section of a config; defaults are thesis tables 5.1 and 5.2.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskConfig {
+    pub kind: TaskKind,
+    /// Steps per episode; default 1000, except point-mass gather: 400.
+    pub episode_len: Option<usize>,
+    /// Random goals: distance of a new goal from the current position.
+    pub goal_distance: f64,
+    /// Random goals: a goal counts as reached within this L2 distance.
+    pub goal_threshold: f64,
+    /// Random goals: a goal not reached after this many steps is discarded.
+    pub max_goal_steps: usize,
+    /// Gather: number of apples (+1 each).
+    pub apples: usize,
+    /// Gather: number of bombs (−1 each).
+    pub bombs: usize,
+    /// Gather: objects are placed uniformly in [−range, range)².
+    pub placement_range: f64,
+    /// Gather: every object starts at least this far from the agent.
+    pub min_initial_distance: f64,
+    /// Gather: an object is picked up within this distance.
+    pub pickup_radius: f64,
+}
+
+impl Default for TaskConfig {
+    fn default() -> Self {
+        Self {
+            kind: TaskKind::Gather,
+            episode_len: None,
+            goal_distance: 5.0,
+            goal_threshold: 0.1,
+            max_goal_steps: 200,
+            apples: 5,
+            bombs: 5,
+            placement_range: 10.0,
+            min_initial_distance: 3.0,
+            pickup_radius: 0.1,
+        }
+    }
+}
+
+impl TaskConfig {
+    /// The episode length this config gives `body`.
+    pub fn episode_len_for(&self, body: BodyKind) -> usize {
+        self.episode_len.unwrap_or(match (self.kind, body) {
+            (TaskKind::Gather, BodyKind::PointMass) => 400,
+            _ => 1000,
+        })
+    }
+
+    /// Refuses values no task can run with, naming the key.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        let bad = |key: &str, why: &str| Err(EnvError::Config(format!("task.{key}: {why}")));
+        if self.episode_len == Some(0) {
+            return bad("episode_len", "must be at least 1");
+        }
+        match self.kind {
+            TaskKind::RandomGoals => {
+                if !(self.goal_distance > 0.0 && self.goal_distance.is_finite()) {
+                    return bad("goal_distance", "must be positive and finite");
+                }
+                if !(self.goal_threshold > 0.0 && self.goal_threshold.is_finite()) {
+                    return bad("goal_threshold", "must be positive and finite");
+                }
+                if self.max_goal_steps == 0 {
+                    return bad("max_goal_steps", "must be at least 1");
+                }
+            }
+            TaskKind::Gather => {
+                if !(self.pickup_radius > 0.0 && self.pickup_radius.is_finite()) {
+                    return bad("pickup_radius", "must be positive and finite");
+                }
+                if !(self.placement_range > 0.0 && self.placement_range.is_finite()) {
+                    return bad("placement_range", "must be positive and finite");
+                }
+                if !(self.min_initial_distance >= 0.0 && self.min_initial_distance < self.placement_range) {
+                    return bad("min_initial_distance", "must be in [0, placement_range)");
+                }
+                if self.apples == 0 {
+                    return bad("apples", "must be at least 1");
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Sizes of a task, fixed for its lifetime.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TaskSpec {
+    /// The task observation: body observation ⧺ what the task adds.
+    pub obs_dim: usize,
+    pub body_obs_dim: usize,
+    pub act_dim: usize,
+    pub pos_dim: usize,
+    pub episode_len: usize,
+    /// Seconds per step (α = 1/dt in eq. 5.1).
+    pub dt: f64,
+    pub apples: usize,
+    pub bombs: usize,
+}
+
+/// What one task step produced.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TaskStep {
+    /// The task's extrinsic reward.
+    pub reward: f64,
+    /// The body's reward terms, for the control terms of eq. 5.1.
+    pub body: RewardTerms,
+    /// A true terminal state (the body ended): bootstrap with zero.
+    pub terminal: bool,
+    /// The episode was cut by its time limit: bootstrap from V.
+    pub truncated: bool,
+    /// Why the body ended the episode, when it did.
+    pub end: Option<EndReason>,
+    /// Random goals: the active goal was reached (a new one is active now).
+    pub goal_reached: bool,
+    /// Random goals: the active goal timed out (a new one is active now).
+    pub goal_discarded: bool,
+    /// Gather: apples / bombs picked up in this step.
+    pub apples: u32,
+    pub bombs: u32,
+}
+
+impl TaskStep {
+    /// The episode is over (terminal or cut); `reset` before stepping again.
+    pub fn done(&self) -> bool {
+        self.terminal || self.truncated
+    }
+}
+
+/// Counters of the current episode.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EpisodeStats {
+    pub steps: usize,
+    pub ret: f64,
+    pub goals_set: u32,
+    pub goals_reached: u32,
+    pub goals_discarded: u32,
+    pub apples: u32,
+    pub bombs: u32,
+}
+
+/// Whether an object is an apple (+1) or a bomb (−1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ObjectKind {
+    Apple,
+    Bomb,
+}
+
+/// One gather object.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Object {
+    pub kind: ObjectKind,
+    pub pos: [f64; 2],
+    pub collected: bool,
+}
+
+/// A task: a body plus what it is asked to do.
+pub trait Task: Send {
+    fn spec(&self) -> &TaskSpec;
+    /// Starts an episode drawn from `seed` alone (body state, goals, objects).
+    fn reset(&mut self, seed: u64);
+    fn step(&mut self, action: &[f32]) -> Result<TaskStep, EnvError>;
+    /// The task observation (what the flat baseline sees).
+    fn observation(&self) -> &[f64];
+    /// The body underneath (its observation and position).
+    fn body(&self) -> &dyn Env;
+    /// Random goals: the active goal.
+    fn goal(&self) -> Option<&[f64]> {
+        None
+    }
+    /// Gather: apples first, then bombs.
+    fn objects(&self) -> &[Object] {
+        &[]
+    }
+    fn stats(&self) -> &EpisodeStats;
+}
+
+/// Builds the task a config names on the body it names.
+pub fn make_task(body: &BodyConfig, task: &TaskConfig) -> Result<Box<dyn Task>, EnvError> {
+    task.validate()?;
+    let env = make_body(body)?;
+    let episode_len = task.episode_len_for(body.body);
+    Ok(match task.kind {
+        TaskKind::RandomGoals => Box::new(RandomGoals::new(env, task, episode_len)),
+        TaskKind::Gather => Box::new(Gather::new(env, task, episode_len)?),
+    })
+}
+
+/// Seeds the task's own randomness apart from the body's (both come from the episode seed).
+pub(crate) fn task_rng(seed: u64) -> rand_pcg::Pcg64Mcg {
+    use rand::SeedableRng;
+    rand_pcg::Pcg64Mcg::seed_from_u64(seed ^ 0x9E37_79B9_7F4A_7C15)
+}
