@@ -1,1 +1,19 @@
-//! placeholder
+//! Everything of goalrl that learns, with no I/O: networks with hand-written backward passes
+//! on nalgebra (f32, batched), the two-level agent, and the A3C math.
+//!
+//! # Layout
+//! - [`params`]: the flat parameter vector, its named [`params::Layout`] and hash.
+//! - [`mat`], [`activation`], [`linear`], [`lstm`]: layers (forward + backward).
+//! - [`gaussian`], [`categorical`]: policy heads (log-probability, entropy, gradients).
+pub mod a3c;
+pub mod activation;
+pub mod categorical;
+pub mod gaussian;
+pub mod linear;
+pub mod lstm;
+pub mod mat;
+pub mod params;
+pub mod reacher;
+pub mod recurrent;
+pub mod returns;
+pub mod rmsprop;

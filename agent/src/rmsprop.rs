@@ -1,0 +1,78 @@
+//! The optimiser of the A3C paper (Mnih et al. 2016, "shared RMSprop"): one set of statistics
+//! for all workers, kept centrally by the learner.
+//!
+//! ```text
+//! g ← α·g + (1 − α)·Δθ²        θ ← θ − η·Δθ / √(g + ε)
+//! ```
+//! and global gradient-norm clipping applied before it.
+
+use serde::{Deserialize, Serialize};
+
+/// RMSprop settings; defaults α = 0.99, ε = 0.1 (the better of 0.1 and 1e-5 on the
+/// goal-reaching learning test, see `tests/learning.rs`), η = 3e-4 (table 5.1).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RmsPropConfig {
+    pub learning_rate: f32,
+    pub decay: f32,
+    pub epsilon: f32,
+}
+
+impl Default for RmsPropConfig {
+    fn default() -> Self {
+        Self { learning_rate: 3e-4, decay: 0.99, epsilon: 0.1 }
+    }
+}
+
+/// RMSprop state: the running mean of squared gradients.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RmsProp {
+    pub config: RmsPropConfig,
+    pub square_avg: Vec<f32>,
+    pub steps: u64,
+}
+
+impl RmsProp {
+    pub fn new(config: RmsPropConfig, len: usize) -> Self {
+        Self { config, square_avg: vec![0.0; len], steps: 0 }
+    }
+
+    /// One update of `params` with gradient `grad` (already clipped).
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        let RmsPropConfig { learning_rate, decay, epsilon } = self.config;
+        for ((p, &g), s) in params.iter_mut().zip(grad).zip(&mut self.square_avg) {
+            *s = decay * *s + (1.0 - decay) * g * g;
+            *p -= learning_rate * g / (*s + epsilon).sqrt();
+        }
+        self.steps += 1;
+    }
+}
+
+/// A gradient that cannot be applied.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("gradient of {name} is not finite at index {index}")]
+pub struct NonFiniteGradient {
+    pub name: String,
+    pub index: usize,
+}
+
+/// Scales `grad` so its global L2 norm is at most `max_norm`; returns the norm before.
+/// A non-finite gradient is refused (naming the tensor) and left as it was.
+pub fn clip_global_norm(
+    grad: &mut [f32],
+    max_norm: f32,
+    layout: &crate::params::Layout,
+) -> Result<f32, NonFiniteGradient> {
+    let norm = grad.iter().map(|&g| (g as f64) * (g as f64)).sum::<f64>().sqrt() as f32;
+    if !norm.is_finite() {
+        let index = grad.iter().position(|g| !g.is_finite()).unwrap_or(0);
+        let entry = layout.entries.iter().find(|e| e.slot.range().contains(&index));
+        let (name, offset) = entry.map_or(("?".to_string(), 0), |e| (e.name.clone(), e.slot.offset));
+        return Err(NonFiniteGradient { name, index: index - offset });
+    }
+    if norm > max_norm {
+        let scale = max_norm / norm;
+        grad.iter_mut().for_each(|g| *g *= scale);
+    }
+    Ok(norm)
+}
