@@ -5,8 +5,12 @@
 //! - [`params`]: the flat parameter vector, its named [`params::Layout`] and hash.
 //! - [`mat`], [`activation`], [`linear`], [`lstm`]: layers (forward + backward).
 //! - [`gaussian`], [`categorical`]: policy heads (log-probability, entropy, gradients).
+//! - [`recurrent`]: Linear + ELU → LSTM → Linear, the shape of πR's actor and critic.
+//! - [`reacher`] (πR and the flat baseline), [`setter`] (πS and attention), [`agent`] (both).
+//! - [`a3c`], [`returns`], [`rmsprop`], [`rewards`]: the learning math.
 pub mod a3c;
 pub mod activation;
+pub mod agent;
 pub mod categorical;
 pub mod gaussian;
 pub mod linear;
@@ -16,4 +20,6 @@ pub mod params;
 pub mod reacher;
 pub mod recurrent;
 pub mod returns;
+pub mod rewards;
 pub mod rmsprop;
+pub mod setter;

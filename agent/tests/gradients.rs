@@ -411,10 +411,10 @@ fn reacher_targets(
         for s in 0..=t {
             values[s * b + j] = vs[s][0] as f32;
         }
-        for s in 0..t {
+        for (s, y) in ys.iter().enumerate() {
             let i = s * b + j;
             let a = to64(&f.actions[i * r.act_dim..(i + 1) * r.act_dim]);
-            log_rho[i] = (spherical(&ys[s], &a, r.head.max_var as f64, r.head.var_floor as f64).0
+            log_rho[i] = (spherical(y, &a, r.head.max_var as f64, r.head.var_floor as f64).0
                 - f.blogp[i] as f64) as f32;
         }
     }

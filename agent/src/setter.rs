@@ -1,0 +1,675 @@
+//! πS, the goal-setting policy (thesis 4, 5.2.2), with the learned goal embedding φ
+//! (attention, eq. 3.17) that it is trained with.
+//!
+//! πS acts at the start of an episode and whenever a goal ended. Its input is the embedding
+//! z_t only; its output a goal g ~ N(μ(z_t), var·I) with a scheduled, state-independent
+//! variance. Mean: linear μ = W·z + b, or gated μ = z ⊙ σ(f(z)) (eq. 5.2) with f a 2-layer ELU
+//! network. Its critic V(z) is a 2-layer ELU network. The update rule takes log π of the goal
+//! set (`goals`) or of the point z_{t+k} actually reached (`states`, eq. 4.2).
+//!
+//! Learned embedding: the state is reshaped into P parts of `k` values, S_t ∈ R^{k×P}, and
+//! z_t = S_t·a_t (eq. 3.17) with a_t = softmax(f_att(x_t)) (soft: differentiated through), or a
+//! sampled one-hot (hard: the part is an extra discrete action trained with the same
+//! actor-critic update). x_t is S_t flattened, optionally ⧺ a binary "apple collected" vector.
+
+use crate::a3c::{A3cConfig, LossStats, targets};
+use crate::activation::{
+    elu_backward, elu_inplace, sigmoid, sigmoid_grad_from_output, softmax, softmax_backward,
+};
+use crate::categorical;
+use crate::gaussian::log_prob_fixed;
+use crate::linear::Linear;
+use crate::mat::ensure;
+use crate::params::{Layout, ParamError, Slot, check_finite};
+use crate::returns::Steps;
+use nalgebra::DMatrix;
+use rand::Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+/// The shape of πS's mean.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SetterKind {
+    /// Nothing to learn: the task's random goal is used (thesis 5.1).
+    Random,
+    Linear,
+    /// z ⊙ σ(f(z)) (eq. 5.2).
+    Gated,
+}
+
+/// Which point the policy gradient raises the probability of (eq. 4.2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpdateRule {
+    Goals,
+    States,
+}
+
+/// The `[setter]` section; defaults from table 5.3.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SetterConfig {
+    pub kind: SetterKind,
+    /// Hidden units of the gated f and of the critic.
+    pub hidden: usize,
+    pub update_rule: UpdateRule,
+    /// Variance at the first update (table 5.3: 4).
+    pub init_var: f32,
+    /// The floor the variance decays to.
+    pub min_var: f32,
+    /// Multiplied into the variance after every πS update.
+    pub var_decay: f32,
+}
+
+impl Default for SetterConfig {
+    fn default() -> Self {
+        Self {
+            kind: SetterKind::Gated,
+            hidden: 16,
+            update_rule: UpdateRule::Goals,
+            init_var: 4.0,
+            min_var: 0.01,
+            var_decay: 0.999,
+        }
+    }
+}
+
+impl SetterConfig {
+    /// The scheduled variance after `updates` πS updates.
+    pub fn variance(&self, updates: u64) -> f32 {
+        let decayed = self.init_var as f64 * (self.var_decay as f64).powf(updates as f64);
+        (decayed as f32).max(self.min_var)
+    }
+}
+
+/// Soft or hard attention.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AttentionKind {
+    Soft,
+    Hard,
+}
+
+/// f_att's shape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AttentionNet {
+    Linear,
+    /// Linear + ELU → Linear, hidden 16.
+    Mlp,
+}
+
+/// The `[attention]` section: a learned embedding (thesis 5.3).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AttentionConfig {
+    pub kind: AttentionKind,
+    pub net: AttentionNet,
+    pub hidden: usize,
+    /// Feed the "apple collected" indicator to f_att.
+    pub indicator: bool,
+    /// Entropy bonus on the attention weights.
+    pub entropy_beta: f32,
+}
+
+impl Default for AttentionConfig {
+    fn default() -> Self {
+        Self {
+            kind: AttentionKind::Hard,
+            net: AttentionNet::Linear,
+            hidden: 16,
+            indicator: true,
+            entropy_beta: 0.01,
+        }
+    }
+}
+
+/// Sizes of the learned embedding's input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttentionDims {
+    pub parts: usize,
+    pub indicator: usize,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Mean {
+    Linear(Linear),
+    Gated(Linear, Linear),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Attention {
+    pub cfg: AttentionConfig,
+    pub parts: usize,
+    pub input: usize,
+    first: Linear,
+    second: Option<Linear>,
+}
+
+/// The goal-setting policy: where its tensors live and its dimensions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Setter {
+    pub cfg: SetterConfig,
+    /// Goal-space dimension k.
+    pub goal_dim: usize,
+    mean: Mean,
+    critic: (Linear, Linear),
+    /// The scheduled variance, kept in the parameter vector (not trained) so actors see it.
+    pub var: Slot,
+    pub attention: Option<Attention>,
+}
+
+/// What πS decided for one environment.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SetterAction {
+    pub goal: Vec<f32>,
+    /// The embedding z_t the goal was set from.
+    pub z: Vec<f32>,
+    pub mean: Vec<f32>,
+    pub var: f32,
+    /// The attended part (hard attention; the arg-max for soft).
+    pub choice: usize,
+    /// Attention weights a_t (empty without attention).
+    pub weights: Vec<f32>,
+    pub value: f32,
+}
+
+/// A batch of B fragments of T goal-steps, time-major (index t·B + b); the columns T·B..
+/// (T+1)·B are the states the fragments end in (bootstrap).
+#[derive(Clone, Copy, Debug)]
+pub struct SetterBatch<'a> {
+    pub t: usize,
+    pub b: usize,
+    /// Fixed embedding: z_t, k × (T+1)·B. Learned: unused (may be empty).
+    pub z: &'a [f32],
+    /// Learned: f_att inputs (S_t flattened ⧺ indicator), input × (T+1)·B.
+    pub parts: &'a [f32],
+    /// Hard attention: the part chosen at each goal-step, (T+1)·B.
+    pub choice: &'a [u32],
+    /// The goals set, k × T·B, and the embedding reached when each ended, k × T·B.
+    pub goals: &'a [f32],
+    pub reached: &'a [f32],
+    /// Σ extrinsic reward while the goal was active (eq. 4.1), scaled.
+    pub rewards: &'a [f32],
+    pub terminal: &'a [f32],
+    pub truncated: &'a [f32],
+    pub boot: &'a [f32],
+    pub behaviour_logp: &'a [f32],
+}
+
+/// Buffers of one loss evaluation, reused.
+#[derive(Clone, Debug, Default)]
+pub struct SetterWorkspace {
+    att_hidden: DMatrix<f32>,
+    logits: DMatrix<f32>,
+    probs: DMatrix<f32>,
+    z: DMatrix<f32>,
+    f_hidden: DMatrix<f32>,
+    f_out: DMatrix<f32>,
+    mean: DMatrix<f32>,
+    c_hidden: DMatrix<f32>,
+    values: Vec<f32>,
+    log_rho: Vec<f32>,
+    targets: Vec<f32>,
+    adv: Vec<f32>,
+    d_mean: DMatrix<f32>,
+    d_f_out: DMatrix<f32>,
+    d_f_hidden: DMatrix<f32>,
+    d_value: DMatrix<f32>,
+    d_c_hidden: DMatrix<f32>,
+    dz: DMatrix<f32>,
+    dz_part: DMatrix<f32>,
+    d_logits: DMatrix<f32>,
+    d_att_hidden: DMatrix<f32>,
+    scratch: Vec<f32>,
+}
+
+impl Setter {
+    /// Adds πS's tensors under `name`; `attention` is `Some` for a learned embedding.
+    pub fn new(
+        layout: &mut Layout,
+        name: &str,
+        goal_dim: usize,
+        cfg: &SetterConfig,
+        attention: Option<(AttentionConfig, AttentionDims)>,
+    ) -> Self {
+        let h = cfg.hidden;
+        let mean = match cfg.kind {
+            SetterKind::Gated => Mean::Gated(
+                Linear::new(layout, &format!("{name}.gate1"), goal_dim, h),
+                Linear::new(layout, &format!("{name}.gate2"), h, goal_dim),
+            ),
+            _ => Mean::Linear(Linear::new(layout, &format!("{name}.mean"), goal_dim, goal_dim)),
+        };
+        let critic = (
+            Linear::new(layout, &format!("{name}.critic1"), goal_dim, h),
+            Linear::new(layout, &format!("{name}.critic2"), h, 1),
+        );
+        let var = layout.add_fixed(format!("{name}.var"), 1, 1);
+        let attention = attention.map(|(acfg, dims)| {
+            let input = dims.parts * goal_dim + if acfg.indicator { dims.indicator } else { 0 };
+            let (first, second) = match acfg.net {
+                AttentionNet::Linear => {
+                    (Linear::new(layout, &format!("{name}.att"), input, dims.parts), None)
+                }
+                AttentionNet::Mlp => (
+                    Linear::new(layout, &format!("{name}.att1"), input, acfg.hidden),
+                    Some(Linear::new(layout, &format!("{name}.att2"), acfg.hidden, dims.parts)),
+                ),
+            };
+            Attention { cfg: acfg, parts: dims.parts, input, first, second }
+        });
+        Self { cfg: *cfg, goal_dim, mean, critic, var, attention }
+    }
+
+    pub fn init(&self, p: &mut [f32], rng: &mut impl Rng) {
+        match self.mean {
+            Mean::Linear(l) => l.init(p, rng),
+            Mean::Gated(a, b) => {
+                a.init(p, rng);
+                b.init(p, rng);
+            }
+        }
+        self.critic.0.init(p, rng);
+        self.critic.1.init(p, rng);
+        p[self.var.offset] = self.cfg.variance(0);
+        if let Some(att) = &self.attention {
+            att.first.init(p, rng);
+            if let Some(s) = att.second {
+                s.init(p, rng);
+            }
+        }
+    }
+
+    /// Writes the scheduled variance for `updates` πS updates into the parameters.
+    pub fn schedule(&self, p: &mut [f32], updates: u64) {
+        p[self.var.offset] = self.cfg.variance(updates);
+    }
+
+    /// Attention logits (parts × N) for inputs (input × N).
+    fn attention_logits(
+        &self,
+        att: &Attention,
+        p: &[f32],
+        x: &[f32],
+        hidden: &mut DMatrix<f32>,
+        logits: &mut DMatrix<f32>,
+    ) {
+        let n = x.len() / att.input;
+        ensure(logits, att.parts, n);
+        match att.second {
+            None => att.first.forward(p, x, logits.as_mut_slice()),
+            Some(second) => {
+                ensure(hidden, att.cfg.hidden, n);
+                att.first.forward(p, x, hidden.as_mut_slice());
+                elu_inplace(hidden.as_mut_slice());
+                second.forward(p, hidden.as_slice(), logits.as_mut_slice());
+            }
+        }
+    }
+
+    /// z = S·a for one sample: S is the first parts·k values of `x` (part j = x[j·k..(j+1)·k]).
+    fn embed(&self, x: &[f32], a: &[f32], z: &mut [f32]) {
+        let k = self.goal_dim;
+        z.fill(0.0);
+        for (j, &aj) in a.iter().enumerate() {
+            for d in 0..k {
+                z[d] += aj * x[j * k + d];
+            }
+        }
+    }
+
+    /// μ (k × N) from z (k × N); keeps f's activations for the backward pass.
+    fn mean_forward(
+        &self,
+        p: &[f32],
+        z: &[f32],
+        fh: &mut DMatrix<f32>,
+        fo: &mut DMatrix<f32>,
+        mean: &mut DMatrix<f32>,
+    ) {
+        let (k, n) = (self.goal_dim, z.len() / self.goal_dim);
+        ensure(mean, k, n);
+        match self.mean {
+            Mean::Linear(l) => l.forward(p, z, mean.as_mut_slice()),
+            Mean::Gated(l1, l2) => {
+                ensure(fh, l1.output, n);
+                ensure(fo, k, n);
+                l1.forward(p, z, fh.as_mut_slice());
+                elu_inplace(fh.as_mut_slice());
+                l2.forward(p, fh.as_slice(), fo.as_mut_slice());
+                // fo now holds σ(f(z)).
+                for v in fo.as_mut_slice() {
+                    *v = sigmoid(*v);
+                }
+                for ((m, &zi), &s) in mean.as_mut_slice().iter_mut().zip(z).zip(fo.as_slice()) {
+                    *m = zi * s;
+                }
+            }
+        }
+    }
+
+    /// V (N) from z (k × N).
+    fn critic_forward(&self, p: &[f32], z: &[f32], ch: &mut DMatrix<f32>, v: &mut Vec<f32>) {
+        let n = z.len() / self.goal_dim;
+        ensure(ch, self.cfg.hidden, n);
+        v.resize(n, 0.0);
+        self.critic.0.forward(p, z, ch.as_mut_slice());
+        elu_inplace(ch.as_mut_slice());
+        self.critic.1.forward(p, ch.as_slice(), v);
+    }
+
+    /// Sets a goal for one environment. `z` is the fixed embedding (ignored with attention);
+    /// `x` the attention input (ignored without).
+    pub fn act(
+        &self,
+        p: &[f32],
+        z: &[f32],
+        x: &[f32],
+        deterministic: bool,
+        rng: &mut impl Rng,
+    ) -> SetterAction {
+        let k = self.goal_dim;
+        let mut ws = SetterWorkspace::default();
+        let mut out = SetterAction { var: p[self.var.offset], ..Default::default() };
+        out.z = match &self.attention {
+            None => z[..k].to_vec(),
+            Some(att) => {
+                self.attention_logits(att, p, &x[..att.input], &mut ws.att_hidden, &mut ws.logits);
+                out.weights = vec![0.0; att.parts];
+                softmax(ws.logits.as_slice(), &mut out.weights);
+                let mut zz = vec![0.0; k];
+                match att.cfg.kind {
+                    AttentionKind::Soft => {
+                        out.choice = categorical::sample(&out.weights, true, rng);
+                        self.embed(x, &out.weights, &mut zz);
+                    }
+                    AttentionKind::Hard => {
+                        out.choice = categorical::sample(&out.weights, deterministic, rng);
+                        zz.copy_from_slice(&x[out.choice * k..(out.choice + 1) * k]);
+                    }
+                }
+                zz
+            }
+        };
+        self.mean_forward(p, &out.z, &mut ws.f_hidden, &mut ws.f_out, &mut ws.mean);
+        out.mean = ws.mean.as_slice().to_vec();
+        let std = out.var.sqrt();
+        out.goal = out
+            .mean
+            .iter()
+            .map(|&m| if deterministic { m } else { m + std * rng.sample::<f32, _>(StandardNormal) })
+            .collect();
+        self.critic_forward(p, &out.z, &mut ws.c_hidden, &mut ws.values);
+        out.value = ws.values[0];
+        out
+    }
+
+    /// The behaviour log-probability of a finished goal-step: log N(target; μ, var) (+ log a_k
+    /// for hard attention), with target = g or z_{t+k} per the update rule.
+    pub fn behaviour_logp(&self, action: &SetterAction, reached: &[f32]) -> f32 {
+        let target = match self.cfg.update_rule {
+            UpdateRule::Goals => &action.goal,
+            UpdateRule::States => reached,
+        };
+        let mut lp = log_prob_fixed(&action.mean, action.var, target);
+        if self.attention.is_some_and(|a| a.cfg.kind == AttentionKind::Hard) {
+            lp += action.weights[action.choice].max(1e-30).ln();
+        }
+        lp
+    }
+
+    /// The A3C loss of a batch of goal-steps (mean over fragments of the sum over steps) and
+    /// its gradient, accumulated into `g`.
+    pub fn loss_and_grad(
+        &self,
+        p: &[f32],
+        batch: &SetterBatch,
+        cfg: &A3cConfig,
+        g: &mut [f32],
+        ws: &mut SetterWorkspace,
+    ) -> Result<LossStats, ParamError> {
+        let (k, t_len, b) = (self.goal_dim, batch.t, batch.b);
+        let (tb, n) = (t_len * b, (t_len + 1) * b);
+        for (what, got, expected) in [
+            ("goals", batch.goals.len(), k * tb),
+            ("reached", batch.reached.len(), k * tb),
+            ("rewards", batch.rewards.len(), tb),
+            ("terminal", batch.terminal.len(), tb),
+            ("truncated", batch.truncated.len(), tb),
+            ("boot", batch.boot.len(), tb),
+            ("behaviour_logp", batch.behaviour_logp.len(), tb),
+        ] {
+            if got != expected {
+                return Err(ParamError::InputShape { what, got, expected });
+            }
+        }
+        check_finite("rewards", batch.rewards)?;
+        check_finite("goals", batch.goals)?;
+        let var = p[self.var.offset];
+        // ---- embedding z (k × N)
+        ensure(&mut ws.z, k, n);
+        match &self.attention {
+            None => {
+                if batch.z.len() != k * n {
+                    return Err(ParamError::InputShape { what: "z", got: batch.z.len(), expected: k * n });
+                }
+                check_finite("z", batch.z)?;
+                ws.z.as_mut_slice().copy_from_slice(batch.z);
+            }
+            Some(att) => {
+                if batch.parts.len() != att.input * n {
+                    return Err(ParamError::InputShape {
+                        what: "parts",
+                        got: batch.parts.len(),
+                        expected: att.input * n,
+                    });
+                }
+                if att.cfg.kind == AttentionKind::Hard && batch.choice.len() != n {
+                    return Err(ParamError::InputShape {
+                        what: "choice",
+                        got: batch.choice.len(),
+                        expected: n,
+                    });
+                }
+                check_finite("parts", batch.parts)?;
+                self.attention_logits(att, p, batch.parts, &mut ws.att_hidden, &mut ws.logits);
+                ensure(&mut ws.probs, att.parts, n);
+                for i in 0..n {
+                    let x = &batch.parts[i * att.input..(i + 1) * att.input];
+                    let pr = &mut ws.probs.as_mut_slice()[i * att.parts..(i + 1) * att.parts];
+                    softmax(&ws.logits.as_slice()[i * att.parts..(i + 1) * att.parts], pr);
+                    let zi = &mut ws.z.as_mut_slice()[i * k..(i + 1) * k];
+                    match att.cfg.kind {
+                        AttentionKind::Soft => self.embed(x, pr, zi),
+                        AttentionKind::Hard => {
+                            let c = batch.choice[i] as usize;
+                            if c >= att.parts {
+                                return Err(ParamError::InputShape {
+                                    what: "choice",
+                                    got: c,
+                                    expected: att.parts,
+                                });
+                            }
+                            zi.copy_from_slice(&x[c * k..(c + 1) * k]);
+                        }
+                    }
+                }
+            }
+        }
+        // ---- mean and value for every column (the last B are the bootstrap states)
+        self.mean_forward(p, ws.z.as_slice(), &mut ws.f_hidden, &mut ws.f_out, &mut ws.mean);
+        self.critic_forward(p, ws.z.as_slice(), &mut ws.c_hidden, &mut ws.values);
+        let mut stats = LossStats { samples: tb, ..Default::default() };
+        ws.log_rho.resize(tb, 0.0);
+        let hard = self.attention.filter(|a| a.cfg.kind == AttentionKind::Hard);
+        for i in 0..tb {
+            let target = match self.cfg.update_rule {
+                UpdateRule::Goals => &batch.goals[i * k..(i + 1) * k],
+                UpdateRule::States => &batch.reached[i * k..(i + 1) * k],
+            };
+            let mut lp = log_prob_fixed(&ws.mean.as_slice()[i * k..(i + 1) * k], var, target);
+            if let Some(att) = hard {
+                let c = batch.choice[i] as usize;
+                lp += ws.probs.as_slice()[i * att.parts + c].max(1e-30).ln();
+            }
+            ws.log_rho[i] = lp - batch.behaviour_logp[i];
+            stats.log_ratio += ws.log_rho[i].abs();
+        }
+        // ---- targets and advantages
+        ws.targets.resize(tb, 0.0);
+        ws.adv.resize(tb, 0.0);
+        let steps = Steps {
+            t: t_len,
+            b,
+            rewards: batch.rewards,
+            terminal: batch.terminal,
+            truncated: batch.truncated,
+            boot: batch.boot,
+            values: &ws.values,
+            gamma: cfg.gamma,
+        };
+        targets(cfg, &steps, &ws.log_rho, &mut ws.targets, &mut ws.adv);
+        // ---- gradients of the mean and the value (the bootstrap columns get none)
+        let scale = 1.0 / b as f32;
+        ensure(&mut ws.d_mean, k, n);
+        ensure(&mut ws.d_value, 1, n);
+        ws.d_mean.fill(0.0);
+        ws.d_value.fill(0.0);
+        for i in 0..tb {
+            let target = match self.cfg.update_rule {
+                UpdateRule::Goals => &batch.goals[i * k..(i + 1) * k],
+                UpdateRule::States => &batch.reached[i * k..(i + 1) * k],
+            };
+            let (adv, err) = (ws.adv[i], ws.values[i] - ws.targets[i]);
+            let mean = &ws.mean.as_slice()[i * k..(i + 1) * k];
+            // L = −A·log N(target; μ, var): dL/dμ = −A·(target − μ)/var.
+            for ((dm, &mu), &tg) in ws.d_mean.as_mut_slice()[i * k..(i + 1) * k].iter_mut().zip(mean).zip(target) {
+                *dm = -adv * (tg - mu) / var * scale;
+            }
+            ws.d_value.as_mut_slice()[i] = cfg.value_coef * err * scale;
+            let lp = ws.log_rho[i] + batch.behaviour_logp[i];
+            stats.policy_loss += -lp * adv;
+            stats.value_loss += 0.5 * err * err;
+            stats.advantage += adv;
+            stats.value += ws.values[i];
+        }
+        stats.entropy = 0.5 * k as f32 * (1.0 + (2.0 * std::f32::consts::PI * var).ln());
+        // ---- backward: mean net and critic, collecting dL/dz for a soft embedding
+        let soft = self.attention.is_some_and(|a| a.cfg.kind == AttentionKind::Soft);
+        ensure(&mut ws.dz, k, n);
+        ensure(&mut ws.dz_part, k, n);
+        match self.mean {
+            Mean::Linear(l) => {
+                l.backward(p, ws.z.as_slice(), ws.d_mean.as_slice(), g, Some(ws.dz.as_mut_slice()));
+            }
+            Mean::Gated(l1, l2) => {
+                // μ = z ⊙ s, s = σ(f): dz = dμ ⊙ s + J_fᵀ·(dμ ⊙ z ⊙ s(1 − s)).
+                ensure(&mut ws.d_f_out, k, n);
+                ensure(&mut ws.d_f_hidden, l1.output, n);
+                let (z, s, dm) = (ws.z.as_slice(), ws.f_out.as_slice(), ws.d_mean.as_slice());
+                for (i, df) in ws.d_f_out.as_mut_slice().iter_mut().enumerate() {
+                    *df = dm[i] * z[i] * sigmoid_grad_from_output(s[i]);
+                }
+                l2.backward(
+                    p,
+                    ws.f_hidden.as_slice(),
+                    ws.d_f_out.as_slice(),
+                    g,
+                    Some(ws.d_f_hidden.as_mut_slice()),
+                );
+                elu_backward(ws.d_f_hidden.as_mut_slice(), ws.f_hidden.as_slice());
+                l1.backward(p, ws.z.as_slice(), ws.d_f_hidden.as_slice(), g, Some(ws.dz.as_mut_slice()));
+                let (dz, s, dm) = (ws.dz.as_mut_slice(), ws.f_out.as_slice(), ws.d_mean.as_slice());
+                for i in 0..dz.len() {
+                    dz[i] += dm[i] * s[i];
+                }
+            }
+        }
+        ensure(&mut ws.d_c_hidden, self.cfg.hidden, n);
+        self.critic.1.backward(
+            p,
+            ws.c_hidden.as_slice(),
+            ws.d_value.as_slice(),
+            g,
+            Some(ws.d_c_hidden.as_mut_slice()),
+        );
+        elu_backward(ws.d_c_hidden.as_mut_slice(), ws.c_hidden.as_slice());
+        self.critic.0.backward(
+            p,
+            ws.z.as_slice(),
+            ws.d_c_hidden.as_slice(),
+            g,
+            Some(ws.dz_part.as_mut_slice()),
+        );
+        if soft {
+            let (dz, dzc) = (ws.dz.as_mut_slice(), ws.dz_part.as_slice());
+            for i in 0..dz.len() {
+                dz[i] += dzc[i];
+            }
+        }
+        // ---- backward into the attention
+        if let Some(att) = &self.attention {
+            ensure(&mut ws.d_logits, att.parts, n);
+            ws.d_logits.fill(0.0);
+            ws.scratch.resize(2 * att.parts, 0.0);
+            let beta = att.cfg.entropy_beta * scale;
+            for i in 0..tb {
+                let logits = &ws.logits.as_slice()[i * att.parts..(i + 1) * att.parts];
+                let dl = &mut ws.d_logits.as_mut_slice()[i * att.parts..(i + 1) * att.parts];
+                match att.cfg.kind {
+                    AttentionKind::Hard => {
+                        let (pbuf, _) = ws.scratch.split_at_mut(att.parts);
+                        categorical::backward(
+                            logits,
+                            batch.choice[i] as usize,
+                            ws.adv[i] * scale,
+                            beta,
+                            pbuf,
+                            dl,
+                        );
+                    }
+                    AttentionKind::Soft => {
+                        // dL/da_j = ⟨S_j, dz⟩, plus the entropy bonus; then through the softmax.
+                        let x = &batch.parts[i * att.input..(i + 1) * att.input];
+                        let pr = &ws.probs.as_slice()[i * att.parts..(i + 1) * att.parts];
+                        let dz = &ws.dz.as_slice()[i * k..(i + 1) * k];
+                        let (da, _) = ws.scratch.split_at_mut(att.parts);
+                        for j in 0..att.parts {
+                            let dh_dp = -(pr[j].max(1e-30).ln() + 1.0);
+                            da[j] = (0..k).map(|d| x[j * k + d] * dz[d]).sum::<f32>() - beta * dh_dp;
+                        }
+                        softmax_backward(pr, da, dl);
+                    }
+                }
+            }
+            match att.second {
+                None => att.first.backward(p, batch.parts, ws.d_logits.as_slice(), g, None),
+                Some(second) => {
+                    ensure(&mut ws.d_att_hidden, att.cfg.hidden, n);
+                    second.backward(
+                        p,
+                        ws.att_hidden.as_slice(),
+                        ws.d_logits.as_slice(),
+                        g,
+                        Some(ws.d_att_hidden.as_mut_slice()),
+                    );
+                    elu_backward(ws.d_att_hidden.as_mut_slice(), ws.att_hidden.as_slice());
+                    att.first.backward(p, batch.parts, ws.d_att_hidden.as_slice(), g, None);
+                }
+            }
+        }
+        let nf = tb as f32;
+        for v in [
+            &mut stats.policy_loss,
+            &mut stats.value_loss,
+            &mut stats.advantage,
+            &mut stats.value,
+            &mut stats.log_ratio,
+        ] {
+            *v /= nf;
+        }
+        Ok(stats)
+    }
+}
