@@ -14,7 +14,8 @@ use std::time::{Duration, Instant};
 pub fn run(suite: &str, json: bool, scale: f64) -> Result<()> {
     let rows = match suite {
         "envs" => envs(scale)?,
-        other => bail!("unknown bench suite {other:?}; valid: envs"),
+        "nn" => nn(scale),
+        other => bail!("unknown bench suite {other:?}; valid: envs, nn"),
     };
     for row in rows {
         if json {
@@ -123,4 +124,118 @@ fn mujoco_row<E: Env>(
     };
     let (o, r) = (median(&mut ours), median(&mut raw));
     json!({"bench": name, "steps_per_s": o, "raw_steps_per_s": r, "ratio": o / r})
+}
+
+/// Median seconds per call of `f`, over rounds of calls filling about `budget`.
+fn time_per_call(budget: Duration, mut f: impl FnMut()) -> f64 {
+    f();
+    let start = Instant::now();
+    let mut calls_per_round = 1usize;
+    // Size a round to ~1/20 of the budget.
+    loop {
+        let t = Instant::now();
+        for _ in 0..calls_per_round {
+            f();
+        }
+        if t.elapsed() * 20 >= budget || start.elapsed() >= budget {
+            break;
+        }
+        calls_per_round *= 2;
+    }
+    let mut samples = Vec::new();
+    while start.elapsed() < budget * 2 || samples.len() < 5 {
+        let t = Instant::now();
+        for _ in 0..calls_per_round {
+            f();
+        }
+        samples.push(t.elapsed().as_secs_f64() / calls_per_round as f64);
+    }
+    samples.sort_by(f64::total_cmp);
+    samples[samples.len() / 2]
+}
+
+/// Multiply-adds ×2 of one step of one Linear+ELU → LSTM → Linear net for one sample.
+fn net_flops(input: usize, hidden: usize, output: usize) -> f64 {
+    2.0 * (input * hidden + 4 * hidden * 2 * hidden + hidden * output) as f64
+}
+
+fn nn(scale: f64) -> Vec<serde_json::Value> {
+    use goalrl_agent::a3c::A3cConfig;
+    use goalrl_agent::params::Layout;
+    use goalrl_agent::reacher::{ActOutput, ActScratch, Reacher, ReacherBatch, ReacherConfig, ReacherState};
+    use goalrl_agent::rmsprop::{RmsProp, clip_global_norm};
+    let budget = Duration::from_secs_f64(0.5 * scale);
+    let (obs, goal, act) = (17, 1, 6);
+    let mut rows = Vec::new();
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
+    for hidden in [64, 128] {
+        let mut layout = Layout::default();
+        let r = Reacher::new(&mut layout, "reacher", obs, goal, act, &ReacherConfig { hidden, max_var: 0.1 });
+        let mut p = vec![0.0; layout.len];
+        r.init(&mut p, &mut rng);
+        let n_in = r.input_dim();
+        let flops = net_flops(n_in, hidden, act + 1) + net_flops(n_in, hidden, 1);
+        for batch in [1, 8, 16] {
+            let inputs: Vec<f32> = (0..n_in * batch).map(|i| ((i * 37) % 17) as f32 / 17.0 - 0.5).collect();
+            let mut state = ReacherState::zeros(hidden, batch);
+            let (mut scratch, mut out) = (ActScratch::default(), ActOutput::default());
+            let s = time_per_call(budget, || {
+                r.act(&p, &inputs, &mut state, &mut scratch, false, &mut rng, &mut out);
+                black_box(&out);
+            });
+            rows.push(json!({"bench": "nn.reacher.forward", "hidden": hidden, "batch": batch,
+                "us_per_call": s * 1e6, "gflops": flops * batch as f64 / s / 1e9}));
+        }
+        let t = 50;
+        for batch in [1, 16] {
+            let tb = t * batch;
+            let inputs: Vec<f32> =
+                (0..n_in * (tb + batch)).map(|i| ((i * 37) % 17) as f32 / 17.0 - 0.5).collect();
+            let actions: Vec<f32> = (0..act * tb).map(|i| ((i * 13) % 11) as f32 / 11.0 - 0.5).collect();
+            let rewards: Vec<f32> = (0..tb).map(|i| ((i * 7) % 5) as f32 / 5.0).collect();
+            let zeros = vec![0.0; tb];
+            let logp = vec![-1.0; tb];
+            let state = ReacherState::zeros(hidden, batch);
+            let b = ReacherBatch {
+                t,
+                b: batch,
+                inputs: &inputs,
+                actions: &actions,
+                rewards: &rewards,
+                terminal: &zeros,
+                truncated: &zeros,
+                boot: &zeros,
+                behaviour_logp: &logp,
+                state: &state,
+            };
+            let mut g = vec![0.0; layout.len];
+            let mut ws = Default::default();
+            let mut opt = RmsProp::new(Default::default(), layout.len);
+            let cfg = A3cConfig::default();
+            let mut q = p.clone();
+            let s = time_per_call(budget, || {
+                g.fill(0.0);
+                r.loss_and_grad(&q, &b, &cfg, &mut g, &mut ws).expect("valid batch");
+                clip_global_norm(&mut g, 40.0, &layout).expect("finite");
+                opt.step(&mut q, &g);
+            });
+            // Forward over T (+1 for the critic) and a backward of about twice the forward.
+            let f = 3.0
+                * (net_flops(n_in, hidden, act + 1) * tb as f64
+                    + net_flops(n_in, hidden, 1) * (tb + batch) as f64);
+            rows.push(json!({"bench": "nn.reacher.update", "hidden": hidden, "batch": batch, "t": t,
+                "us_per_call": s * 1e6, "gflops": f / s / 1e9}));
+        }
+    }
+    let n = 512;
+    let a = nalgebra::DMatrix::<f32>::from_fn(n, n, |i, j| ((i * 7 + j) % 13) as f32 / 13.0);
+    let b = a.transpose();
+    let mut c = nalgebra::DMatrix::<f32>::zeros(n, n);
+    let s = time_per_call(budget, || {
+        c.gemm(1.0, &a, &b, 0.0);
+        black_box(&c);
+    });
+    rows.push(json!({"bench": "nn.gemm", "hidden": n, "batch": n, "us_per_call": s * 1e6,
+        "gflops": 2.0 * (n * n * n) as f64 / s / 1e9}));
+    rows
 }

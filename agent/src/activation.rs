@@ -1,10 +1,34 @@
 //! Element-wise activations with their derivatives written in terms of the outputs, so the
 //! backward pass needs only what the forward kept.
+//!
+//! They share one branch-free `exp` (Cephes' range reduction and degree-6 polynomial, about
+//! 2 ulp), because libm's scalar `expf`/`expm1f`/`tanhf` were half of an LSTM update's time and
+//! cannot be vectorised.
+
+/// e^x for f32, accurate to a few ulp over the whole range (clamped to ±88, beyond which f32
+/// overflows or flushes anyway).
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const C1: f32 = 0.693_359_4;
+    const C2: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.3, 88.0);
+    let n = (x * LOG2E + 0.5).floor();
+    let r = x - n * C1 - n * C2;
+    let p = 1.987_569_1e-4;
+    let p = p * r + 1.398_199_9e-3;
+    let p = p * r + 8.333_452e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 1.666_666_5e-1;
+    let p = p * r + 5e-1;
+    let e = p * r * r + r + 1.0;
+    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
 
 /// ELU(x) = x for x > 0, eˣ − 1 otherwise (α = 1).
 #[inline]
 pub fn elu(x: f32) -> f32 {
-    if x > 0.0 { x } else { x.exp_m1() }
+    if x > 0.0 { x } else { exp(x) - 1.0 }
 }
 
 /// dELU/dx given the output y: 1 for y > 0, y + 1 = eˣ otherwise.
@@ -15,7 +39,13 @@ pub fn elu_grad_from_output(y: f32) -> f32 {
 
 #[inline]
 pub fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+    1.0 / (1.0 + exp(-x))
+}
+
+/// tanh(x) = 1 − 2/(e^{2x} + 1).
+#[inline]
+pub fn tanh(x: f32) -> f32 {
+    1.0 - 2.0 / (exp(2.0 * x) + 1.0)
 }
 
 /// dσ/dx given the output s: s(1 − s).
@@ -51,7 +81,7 @@ pub fn softmax(x: &[f32], out: &mut [f32]) {
     let m = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let mut sum = 0.0;
     for (o, &v) in out.iter_mut().zip(x) {
-        *o = (v - m).exp();
+        *o = exp(v - m);
         sum += *o;
     }
     for o in out.iter_mut() {

@@ -11,7 +11,7 @@
 //!
 //! [`log_prob_fixed`]: πS's Gaussian with a given (scheduled) variance.
 
-use crate::activation::{sigmoid, sigmoid_grad_from_output, tanh_grad_from_output};
+use crate::activation::{sigmoid, sigmoid_grad_from_output, tanh, tanh_grad_from_output};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
@@ -39,7 +39,7 @@ impl Spherical {
     #[inline]
     pub fn params(&self, out: &[f32], mean: &mut [f32]) -> f32 {
         for (m, &o) in mean.iter_mut().zip(&out[..self.dim]) {
-            *m = o.tanh();
+            *m = tanh(o);
         }
         self.max_var * sigmoid(out[self.dim]) + self.var_floor
     }
@@ -60,7 +60,7 @@ impl Spherical {
     #[inline]
     pub fn log_prob(&self, out: &[f32], a: &[f32]) -> f32 {
         let var = self.max_var * sigmoid(out[self.dim]) + self.var_floor;
-        let s: f32 = out[..self.dim].iter().zip(a).map(|(&m, &ak)| (ak - m.tanh()).powi(2)).sum();
+        let s: f32 = out[..self.dim].iter().zip(a).map(|(&m, &ak)| (ak - tanh(m)).powi(2)).sum();
         -s / (2.0 * var) - 0.5 * self.dim as f32 * (LOG_2PI + var.ln())
     }
 
@@ -79,7 +79,7 @@ impl Spherical {
         let var = self.max_var * s_u + self.var_floor;
         let mut s = 0.0;
         for k in 0..d {
-            let mu = out[k].tanh();
+            let mu = tanh(out[k]);
             let diff = a[k] - mu;
             s += diff * diff;
             d_out[k] = -w * diff / var * tanh_grad_from_output(mu);

@@ -1,7 +1,7 @@
 //! Fully connected layer y = W·x + b. Shapes: W is `out × in`, x is `in × N`, y is `out × N`
 //! (columns = samples, column-major slices).
 
-use crate::mat::{add_bias, add_row_sums, mm, mm_tn, v, vm, vt};
+use crate::mat::{add_bias, add_row_sums, gemm, gemm_tn, mm, v, vt};
 use crate::params::{Layout, Slot, init_uniform};
 use rand::Rng;
 
@@ -29,7 +29,7 @@ impl Linear {
     /// y = W·x + b, for x: in × N, y: out × N.
     #[inline]
     pub fn forward(&self, p: &[f32], x: &[f32], y: &mut [f32]) {
-        mm(&mut vm(y, self.output), &self.w.view(p), &v(x, self.input), 0.0);
+        gemm(y, &p[self.w.range()], self.output, x, 0.0);
         add_bias(y, &p[self.b.range()]);
     }
 
@@ -38,7 +38,7 @@ impl Linear {
         mm(&mut self.w.view_mut(g), &v(dy, self.output), &vt(x, self.input), 1.0);
         add_row_sums(&mut g[self.b.range()], dy, self.output);
         if let Some(dx) = dx {
-            mm_tn(&mut vm(dx, self.input), &self.w.view(p), &v(dy, self.output), 0.0);
+            gemm_tn(dx, &p[self.w.range()], self.output, dy, 0.0);
         }
     }
 }

@@ -17,8 +17,8 @@
 //! dc += dh·o·(1 − tanh²c); da_i = dc·g·i(1−i); da_f = dc·c_{t−1}·f(1−f);
 //! da_g = dc·i·(1−g²); da_o = dh·tanh(c)·o(1−o); dc_{t−1} = dc·f; dh_{t−1} = W_hᵀ·da.
 
-use crate::activation::{sigmoid, sigmoid_grad_from_output, tanh_grad_from_output};
-use crate::mat::{add_bias, add_row_sums, ensure, mm, mm_tn, v, vm, vt};
+use crate::activation::{sigmoid, sigmoid_grad_from_output, tanh, tanh_grad_from_output};
+use crate::mat::{add_bias, add_row_sums, ensure, gemm, gemm_tn, mm, v, vt};
 use crate::params::{Layout, Slot, init_uniform};
 use nalgebra::DMatrix;
 use rand::Rng;
@@ -60,24 +60,32 @@ pub struct StepScratch {
 
 /// Applies the gate non-linearities to pre-activations `a` (4H × N) in place (leaving i, f, g,
 /// o) and advances c (H × N, holding c_{t−1}) and h in place; stores tanh(c_t) when asked.
+/// Written as separate element-wise passes over contiguous runs so each one vectorises.
 #[inline]
-fn cell(hd: usize, a: &mut [f32], c: &mut [f32], h: &mut [f32], mut tanh_c: Option<&mut [f32]>) {
+fn cell(hd: usize, a: &mut [f32], c: &mut [f32], h: &mut [f32], tanh_c: Option<&mut [f32]>) {
     for (j, col) in a.chunks_exact_mut(4 * hd).enumerate() {
-        let (ai, rest) = col.split_at_mut(hd);
-        let (af, rest) = rest.split_at_mut(hd);
-        let (ag, ao) = rest.split_at_mut(hd);
+        let (ifg, o) = col.split_at_mut(3 * hd);
+        let (if_, g) = ifg.split_at_mut(2 * hd);
+        if_.iter_mut().for_each(|v| *v = sigmoid(*v));
+        g.iter_mut().for_each(|v| *v = tanh(*v));
+        o.iter_mut().for_each(|v| *v = sigmoid(*v));
+        let (i, f) = if_.split_at(hd);
         let cj = &mut c[j * hd..(j + 1) * hd];
+        for u in 0..hd {
+            cj[u] = f[u] * cj[u] + i[u] * g[u];
+        }
         let hj = &mut h[j * hd..(j + 1) * hd];
-        for k in 0..hd {
-            let (i, f, g, o) = (sigmoid(ai[k]), sigmoid(af[k]), ag[k].tanh(), sigmoid(ao[k]));
-            (ai[k], af[k], ag[k], ao[k]) = (i, f, g, o);
-            let cn = f * cj[k] + i * g;
-            let tc = cn.tanh();
-            cj[k] = cn;
-            hj[k] = o * tc;
-            if let Some(t) = tanh_c.as_deref_mut() {
-                t[j * hd + k] = tc;
-            }
+        for u in 0..hd {
+            hj[u] = tanh(cj[u]);
+        }
+    }
+    if let Some(t) = tanh_c {
+        t.copy_from_slice(h);
+    }
+    for (j, col) in a.chunks_exact(4 * hd).enumerate() {
+        let o = &col[3 * hd..];
+        for (hv, ov) in h[j * hd..(j + 1) * hd].iter_mut().zip(o) {
+            *hv *= ov;
         }
     }
 }
@@ -109,7 +117,7 @@ impl Lstm {
             col[..i].copy_from_slice(&x[j * i..(j + 1) * i]);
             col[i..].copy_from_slice(&h[j * hd..(j + 1) * hd]);
         }
-        mm(&mut vm(s.a.as_mut_slice(), 4 * hd), &self.w.view(p), &v(s.xh.as_slice(), i + hd), 0.0);
+        gemm(s.a.as_mut_slice(), &p[self.w.range()], 4 * hd, s.xh.as_slice(), 0.0);
         add_bias(s.a.as_mut_slice(), &p[self.b.range()]);
         cell(hd, s.a.as_mut_slice(), c, h, None);
     }
@@ -126,10 +134,9 @@ impl Lstm {
             ensure(m, hd, tb);
         }
         ensure(&mut cache.gates, 4 * hd, tb);
-        let w = self.w.view(p);
-        let wh = w.columns(self.input, hd);
+        let (wx, wh) = p[self.w.range()].split_at(4 * hd * self.input);
         // The input contribution of all T steps in one product.
-        mm(&mut vm(cache.gates.as_mut_slice(), 4 * hd), &w.columns(0, self.input), &v(x, self.input), 0.0);
+        gemm(cache.gates.as_mut_slice(), wx, 4 * hd, x, 0.0);
         add_bias(cache.gates.as_mut_slice(), &p[self.b.range()]);
         let blk = b * hd;
         for t in 0..tb / b {
@@ -152,7 +159,7 @@ impl Lstm {
             }
             // ---- recurrent contribution, then the cell
             let gates_t = &mut cache.gates.as_mut_slice()[t * 4 * blk..][..4 * blk];
-            mm(&mut vm(gates_t, 4 * hd), &wh, &v(&cache.h_prev.as_slice()[t * blk..][..blk], hd), 1.0);
+            gemm(gates_t, wh, 4 * hd, &cache.h_prev.as_slice()[t * blk..][..blk], 1.0);
             let c_t = &mut cache.c.as_mut_slice()[t * blk..][..blk];
             c_t.copy_from_slice(&cache.c_prev.as_slice()[t * blk..][..blk]);
             cell(
@@ -187,8 +194,7 @@ impl Lstm {
         ensure(&mut cache.dc_next, hd, b);
         cache.dh_next.fill(0.0);
         cache.dc_next.fill(0.0);
-        let w = self.w.view(p);
-        let wh = w.columns(self.input, hd);
+        let (wx, wh) = p[self.w.range()].split_at(4 * hd * self.input);
         for t in (0..tb / b).rev() {
             // ---- gate gradients of step t
             let gates = &cache.gates.as_slice()[t * 4 * blk..][..4 * blk];
@@ -216,7 +222,7 @@ impl Lstm {
             // ---- state gradients carried to step t − 1, through the keep mask
             if t > 0 {
                 let dg_t = &cache.dgates.as_slice()[t * 4 * blk..][..4 * blk];
-                mm_tn(&mut vm(cache.dh_next.as_mut_slice(), hd), &wh, &v(dg_t, 4 * hd), 0.0);
+                gemm_tn(cache.dh_next.as_mut_slice(), wh, 4 * hd, dg_t, 0.0);
                 let (dhn, dcn) = (cache.dh_next.as_mut_slice(), cache.dc_next.as_mut_slice());
                 for j in 0..b {
                     let k = keep[t * b + j];
@@ -234,7 +240,7 @@ impl Lstm {
         mm(&mut gw.columns_mut(self.input, hd), &dg, &vt(cache.h_prev.as_slice(), hd), 1.0);
         add_row_sums(&mut g[self.b.range()], cache.dgates.as_slice(), 4 * hd);
         if let Some(dx) = dx {
-            mm_tn(&mut vm(dx, self.input), &w.columns(0, self.input), &dg, 0.0);
+            gemm_tn(dx, wx, 4 * hd, cache.dgates.as_slice(), 0.0);
         }
     }
 }

@@ -545,7 +545,9 @@ impl Setter {
             let (adv, err) = (ws.adv[i], ws.values[i] - ws.targets[i]);
             let mean = &ws.mean.as_slice()[i * k..(i + 1) * k];
             // L = −A·log N(target; μ, var): dL/dμ = −A·(target − μ)/var.
-            for ((dm, &mu), &tg) in ws.d_mean.as_mut_slice()[i * k..(i + 1) * k].iter_mut().zip(mean).zip(target) {
+            for ((dm, &mu), &tg) in
+                ws.d_mean.as_mut_slice()[i * k..(i + 1) * k].iter_mut().zip(mean).zip(target)
+            {
                 *dm = -adv * (tg - mu) / var * scale;
             }
             ws.d_value.as_mut_slice()[i] = cfg.value_coef * err * scale;
