@@ -1,16 +1,22 @@
 //! Command-line interface: flags in, validated settings out, one function per subcommand.
 
+use crate::config::Config;
+use crate::run;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use goalrl_actor::env::{BodyConfig, BodyKind};
 use goalrl_actor::task::{TaskConfig, TaskKind, make_task};
 use rand::{Rng, SeedableRng};
+use std::path::PathBuf;
 
 #[derive(Parser, Debug)]
 #[command(name = "goalrl", version, about = "Goal-directed hierarchical RL (A3C) on continuous control")]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// Also write the log to this file.
+    #[arg(long, global = true)]
+    pub log_file: Option<std::path::PathBuf>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -28,6 +34,75 @@ pub enum Command {
         steps: Option<usize>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+    },
+    /// Trains an experiment: one learner and N actor processes (or --serial threads).
+    Train {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Actor processes (default: the number of cores).
+        #[arg(long)]
+        actors: Option<usize>,
+        #[arg(long)]
+        envs_per_actor: Option<usize>,
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        #[arg(long)]
+        max_env_steps: Option<u64>,
+        #[arg(long)]
+        max_minutes: Option<f64>,
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Continue the run in this directory from its newest checkpoint.
+        #[arg(long)]
+        resume: Option<PathBuf>,
+        /// Learner and one actor as threads of this process (iceoryx2 `local` service).
+        #[arg(long)]
+        serial: bool,
+        /// One actor that waits for each update: the run is a function of config and seed.
+        #[arg(long)]
+        deterministic: bool,
+        /// Override a config key, e.g. --set reacher.hidden=32 (repeatable).
+        #[arg(long = "set")]
+        sets: Vec<String>,
+    },
+    /// The learner process (started by `train`).
+    Learner {
+        #[arg(long)]
+        run_dir: PathBuf,
+        #[arg(long)]
+        run_id: String,
+        #[arg(long, default_value_t = 1)]
+        actors: usize,
+        #[arg(long)]
+        resume: bool,
+        #[arg(long)]
+        deterministic: bool,
+    },
+    /// An actor process (started by `train`).
+    Actor {
+        #[arg(long)]
+        run_dir: PathBuf,
+        #[arg(long)]
+        run_id: String,
+        #[arg(long, default_value_t = 0)]
+        actor_id: u32,
+        /// Use this config instead of the run directory's (it must match the learner's).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        deterministic: bool,
+    },
+    /// Validates a config and prints it resolved.
+    CheckConfig {
+        file: PathBuf,
+        #[arg(long = "set")]
+        sets: Vec<String>,
+    },
+    /// Draws the learning curves of run directories as PNG.
+    Plot {
+        runs: Vec<PathBuf>,
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Measures speed; one JSON object per line with --json.
     Bench {
@@ -47,20 +122,95 @@ fn parse_name<T: serde::de::DeserializeOwned>(what: &str, name: &str) -> Result<
         .with_context(|| format!("unknown {what} {name:?}"))
 }
 
-pub fn run(cli: Cli) -> Result<()> {
+/// Runs a subcommand; returns the process exit code.
+pub fn run(cli: Cli) -> Result<i32> {
     match cli.command {
         Command::Env { body, task, steps, seed } => {
             let body: BodyKind = parse_name("body", &body)?;
             let kind: TaskKind = parse_name("task", &task)?;
-            run_env(body, kind, steps, seed)
+            run_env(body, kind, steps, seed)?;
         }
         Command::Bench { suite, json, scale } => {
             if scale.is_nan() || scale <= 0.0 {
                 bail!("--scale must be positive, got {scale}");
             }
-            crate::bench::run(&suite, json, scale)
+            crate::bench::run(&suite, json, scale)?;
+        }
+        Command::CheckConfig { file, sets } => {
+            let c = Config::load(&file, &sets)?;
+            print!("{}", c.to_toml());
+        }
+        Command::Plot { runs, out } => {
+            for p in crate::plot::learning_curves(&runs, out.as_deref())? {
+                println!("{}", p.display());
+            }
+        }
+        Command::Learner { run_dir, run_id, actors, resume, deterministic } => {
+            return run::learner_process(&run_dir, &run_id, actors, resume, deterministic);
+        }
+        Command::Actor { run_dir, run_id, actor_id, config, deterministic } => {
+            return run::actor_process(&run_dir, &run_id, actor_id, config.as_deref(), deterministic);
+        }
+        Command::Train {
+            config,
+            actors,
+            envs_per_actor,
+            run_dir,
+            max_env_steps,
+            max_minutes,
+            seed,
+            resume,
+            serial,
+            deterministic,
+            mut sets,
+        } => {
+            if actors == Some(0) {
+                bail!("--actors must be at least 1");
+            }
+            if let Some(k) = envs_per_actor {
+                sets.push(format!("run.envs_per_actor={k}"));
+            }
+            if let Some(s) = max_env_steps {
+                sets.push(format!("run.max_env_steps={s}"));
+            }
+            if let Some(m) = max_minutes {
+                sets.push(format!("run.max_minutes={m}"));
+            }
+            if let Some(s) = seed {
+                sets.push(format!("run.seed={s}"));
+            }
+            let (cfg, dir, resuming) = match resume {
+                Some(dir) => {
+                    let c = Config::load(&dir.join("config.toml"), &sets)?;
+                    std::fs::write(dir.join("config.toml"), c.to_toml())?;
+                    (c, dir, true)
+                }
+                None => {
+                    let c = match &config {
+                        Some(p) => Config::load(p, &sets)?,
+                        None => Config::parse("", &sets)?,
+                    };
+                    let d = run::prepare_run_dir(&c, run_dir)?;
+                    (c, d, false)
+                }
+            };
+            let run_id = run::new_run_id(&dir);
+            let n = if serial || deterministic {
+                1
+            } else {
+                actors.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
+            };
+            tracing::info!(run_dir = %dir.display(), actors = n, serial, deterministic, "training");
+            let code = if serial {
+                run::serial(&cfg, &dir, &run_id, resuming, deterministic)?
+            } else {
+                run::supervise(&dir, &run_id, n, resuming, deterministic)?
+            };
+            println!("{}", dir.display());
+            return Ok(code);
         }
     }
+    Ok(run::exit::OK)
 }
 
 fn run_env(body: BodyKind, kind: TaskKind, steps: Option<usize>, seed: u64) -> Result<()> {

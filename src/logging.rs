@@ -1,10 +1,21 @@
 //! One tracing subscriber for goalrl, iceoryx2 (tracing backend) and MuJoCo (through `log`).
 
 use tracing_subscriber::EnvFilter;
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
 
-/// Logs to stderr, filtered by `RUST_LOG` (default: info, minus MuJoCo's compile-time chatter).
-pub fn init() {
-    let filter = EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| EnvFilter::new("info,mujoco::time_cmp=off,mujoco_rs=warn"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+fn filter() -> EnvFilter {
+    EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        EnvFilter::new("info,mujoco::time_cmp=off,mujoco_rs=warn,iceoryx2_bb_loggers::tracing=error")
+    })
+}
+
+/// Logs to stderr, filtered by `RUST_LOG` (default: info, minus MuJoCo's compile-time chatter
+/// and iceoryx2's own notes), and to `file` as well when given.
+pub fn init(file: Option<&std::path::Path>) {
+    let stderr = tracing_subscriber::fmt::layer().with_writer(std::io::stderr);
+    let file_layer = file
+        .and_then(|p| std::fs::OpenOptions::new().create(true).append(true).open(p).ok())
+        .map(|f| tracing_subscriber::fmt::layer().with_ansi(false).with_writer(std::sync::Mutex::new(f)));
+    let _ = tracing_subscriber::registry().with(filter()).with(stderr).with(file_layer).try_init();
 }

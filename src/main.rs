@@ -2,8 +2,14 @@
 
 use clap::Parser;
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = goalrl::cli::Cli::parse();
-    goalrl::logging::init();
-    goalrl::cli::run(cli)
+    goalrl::logging::init(cli.log_file.as_deref());
+    match goalrl::cli::run(cli) {
+        Ok(code) => std::process::ExitCode::from(code as u8),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::from(goalrl::run::exit::FAILED as u8)
+        }
+    }
 }

@@ -3,6 +3,9 @@
 //! # Layout
 //! - [`env`]: bodies behind the [`env::Env`] trait (point mass, HalfCheetah, Ant).
 //! - [`task`]: tasks that wrap a body (random goals, gather) behind [`task::Task`].
+//! - [`rollout`]: stepping environments with the agent and writing fragments (pure).
 
 pub mod env;
+pub mod rollout;
 pub mod task;
+pub mod worker;

@@ -8,6 +8,7 @@
 //! - [`EpisodeStats`], [`Control`]: small fixed-size messages.
 //! - [`service_name`]: every service lives under `goalrl/<run-id>/`.
 
+pub mod ipc;
 mod layout;
 mod messages;
 

@@ -1,0 +1,519 @@
+//! The rollout, with no I/O: `envs_per_actor` tasks stepped in lock-step, one batched πR
+//! forward per step, per-environment LSTM state, goals set by πS (or the task), and fragments
+//! written in place into buffers the caller provides (loaned shared memory in the worker, plain
+//! vectors in tests).
+//!
+//! Every πR fragment has exactly T steps; an episode that ends inside one is marked by its
+//! terminal/truncated flag and the LSTM state is zeroed for the next step, as in monobeast. πS
+//! fragments fill at their own pace (T_S goal-steps) and go out through [`Sink`].
+//!
+//! Goal embedding z_t = φ(s_t): the agent's position, the closest uncollected apple relative to
+//! the agent (that apple fixed while the goal is active), or attention over the 12 parts of the
+//! point-mass gather state (position, velocity, 5 apples, 5 bombs; scaled to about [−1, 1]).
+
+use crate::env::EndReason;
+use crate::task::{ObjectKind, Task};
+use goalrl_agent::agent::{Agent, AgentKind};
+use goalrl_agent::reacher::{ActOutput, ActScratch, ReacherState};
+use goalrl_agent::rewards::{distance, intrinsic};
+use goalrl_agent::setter::{AttentionKind, SetterAction};
+use goalrl_protocol::{EpisodeStats, ReacherLayout, SetterLayout};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+/// Which φ the hierarchical agent uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Embedding {
+    /// The agent's position (x, or x-y).
+    Position,
+    /// The closest uncollected apple relative to the agent.
+    ClosestApple,
+    /// Learned: attention over the parts of the state ([attention] section).
+    Attention,
+}
+
+/// Rollout settings (thesis tables 5.1 and 5.3).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RolloutConfig {
+    /// πR steps per fragment (T_max).
+    pub t_max: usize,
+    /// πS goal-steps per fragment.
+    pub setter_t_max: usize,
+    /// A goal ends after this many steps (learned πS; a random goal's limit is the task's).
+    pub g_max: usize,
+    /// A goal counts as reached within this distance in goal space.
+    pub goal_threshold: f32,
+    /// Scale of πR's (or the flat agent's) reward.
+    pub reward_scale: f32,
+    /// Scale of πS's reward.
+    pub setter_reward_scale: f32,
+    pub embedding: Embedding,
+}
+
+/// Where the rollout sends what is not a πR fragment.
+pub trait Sink {
+    /// The πS fragment body being filled for environment `env` (a fresh one after `setter_done`).
+    fn setter_body(&mut self, env: usize) -> &mut [f32];
+    /// Environment `env`'s πS fragment is complete.
+    fn setter_done(&mut self, env: usize);
+    /// An episode ended.
+    fn episode(&mut self, stats: EpisodeStats);
+}
+
+/// Per-environment goal bookkeeping.
+#[derive(Clone, Debug, Default)]
+struct GoalSlot {
+    goal: Vec<f32>,
+    /// z when the goal was set, and the action that set it.
+    action: SetterAction,
+    /// The apple φ follows (closest-apple embedding).
+    apple: Option<usize>,
+    /// The attention input when the goal was set.
+    parts: Vec<f32>,
+    steps: usize,
+    extrinsic: f32,
+    /// Goal-steps written into the current πS fragment.
+    setter_t: usize,
+    episode: u64,
+    goals_set: u32,
+    goals_reached: u32,
+}
+
+/// The actor-side state of `envs` environments.
+pub struct Rollout {
+    pub agent: Agent,
+    cfg: RolloutConfig,
+    tasks: Vec<Box<dyn Task>>,
+    actor_id: u32,
+    seed: u64,
+    pub reacher_layout: ReacherLayout,
+    pub setter_layout: SetterLayout,
+    state: ReacherState,
+    scratch: ActScratch,
+    out: ActOutput,
+    inputs: Vec<f32>,
+    goals: Vec<GoalSlot>,
+    rng: rand_pcg::Pcg64Mcg,
+    alpha: f32,
+    z_dim: usize,
+    values: Vec<f32>,
+    /// Evaluation: mean actions and mean goals.
+    pub deterministic: bool,
+}
+
+/// The attention input of the point-mass gather state: 12 parts of 2 values, scaled to about
+/// [−1, 1] (positions by the placement range, velocity by v_max, relative positions by twice
+/// the range), then the apples' collected indicator.
+fn attention_input(task: &dyn Task, out: &mut [f32]) {
+    let obs = task.observation();
+    let scales = [0.1, 0.1, 10.0, 10.0];
+    for (i, &o) in obs.iter().enumerate().take(24) {
+        out[i] = o as f32 * if i < 4 { scales[i] } else { 0.05 };
+    }
+    for (i, o) in task.objects().iter().filter(|o| o.kind == ObjectKind::Apple).enumerate() {
+        if 24 + i < out.len() {
+            out[24 + i] = o.collected as u8 as f32;
+        }
+    }
+}
+
+impl Rollout {
+    pub fn new(
+        agent: Agent,
+        cfg: RolloutConfig,
+        tasks: Vec<Box<dyn Task>>,
+        actor_id: u32,
+        seed: u64,
+    ) -> Self {
+        let b = tasks.len();
+        let r = &agent.reacher;
+        let reacher_layout =
+            ReacherLayout { t: cfg.t_max, n_in: r.input_dim(), act: r.act_dim, hidden: r.hidden };
+        let parts = agent.setter.as_ref().and_then(|s| s.attention).map_or(0, |a| a.input);
+        let z_dim = agent.spec.goal_dim;
+        let setter_layout = SetterLayout { t: cfg.setter_t_max, k: z_dim, parts };
+        let alpha = 1.0 / tasks[0].spec().dt as f32;
+        let mut ro = Self {
+            state: ReacherState::zeros(r.hidden, b),
+            inputs: vec![0.0; r.input_dim() * b],
+            goals: vec![GoalSlot { parts: vec![0.0; parts], ..Default::default() }; b],
+            rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed ^ ((actor_id as u64) << 40) ^ 0xA5A5),
+            scratch: ActScratch::default(),
+            out: ActOutput::default(),
+            agent,
+            cfg,
+            tasks,
+            actor_id,
+            seed,
+            reacher_layout,
+            setter_layout,
+            alpha,
+            z_dim,
+            values: Vec::new(),
+            deterministic: false,
+        };
+        for env in 0..b {
+            let s = ro.episode_seed(env, 0);
+            ro.tasks[env].reset(s);
+        }
+        ro
+    }
+
+    pub fn envs(&self) -> usize {
+        self.tasks.len()
+    }
+
+    pub fn task(&self, env: usize) -> &dyn Task {
+        self.tasks[env].as_ref()
+    }
+
+    /// The goal environment `env` is pursuing (empty for the flat agent).
+    pub fn goal(&self, env: usize) -> &[f32] {
+        &self.goals[env].goal
+    }
+
+    /// Attention weights of the active goal (empty without attention).
+    pub fn attention_weights(&self, env: usize) -> &[f32] {
+        &self.goals[env].action.weights
+    }
+
+    fn episode_seed(&self, env: usize, episode: u64) -> u64 {
+        let mix = |x: u64| x.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(29);
+        mix(self.seed ^ mix((self.actor_id as u64) << 32 | env as u64) ^ mix(episode + 1))
+    }
+
+    fn hierarchical(&self) -> bool {
+        self.agent.spec.kind == AgentKind::Hierarchical
+    }
+
+    /// φ(s_t) for environment `env` under its active goal.
+    fn embed(&self, env: usize, z: &mut [f32]) {
+        let task = self.tasks[env].as_ref();
+        let pos = task.body().position();
+        match self.cfg.embedding {
+            Embedding::Position => {
+                for (zi, p) in z.iter_mut().zip(pos) {
+                    *zi = *p as f32;
+                }
+            }
+            Embedding::ClosestApple => match self.goals[env].apple {
+                Some(i) => {
+                    let o = task.objects()[i].pos;
+                    z[0] = (o[0] - pos[0]) as f32;
+                    z[1] = (o[1] - pos[1]) as f32;
+                }
+                None => z.fill(0.0),
+            },
+            Embedding::Attention => {
+                let slot = &self.goals[env];
+                let mut x = vec![0.0; slot.parts.len()];
+                attention_input(task, &mut x);
+                let att = self.agent.setter.as_ref().and_then(|s| s.attention).expect("attention configured");
+                let k = self.z_dim;
+                match att.cfg.kind {
+                    AttentionKind::Hard => z.copy_from_slice(&x[slot.action.choice * k..][..k]),
+                    AttentionKind::Soft => {
+                        z.fill(0.0);
+                        for (j, w) in slot.action.weights.iter().enumerate() {
+                            for d in 0..k {
+                                z[d] += w * x[j * k + d];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Sets a new goal for `env` (hierarchical agent only) and records it in the πS fragment.
+    fn set_goal(&mut self, p: &[f32], env: usize, sink: &mut dyn Sink) {
+        let k = self.z_dim;
+        let Some(setter) = self.agent.setter.as_ref() else {
+            // Random goals: the task owns them.
+            let task = self.tasks[env].as_ref();
+            let g =
+                task.goal().map(|g| g.iter().map(|&v| v as f32).collect()).unwrap_or_else(|| vec![0.0; k]);
+            self.goals[env].goal = g;
+            return;
+        };
+        let task = self.tasks[env].as_ref();
+        if self.cfg.embedding == Embedding::ClosestApple {
+            let pos = task.body().position();
+            self.goals[env].apple = task
+                .objects()
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| o.kind == ObjectKind::Apple && !o.collected)
+                .min_by(|a, b| {
+                    let d =
+                        |o: &crate::task::Object| (o.pos[0] - pos[0]).powi(2) + (o.pos[1] - pos[1]).powi(2);
+                    d(a.1).total_cmp(&d(b.1))
+                })
+                .map(|(i, _)| i);
+        }
+        let mut z = vec![0.0; k];
+        let mut parts = std::mem::take(&mut self.goals[env].parts);
+        if self.cfg.embedding == Embedding::Attention {
+            attention_input(task, &mut parts);
+        } else {
+            self.embed(env, &mut z);
+        }
+        let action = setter.act(p, &z, &parts, self.deterministic, &mut self.rng);
+        let slot = &mut self.goals[env];
+        slot.goal = action.goal.clone();
+        slot.steps = 0;
+        slot.extrinsic = 0.0;
+        slot.goals_set += 1;
+        // Column setter_t of the πS fragment: where this goal was set from.
+        let t = slot.setter_t;
+        let layout = self.setter_layout;
+        let f = layout.fields_mut(sink.setter_body(env));
+        f.z[t * k..(t + 1) * k].copy_from_slice(&action.z);
+        f.parts[t * layout.parts..(t + 1) * layout.parts].copy_from_slice(&parts);
+        f.choice[t] = action.choice as f32;
+        slot.parts = parts;
+        slot.action = action;
+    }
+
+    /// Writes the πR input of `env` for its current state into `self.inputs`.
+    fn write_input(&mut self, env: usize) {
+        let n_in = self.reacher_layout.n_in;
+        let hierarchical = self.hierarchical();
+        let task = self.tasks[env].as_ref();
+        let col = &mut self.inputs[env * n_in..(env + 1) * n_in];
+        if !hierarchical {
+            for (c, o) in col.iter_mut().zip(task.observation()) {
+                *c = *o as f32;
+            }
+            return;
+        }
+        let body = task.body().observation();
+        for (c, o) in col.iter_mut().zip(body) {
+            *c = *o as f32;
+        }
+        let k = self.z_dim;
+        let mut z = vec![0.0; k];
+        self.embed(env, &mut z);
+        let g = &self.goals[env].goal;
+        let col = &mut self.inputs[env * n_in..(env + 1) * n_in];
+        for d in 0..k {
+            col[body.len() + d] = g[d] - z[d];
+        }
+    }
+
+    /// Prepares the first step: goals and inputs for every environment. Call once, with the
+    /// parameters the first fragment will use.
+    pub fn start(&mut self, p: &[f32], sink: &mut dyn Sink) {
+        for env in 0..self.envs() {
+            if self.hierarchical() {
+                self.set_goal(p, env, sink);
+            }
+            self.write_input(env);
+        }
+    }
+
+    /// Runs one πR fragment of T steps for every environment, writing env `b`'s body into
+    /// `bodies[b]`. `version` is the parameter version `p` came with.
+    pub fn fragment(&mut self, p: &[f32], version: u64, bodies: &mut [&mut [f32]], sink: &mut dyn Sink) {
+        let (b_n, l) = (self.envs(), self.reacher_layout);
+        let (n_in, act, h) = (l.n_in, l.act, l.hidden);
+        for (b, body) in bodies.iter_mut().enumerate() {
+            let f = l.fields_mut(body);
+            for (m, src) in
+                [&self.state.actor_h, &self.state.actor_c, &self.state.critic_h, &self.state.critic_c]
+                    .iter()
+                    .enumerate()
+            {
+                f.state[m * h..(m + 1) * h].copy_from_slice(&src[b * h..(b + 1) * h]);
+            }
+        }
+        let k = self.z_dim;
+        let (mut z_t, mut z_next, mut clipped) = (vec![0.0; k], vec![0.0; k], vec![0.0f32; act]);
+        for t in 0..l.t {
+            // ---- one batched forward for every environment
+            for (b, body) in bodies.iter_mut().enumerate() {
+                l.fields_mut(body).inputs[t * n_in..(t + 1) * n_in]
+                    .copy_from_slice(&self.inputs[b * n_in..(b + 1) * n_in]);
+            }
+            let agent = &self.agent;
+            agent.reacher.act(
+                p,
+                &self.inputs,
+                &mut self.state,
+                &mut self.scratch,
+                self.deterministic,
+                &mut self.rng,
+                &mut self.out,
+            );
+            // ---- step each environment
+            for b in 0..b_n {
+                let a = &self.out.actions[b * act..(b + 1) * act];
+                for (c, &v) in clipped.iter_mut().zip(a) {
+                    *c = v.clamp(-1.0, 1.0);
+                }
+                if self.hierarchical() {
+                    self.embed(b, &mut z_t);
+                }
+                let step = self.tasks[b]
+                    .step(&clipped)
+                    .expect("the policy's actions are finite and of the right size");
+                let reward = if self.hierarchical() {
+                    self.embed(b, &mut z_next);
+                    let g = &self.goals[b].goal;
+                    intrinsic(
+                        &z_t,
+                        &z_next,
+                        g,
+                        self.alpha,
+                        step.body.control_terms() as f32,
+                        self.cfg.reward_scale,
+                    )
+                } else {
+                    step.reward as f32 * self.cfg.reward_scale
+                };
+                let mut boot = 0.0;
+                if step.truncated {
+                    // V of the state the cut leaves behind, from this env's current critic state.
+                    self.write_input(b);
+                    boot = self.value_of(p, b);
+                }
+                {
+                    let f = l.fields_mut(bodies[b]);
+                    f.actions[t * act..(t + 1) * act]
+                        .copy_from_slice(&self.out.actions[b * act..(b + 1) * act]);
+                    f.logp[t] = self.out.logp[b];
+                    f.rewards[t] = reward;
+                    f.terminal[t] = step.terminal as u8 as f32;
+                    f.truncated[t] = step.truncated as u8 as f32;
+                    f.boot[t] = boot;
+                }
+                // ---- goal bookkeeping
+                if self.hierarchical() {
+                    let slot = &mut self.goals[b];
+                    slot.steps += 1;
+                    slot.extrinsic += step.reward as f32;
+                    if self.agent.setter.is_none() {
+                        slot.goals_reached += step.goal_reached as u32;
+                    } else {
+                        let reached = distance(&z_next, &slot.goal) <= self.cfg.goal_threshold;
+                        slot.goals_reached += reached as u32;
+                        if reached || slot.steps >= self.cfg.g_max || step.done() {
+                            self.end_goal(p, b, &z_next, &step, sink);
+                        }
+                    }
+                }
+                if step.done() {
+                    self.end_episode(b, version, step.end.as_ref(), sink);
+                }
+                // A random goal may have changed inside the task; a new episode needs a goal.
+                if self.hierarchical() && (step.done() || self.agent.setter.is_none()) {
+                    self.set_goal(p, b, sink);
+                }
+                self.write_input(b);
+            }
+        }
+        for (b, body) in bodies.iter_mut().enumerate() {
+            l.fields_mut(body).inputs[l.t * n_in..].copy_from_slice(&self.inputs[b * n_in..(b + 1) * n_in]);
+        }
+    }
+
+    fn value_of(&mut self, p: &[f32], b: usize) -> f32 {
+        let (n_in, h) = (self.reacher_layout.n_in, self.reacher_layout.hidden);
+        let col = |v: &Vec<f32>| v[b * h..(b + 1) * h].to_vec();
+        let one = ReacherState {
+            actor_h: col(&self.state.actor_h),
+            actor_c: col(&self.state.actor_c),
+            critic_h: col(&self.state.critic_h),
+            critic_c: col(&self.state.critic_c),
+        };
+        let input = self.inputs[b * n_in..(b + 1) * n_in].to_vec();
+        self.agent.reacher.value(p, &input, &one, &mut self.scratch, &mut self.values);
+        self.values[0]
+    }
+
+    /// A learned goal ended: write its goal-step, and set the next goal unless the episode is
+    /// over (then `fragment` sets it after the reset).
+    fn end_goal(
+        &mut self,
+        p: &[f32],
+        b: usize,
+        z_next: &[f32],
+        step: &crate::task::TaskStep,
+        sink: &mut dyn Sink,
+    ) {
+        let setter = self.agent.setter.as_ref().expect("learned setter");
+        let (k, layout) = (self.z_dim, self.setter_layout);
+        let slot = &mut self.goals[b];
+        let t = slot.setter_t;
+        let logp = setter.behaviour_logp(&slot.action, z_next);
+        let boot =
+            if step.truncated { setter.act(p, z_next, &slot.parts, true, &mut self.rng).value } else { 0.0 };
+        let f = layout.fields_mut(sink.setter_body(b));
+        f.goals[t * k..(t + 1) * k].copy_from_slice(&slot.goal);
+        f.reached[t * k..(t + 1) * k].copy_from_slice(z_next);
+        f.rewards[t] = slot.extrinsic * self.cfg.setter_reward_scale;
+        f.terminal[t] = step.terminal as u8 as f32;
+        f.truncated[t] = step.truncated as u8 as f32;
+        f.boot[t] = boot;
+        f.logp[t] = logp;
+        slot.setter_t += 1;
+        if !step.done() {
+            self.set_goal(p, b, sink);
+        }
+        let slot = &mut self.goals[b];
+        if slot.setter_t == layout.t {
+            if step.done() {
+                // The bootstrap column is unused after an episode end; keep it finite.
+                let f = layout.fields_mut(sink.setter_body(b));
+                let t = layout.t;
+                f.z[t * k..(t + 1) * k].copy_from_slice(z_next);
+                f.parts[t * layout.parts..(t + 1) * layout.parts].copy_from_slice(&slot.parts);
+                f.choice[t] = slot.action.choice as f32;
+            }
+            sink.setter_done(b);
+            slot.setter_t = 0;
+            if !step.done() {
+                // The goal just set opens the next fragment too.
+                let (z, parts, choice) = (slot.action.z.clone(), slot.parts.clone(), slot.action.choice);
+                let f = layout.fields_mut(sink.setter_body(b));
+                f.z[..k].copy_from_slice(&z);
+                f.parts[..layout.parts].copy_from_slice(&parts);
+                f.choice[0] = choice as f32;
+            }
+        }
+    }
+
+    fn end_episode(&mut self, b: usize, version: u64, end: Option<&EndReason>, sink: &mut dyn Sink) {
+        let st = self.tasks[b].stats().clone();
+        let slot = &mut self.goals[b];
+        let (goals_set, goals_reached) = if self.agent.setter.is_none() {
+            (st.goals_set, st.goals_reached)
+        } else {
+            (slot.goals_set, slot.goals_reached)
+        };
+        sink.episode(EpisodeStats {
+            actor: self.actor_id,
+            env: b as u32,
+            steps: st.steps as u32,
+            goals_set,
+            goals_reached,
+            apples: st.apples,
+            bombs: st.bombs,
+            end: match end {
+                None => 0,
+                Some(EndReason::Unhealthy) => 1,
+                Some(EndReason::Unstable(_)) => 2,
+            },
+            ret: st.ret,
+            policy_version: version,
+        });
+        slot.episode += 1;
+        slot.goals_set = 0;
+        slot.goals_reached = 0;
+        let episode = slot.episode;
+        let seed = self.episode_seed(b, episode);
+        self.tasks[b].reset(seed);
+        self.state.reset(b, self.reacher_layout.hidden);
+    }
+}

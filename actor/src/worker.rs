@@ -1,0 +1,277 @@
+//! The actor process's loop: wait for the learner, check the run spec, then produce fragments
+//! through iceoryx2 until told to stop. Generic over the iceoryx2 service type, so the same
+//! code runs across processes (`ipc::Service`) and as a thread next to the learner
+//! (`local::Service`, `goalrl train --serial`).
+
+use crate::rollout::{Rollout, Sink};
+use goalrl_protocol::ipc::{FragmentPublisher, Services, TransportError, node};
+use goalrl_protocol::{
+    CONTROL_SHUTDOWN, EpisodeStats, FragmentHeader, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION, ParamHeader,
+    RunSpec,
+};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::sample_mut::SampleMut;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// What an actor needs besides its rollout.
+#[derive(Clone, Debug)]
+pub struct ActorArgs {
+    pub run_id: String,
+    pub actor_id: u32,
+    /// The spec this actor derives from its own build and config; the learner's must match.
+    pub expected: RunSpec,
+    /// How long to wait for a learner that is not up yet.
+    pub connect_timeout: Duration,
+    /// Wait after every fragment until the learner has consumed it (bit-reproducible runs).
+    pub deterministic: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error("no learner for run {run_id} appeared within {secs} s")]
+    NoLearner { run_id: String, secs: u64 },
+    #[error("refusing to run against this learner: {0}")]
+    Mismatch(String),
+    #[error("lost the learner: {0}")]
+    Lost(String),
+}
+
+/// Why the loop ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActorExit {
+    Shutdown,
+}
+
+struct FragmentSink<'a, S: iceoryx2::service::Service> {
+    publisher: &'a FragmentPublisher<S>,
+    samples: Vec<Option<SampleMut<S, [f32], FragmentHeader>>>,
+    header: FragmentHeader,
+    len: usize,
+    sent: u64,
+    stats: Vec<EpisodeStats>,
+    error: Option<String>,
+}
+
+impl<S: iceoryx2::service::Service> Sink for FragmentSink<'_, S> {
+    fn setter_body(&mut self, env: usize) -> &mut [f32] {
+        if self.samples[env].is_none() {
+            match self.publisher.loan_slice(self.len) {
+                Ok(mut s) => {
+                    *s.user_header_mut() = FragmentHeader { env: env as u32, seq: self.sent, ..self.header };
+                    self.samples[env] = Some(s);
+                }
+                Err(e) => panic!("cannot loan a πS fragment: {e:?} (max_loaned_samples too small?)"),
+            }
+        }
+        self.samples[env].as_mut().map(|s| s.payload_mut()).expect("loaned above")
+    }
+
+    fn setter_done(&mut self, env: usize) {
+        if let Some(s) = self.samples[env].take() {
+            if let Err(e) = s.send() {
+                self.error = Some(format!("sending a πS fragment: {e:?}"));
+            }
+            self.sent += 1;
+        }
+    }
+
+    fn episode(&mut self, stats: EpisodeStats) {
+        self.stats.push(stats);
+    }
+}
+
+/// Runs an actor until the learner says stop (or `stop` is set).
+pub fn run<S: iceoryx2::service::Service>(
+    mut rollout: Rollout,
+    args: &ActorArgs,
+    stop: &AtomicBool,
+) -> Result<ActorExit, ActorError> {
+    let node = node::<S>(&format!("goalrl-actor-{}", args.actor_id))?;
+    // ---- wait for the learner's services, then its spec
+    let start = Instant::now();
+    let mut said = false;
+    let services = loop {
+        match Services::open(&node, &args.run_id) {
+            Ok(s) => break s,
+            Err(e) => {
+                if !said {
+                    tracing::info!(run = %args.run_id, "waiting for the learner ({})", e.reason);
+                    said = true;
+                }
+                if start.elapsed() > args.connect_timeout {
+                    return Err(ActorError::NoLearner {
+                        run_id: args.run_id.clone(),
+                        secs: args.connect_timeout.as_secs(),
+                    });
+                }
+                if stop.load(Ordering::Relaxed) {
+                    return Ok(ActorExit::Shutdown);
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    };
+    let t = |e| TransportError { service: "actor ports".into(), reason: format!("{e:?}") };
+    let spec_sub = services.spec.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
+    let params_sub = services.params.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
+    let control_sub = services.control.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
+    let listener = services.to_actors.listener_builder().create().map_err(|e| t(format!("{e:?}")))?;
+    let notifier = services.to_learner.notifier_builder().create().map_err(|e| t(format!("{e:?}")))?;
+    let envs = rollout.envs();
+    let (rl, sl) = (rollout.reacher_layout, rollout.setter_layout);
+    let reacher_pub = services
+        .reacher
+        .publisher_builder()
+        .initial_max_slice_len(rl.len())
+        .max_loaned_samples(envs)
+        .create()
+        .map_err(|e| t(format!("{e:?}")))?;
+    let setter_pub = services
+        .setter
+        .publisher_builder()
+        .initial_max_slice_len(sl.len().max(1))
+        .max_loaned_samples(envs + 1)
+        .create()
+        .map_err(|e| t(format!("{e:?}")))?;
+    let stats_pub = services.stats.publisher_builder().create().map_err(|e| t(format!("{e:?}")))?;
+
+    let wait_for = |what: &str, f: &mut dyn FnMut() -> Result<bool, ActorError>| -> Result<(), ActorError> {
+        let start = Instant::now();
+        loop {
+            if f()? {
+                return Ok(());
+            }
+            if stop.load(Ordering::Relaxed) {
+                return Err(ActorError::Lost("stopped".into()));
+            }
+            if start.elapsed() > args.connect_timeout {
+                return Err(ActorError::Lost(format!(
+                    "no {what} within {} s",
+                    args.connect_timeout.as_secs()
+                )));
+            }
+            let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));
+        }
+    };
+    // ---- the spec must match this actor's own
+    wait_for("run spec", &mut || match spec_sub.receive() {
+        Ok(Some(s)) => {
+            let spec = RunSpec::decode(s.payload()).map_err(|e| ActorError::Mismatch(e.to_string()))?;
+            spec.check_against(&args.expected).map_err(|e| ActorError::Mismatch(e.to_string()))?;
+            Ok(true)
+        }
+        Ok(None) => Ok(false),
+        Err(e) => Err(ActorError::Lost(format!("{e:?}"))),
+    })?;
+    let hash = args.expected.layout_hash;
+    let mut snap = Snapshot { params: vec![0.0f32; args.expected.param_len], version: 0 };
+    wait_for("parameters", &mut || take_params(&params_sub, hash, &mut snap, None))?;
+    let version = snap.version;
+    tracing::info!(actor = args.actor_id, envs, version, "connected to the learner");
+
+    let header = FragmentHeader {
+        protocol: PROTOCOL_VERSION,
+        kind: KIND_SETTER,
+        layout_hash: hash,
+        actor: args.actor_id,
+        env: 0,
+        policy_version: snap.version,
+        steps: sl.t as u32,
+        len: sl.len() as u32,
+        seq: 0,
+    };
+    let mut sink = FragmentSink {
+        publisher: &setter_pub,
+        samples: (0..envs).map(|_| None).collect(),
+        header,
+        len: sl.len(),
+        sent: 0,
+        stats: Vec::new(),
+        error: None,
+    };
+    rollout.start(&snap.params, &mut sink);
+    let mut reacher_sent = 0u64;
+    loop {
+        // ---- stop when told
+        if stop.load(Ordering::Relaxed) {
+            return Ok(ActorExit::Shutdown);
+        }
+        if let Ok(Some(c)) = control_sub.receive() {
+            if c.payload().command == CONTROL_SHUTDOWN {
+                tracing::info!(actor = args.actor_id, "learner asked to stop");
+                return Ok(ActorExit::Shutdown);
+            }
+        }
+        // ---- one fragment per environment, written in place into loaned samples
+        let mut samples = Vec::with_capacity(envs);
+        for env in 0..envs {
+            let mut s =
+                reacher_pub.loan_slice(rl.len()).map_err(|e| ActorError::Lost(format!("loan: {e:?}")))?;
+            *s.user_header_mut() = FragmentHeader {
+                kind: KIND_REACHER,
+                env: env as u32,
+                policy_version: snap.version,
+                steps: rl.t as u32,
+                len: rl.len() as u32,
+                seq: reacher_sent + env as u64,
+                ..header
+            };
+            samples.push(s);
+        }
+        sink.header.policy_version = snap.version;
+        {
+            let mut bodies: Vec<&mut [f32]> = samples.iter_mut().map(|s| s.payload_mut()).collect();
+            rollout.fragment(&snap.params, snap.version, &mut bodies, &mut sink);
+        }
+        for s in samples {
+            s.send().map_err(|e| ActorError::Lost(format!("sending a πR fragment: {e:?}")))?;
+        }
+        reacher_sent += envs as u64;
+        for st in sink.stats.drain(..) {
+            let _ = stats_pub.send_copy(st);
+        }
+        if let Some(e) = sink.error.take() {
+            return Err(ActorError::Lost(e));
+        }
+        let _ = notifier.notify();
+        // ---- newest parameters, at the fragment boundary
+        if args.deterministic {
+            let need = (reacher_sent, sink.sent);
+            wait_for("acknowledgement", &mut || take_params(&params_sub, hash, &mut snap, Some(need)))?;
+        } else {
+            take_params(&params_sub, hash, &mut snap, None)?;
+        }
+    }
+}
+
+/// The newest parameters this actor has.
+struct Snapshot {
+    params: Vec<f32>,
+    version: u64,
+}
+
+/// Takes every waiting snapshot, keeping the newest; with `need`, only one whose consumed
+/// counters cover (πR, πS) fragments sent. Returns whether one was taken.
+fn take_params<S: iceoryx2::service::Service>(
+    sub: &Subscriber<S, [f32], ParamHeader>,
+    hash: u64,
+    snap: &mut Snapshot,
+    need: Option<(u64, u64)>,
+) -> Result<bool, ActorError> {
+    let mut got = false;
+    while let Some(s) = sub.receive().map_err(|e| ActorError::Lost(format!("{e:?}")))? {
+        let h = *s.user_header();
+        h.check(hash, snap.params.len(), s.payload().len())
+            .map_err(|e| ActorError::Mismatch(e.to_string()))?;
+        if need.is_some_and(|(r, st)| h.consumed_reacher < r || h.consumed_setter < st) {
+            continue;
+        }
+        snap.params.copy_from_slice(s.payload());
+        snap.version = h.version;
+        got = true;
+    }
+    Ok(got)
+}

@@ -1,0 +1,160 @@
+//! Checkpoints: format version, resolved config, named parameter layout, parameters, optimiser
+//! state and counters, in bincode. Written to a temporary file and renamed, so a crash never
+//! leaves a half-written checkpoint; the newest `KEEP` are kept.
+
+use crate::learner::Counters;
+use goalrl_agent::params::Layout;
+use goalrl_agent::rmsprop::RmsProp;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Bumped when the checkpoint structure changes.
+pub const FORMAT_VERSION: u32 = 1;
+/// Checkpoints kept in a run directory.
+pub const KEEP: usize = 3;
+const MAGIC: &[u8; 8] = b"GOALRLCK";
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    pub format_version: u32,
+    pub config_toml: String,
+    pub layout: Layout,
+    pub params: Vec<f32>,
+    pub optimizer: RmsProp,
+    pub counters: Counters,
+    pub wall_s: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path} is not a goalrl checkpoint (bad magic bytes)")]
+    NotACheckpoint { path: PathBuf },
+    #[error("{path} is corrupt: {reason}")]
+    Corrupt { path: PathBuf, reason: String },
+    #[error("{path} has format version {got}, this build reads {expected}")]
+    Format { path: PathBuf, got: u32, expected: u32 },
+    #[error("{path} does not fit this agent: {reason}")]
+    Incompatible { path: PathBuf, reason: String },
+    #[error("no checkpoint in {0}")]
+    None(PathBuf),
+}
+
+impl Checkpoint {
+    /// Writes `dir/ckpt-<version>.bin` atomically and prunes old ones; returns the path.
+    pub fn save(&self, dir: &Path) -> Result<PathBuf, CheckpointError> {
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| CheckpointError::Io { path, source }
+        };
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let path = dir.join(format!("ckpt-{:012}.bin", self.counters.version));
+        let tmp = dir.join(format!(".ckpt-{:012}.tmp", self.counters.version));
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend(
+            bincode::serde::encode_to_vec(self, bincode::config::standard()).expect("checkpoints encode"),
+        );
+        let sum = fnv(&bytes[8..]);
+        bytes.extend_from_slice(&sum.to_le_bytes());
+        {
+            use std::io::Write;
+            let mut f = std::fs::File::create(&tmp).map_err(io(&tmp))?;
+            f.write_all(&bytes).map_err(io(&tmp))?;
+            f.sync_all().map_err(io(&tmp))?;
+        }
+        std::fs::rename(&tmp, &path).map_err(io(&path))?;
+        let mut all = list(dir)?;
+        while all.len() > KEEP {
+            let old = all.remove(0);
+            let _ = std::fs::remove_file(old);
+        }
+        Ok(path)
+    }
+
+    /// Reads and verifies a checkpoint file.
+    pub fn load(path: &Path) -> Result<Self, CheckpointError> {
+        let bytes =
+            std::fs::read(path).map_err(|source| CheckpointError::Io { path: path.into(), source })?;
+        if bytes.len() < 16 || &bytes[..8] != MAGIC {
+            return Err(CheckpointError::NotACheckpoint { path: path.into() });
+        }
+        let (body, sum) = bytes[8..].split_at(bytes.len() - 16);
+        if fnv(body).to_le_bytes() != sum {
+            return Err(CheckpointError::Corrupt { path: path.into(), reason: "checksum mismatch".into() });
+        }
+        let (ck, _): (Checkpoint, _) =
+            bincode::serde::decode_from_slice(body, bincode::config::standard())
+                .map_err(|e| CheckpointError::Corrupt { path: path.into(), reason: e.to_string() })?;
+        if ck.format_version != FORMAT_VERSION {
+            return Err(CheckpointError::Format {
+                path: path.into(),
+                got: ck.format_version,
+                expected: FORMAT_VERSION,
+            });
+        }
+        if ck.params.len() != ck.layout.len || ck.optimizer.square_avg.len() != ck.layout.len {
+            return Err(CheckpointError::Corrupt {
+                path: path.into(),
+                reason: "parameter and layout sizes differ".into(),
+            });
+        }
+        Ok(ck)
+    }
+
+    /// Refuses a checkpoint whose layout is not `layout`, naming the first difference.
+    pub fn check_layout(&self, layout: &Layout, path: &Path) -> Result<(), CheckpointError> {
+        if self.layout.hash() == layout.hash() {
+            return Ok(());
+        }
+        let reason = self
+            .layout
+            .entries
+            .iter()
+            .zip(&layout.entries)
+            .find(|(a, b)| a != b)
+            .map(|(a, b)| {
+                format!(
+                    "tensor {} is {}×{} in the checkpoint, {} is {}×{} here",
+                    a.name, a.slot.rows, a.slot.cols, b.name, b.slot.rows, b.slot.cols
+                )
+            })
+            .unwrap_or_else(|| {
+                format!(
+                    "{} tensors in the checkpoint, {} here",
+                    self.layout.entries.len(),
+                    layout.entries.len()
+                )
+            });
+        Err(CheckpointError::Incompatible { path: path.into(), reason })
+    }
+}
+
+/// Checkpoint files of `dir`, oldest first.
+pub fn list(dir: &Path) -> Result<Vec<PathBuf>, CheckpointError> {
+    let rd = std::fs::read_dir(dir).map_err(|source| CheckpointError::Io { path: dir.into(), source })?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("ckpt-") && n.ends_with(".bin"))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// The newest checkpoint of `dir`.
+pub fn latest(dir: &Path) -> Result<PathBuf, CheckpointError> {
+    list(dir)?.pop().ok_or_else(|| CheckpointError::None(dir.into()))
+}
+
+fn fnv(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}

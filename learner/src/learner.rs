@@ -1,0 +1,341 @@
+//! The algorithm side of the learner, with no I/O: fragments in, updates and statistics out.
+//!
+//! Fragments of each level are copied from their fragment-major bodies into time-major batch
+//! buffers (column t·B + b); when `batch_fragments` have arrived, one A3C update runs: loss and
+//! gradient, fixed entries masked, global-norm clipping, RMSprop. A non-finite gradient skips
+//! the update (counted, never applied). A fragment older than `max_policy_lag` versions is
+//! dropped and counted.
+
+use goalrl_agent::a3c::{A3cConfig, LossStats};
+use goalrl_agent::agent::Agent;
+use goalrl_agent::reacher::{ReacherBatch, ReacherState, ReacherWorkspace};
+use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
+use goalrl_agent::setter::{SetterBatch, SetterWorkspace};
+use goalrl_protocol::{FragmentHeader, KIND_REACHER, KIND_SETTER, ReacherLayout, SetterLayout};
+use serde::{Deserialize, Serialize};
+
+/// Learner settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LearnerConfig {
+    pub batch_fragments: usize,
+    pub setter_batch_fragments: usize,
+    pub max_policy_lag: u64,
+    pub grad_clip: f32,
+    pub reacher: A3cConfig,
+    pub setter: A3cConfig,
+    pub optimizer: RmsPropConfig,
+}
+
+/// Why a fragment was not trained on.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum Dropped {
+    #[error("{0}")]
+    Mismatch(String),
+    #[error("stale: made with version {made}, learner at {now} (max lag {max})")]
+    Stale { made: u64, now: u64, max: u64 },
+}
+
+/// Counters that survive a restart (stored in checkpoints).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Updates applied, both levels: the parameter version.
+    pub version: u64,
+    pub reacher_updates: u64,
+    pub setter_updates: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub fragments_trained: u64,
+    pub dropped_mismatch: u64,
+    pub dropped_stale: u64,
+    pub skipped_updates: u64,
+    pub consumed_reacher: u64,
+    pub consumed_setter: u64,
+}
+
+/// What one update measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UpdateStats {
+    pub setter: bool,
+    pub loss: LossStats,
+    pub grad_norm: f32,
+    pub lag_mean: f32,
+}
+
+struct Batch {
+    b: usize,
+    filled: usize,
+    lag_sum: u64,
+    inputs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    terminal: Vec<f32>,
+    truncated: Vec<f32>,
+    boot: Vec<f32>,
+    logp: Vec<f32>,
+    state: ReacherState,
+}
+
+struct SBatch {
+    b: usize,
+    filled: usize,
+    lag_sum: u64,
+    z: Vec<f32>,
+    parts: Vec<f32>,
+    choice: Vec<u32>,
+    goals: Vec<f32>,
+    reached: Vec<f32>,
+    rewards: Vec<f32>,
+    terminal: Vec<f32>,
+    truncated: Vec<f32>,
+    boot: Vec<f32>,
+    logp: Vec<f32>,
+}
+
+/// The learner's state.
+pub struct Learner {
+    pub agent: Agent,
+    pub cfg: LearnerConfig,
+    pub params: Vec<f32>,
+    pub optimizer: RmsProp,
+    pub counters: Counters,
+    pub reacher_layout: ReacherLayout,
+    pub setter_layout: SetterLayout,
+    layout_hash: u64,
+    rb: Batch,
+    sb: SBatch,
+    grad: Vec<f32>,
+    rws: ReacherWorkspace,
+    sws: SetterWorkspace,
+}
+
+/// Copies column block `src` (rows × cols, fragment-major) into columns t·B + b of `dst`.
+fn scatter(dst: &mut [f32], src: &[f32], rows: usize, b: usize, big_b: usize) {
+    for (t, col) in src.chunks_exact(rows).enumerate() {
+        let at = (t * big_b + b) * rows;
+        dst[at..at + rows].copy_from_slice(col);
+    }
+}
+
+impl Learner {
+    pub fn new(
+        agent: Agent,
+        cfg: LearnerConfig,
+        params: Vec<f32>,
+        reacher_layout: ReacherLayout,
+        setter_layout: SetterLayout,
+    ) -> Self {
+        let (b, t, n) = (cfg.batch_fragments, reacher_layout.t, params.len());
+        let h = reacher_layout.hidden;
+        let rb = Batch {
+            b,
+            filled: 0,
+            lag_sum: 0,
+            inputs: vec![0.0; reacher_layout.n_in * (t + 1) * b],
+            actions: vec![0.0; reacher_layout.act * t * b],
+            rewards: vec![0.0; t * b],
+            terminal: vec![0.0; t * b],
+            truncated: vec![0.0; t * b],
+            boot: vec![0.0; t * b],
+            logp: vec![0.0; t * b],
+            state: ReacherState::zeros(h, b),
+        };
+        let (sbn, st, k, p) =
+            (cfg.setter_batch_fragments, setter_layout.t, setter_layout.k, setter_layout.parts);
+        let sb = SBatch {
+            b: sbn,
+            filled: 0,
+            lag_sum: 0,
+            z: vec![0.0; k * (st + 1) * sbn],
+            parts: vec![0.0; p * (st + 1) * sbn],
+            choice: vec![0; (st + 1) * sbn],
+            goals: vec![0.0; k * st * sbn],
+            reached: vec![0.0; k * st * sbn],
+            rewards: vec![0.0; st * sbn],
+            terminal: vec![0.0; st * sbn],
+            truncated: vec![0.0; st * sbn],
+            boot: vec![0.0; st * sbn],
+            logp: vec![0.0; st * sbn],
+        };
+        Self {
+            layout_hash: agent.layout.hash(),
+            optimizer: RmsProp::new(cfg.optimizer, n),
+            grad: vec![0.0; n],
+            agent,
+            cfg,
+            params,
+            counters: Counters::default(),
+            reacher_layout,
+            setter_layout,
+            rb,
+            sb,
+            rws: ReacherWorkspace::default(),
+            sws: SetterWorkspace::default(),
+        }
+    }
+
+    fn admit(&mut self, h: &FragmentHeader, kind: u32, len: usize, payload: usize) -> Result<(), Dropped> {
+        if let Err(e) = h.check(kind, self.layout_hash, len, payload) {
+            self.counters.dropped_mismatch += 1;
+            return Err(Dropped::Mismatch(e.to_string()));
+        }
+        let lag = self.counters.version.saturating_sub(h.policy_version);
+        if lag > self.cfg.max_policy_lag {
+            self.counters.dropped_stale += 1;
+            return Err(Dropped::Stale {
+                made: h.policy_version,
+                now: self.counters.version,
+                max: self.cfg.max_policy_lag,
+            });
+        }
+        Ok(())
+    }
+
+    /// Takes one πR fragment; runs an update when the batch is full.
+    pub fn push_reacher(&mut self, h: &FragmentHeader, body: &[f32]) -> Result<Option<UpdateStats>, Dropped> {
+        self.counters.consumed_reacher += 1;
+        let l = self.reacher_layout;
+        self.admit(h, KIND_REACHER, l.len(), body.len())?;
+        let f = l.fields(body);
+        let rb = &mut self.rb;
+        let (b, bb, hd) = (rb.filled, rb.b, l.hidden);
+        scatter(&mut rb.inputs, f.inputs, l.n_in, b, bb);
+        scatter(&mut rb.actions, f.actions, l.act, b, bb);
+        scatter(&mut rb.rewards, f.rewards, 1, b, bb);
+        scatter(&mut rb.terminal, f.terminal, 1, b, bb);
+        scatter(&mut rb.truncated, f.truncated, 1, b, bb);
+        scatter(&mut rb.boot, f.boot, 1, b, bb);
+        scatter(&mut rb.logp, f.logp, 1, b, bb);
+        let s = &mut rb.state;
+        for (m, dst) in
+            [&mut s.actor_h, &mut s.actor_c, &mut s.critic_h, &mut s.critic_c].into_iter().enumerate()
+        {
+            dst[b * hd..(b + 1) * hd].copy_from_slice(&f.state[m * hd..(m + 1) * hd]);
+        }
+        rb.lag_sum += self.counters.version.saturating_sub(h.policy_version);
+        rb.filled += 1;
+        self.counters.env_steps += l.t as u64;
+        self.counters.fragments_trained += 1;
+        if rb.filled < rb.b {
+            return Ok(None);
+        }
+        rb.filled = 0;
+        let lag_mean = std::mem::take(&mut rb.lag_sum) as f32 / rb.b as f32;
+        let batch = ReacherBatch {
+            t: l.t,
+            b: rb.b,
+            inputs: &rb.inputs,
+            actions: &rb.actions,
+            rewards: &rb.rewards,
+            terminal: &rb.terminal,
+            truncated: &rb.truncated,
+            boot: &rb.boot,
+            behaviour_logp: &rb.logp,
+            state: &rb.state,
+        };
+        self.grad.fill(0.0);
+        let loss = self.agent.reacher.loss_and_grad(
+            &self.params,
+            &batch,
+            &self.cfg.reacher,
+            &mut self.grad,
+            &mut self.rws,
+        );
+        Ok(self.apply(loss.map_err(|e| e.to_string()), false, lag_mean))
+    }
+
+    /// Takes one πS fragment; runs an update when the batch is full.
+    pub fn push_setter(&mut self, h: &FragmentHeader, body: &[f32]) -> Result<Option<UpdateStats>, Dropped> {
+        self.counters.consumed_setter += 1;
+        let l = self.setter_layout;
+        if self.agent.setter.is_none() {
+            self.counters.dropped_mismatch += 1;
+            return Err(Dropped::Mismatch("πS fragment for an agent without a learned πS".into()));
+        }
+        self.admit(h, KIND_SETTER, l.len(), body.len())?;
+        let f = l.fields(body);
+        let sb = &mut self.sb;
+        let (b, bb) = (sb.filled, sb.b);
+        scatter(&mut sb.z, f.z, l.k, b, bb);
+        if l.parts > 0 {
+            scatter(&mut sb.parts, f.parts, l.parts, b, bb);
+        }
+        for (t, &c) in f.choice.iter().enumerate() {
+            sb.choice[t * bb + b] = c as u32;
+        }
+        scatter(&mut sb.goals, f.goals, l.k, b, bb);
+        scatter(&mut sb.reached, f.reached, l.k, b, bb);
+        scatter(&mut sb.rewards, f.rewards, 1, b, bb);
+        scatter(&mut sb.terminal, f.terminal, 1, b, bb);
+        scatter(&mut sb.truncated, f.truncated, 1, b, bb);
+        scatter(&mut sb.boot, f.boot, 1, b, bb);
+        scatter(&mut sb.logp, f.logp, 1, b, bb);
+        sb.lag_sum += self.counters.version.saturating_sub(h.policy_version);
+        sb.filled += 1;
+        if sb.filled < sb.b {
+            return Ok(None);
+        }
+        sb.filled = 0;
+        let lag_mean = std::mem::take(&mut sb.lag_sum) as f32 / sb.b as f32;
+        let batch = SetterBatch {
+            t: l.t,
+            b: sb.b,
+            z: &sb.z,
+            parts: &sb.parts,
+            choice: &sb.choice,
+            goals: &sb.goals,
+            reached: &sb.reached,
+            rewards: &sb.rewards,
+            terminal: &sb.terminal,
+            truncated: &sb.truncated,
+            boot: &sb.boot,
+            behaviour_logp: &sb.logp,
+        };
+        self.grad.fill(0.0);
+        let setter = self.agent.setter.as_ref().expect("checked above");
+        let loss =
+            setter.loss_and_grad(&self.params, &batch, &self.cfg.setter, &mut self.grad, &mut self.sws);
+        Ok(self.apply(loss.map_err(|e| e.to_string()), true, lag_mean))
+    }
+
+    /// Clips and applies the gradient in `self.grad`, or skips a non-finite one.
+    fn apply(&mut self, loss: Result<LossStats, String>, setter: bool, lag_mean: f32) -> Option<UpdateStats> {
+        let loss = match loss {
+            Ok(l) if l.policy_loss.is_finite() && l.value_loss.is_finite() => l,
+            Ok(l) => {
+                self.counters.skipped_updates += 1;
+                tracing::warn!(
+                    policy_loss = l.policy_loss,
+                    value_loss = l.value_loss,
+                    setter,
+                    "non-finite loss; update skipped"
+                );
+                return None;
+            }
+            Err(e) => {
+                self.counters.skipped_updates += 1;
+                tracing::warn!(error = %e, setter, "bad batch; update skipped");
+                return None;
+            }
+        };
+        self.agent.layout.mask_fixed(&mut self.grad);
+        let grad_norm = match clip_global_norm(&mut self.grad, self.cfg.grad_clip, &self.agent.layout) {
+            Ok(n) => n,
+            Err(e) => {
+                self.counters.skipped_updates += 1;
+                tracing::warn!(error = %e, setter, "update skipped");
+                return None;
+            }
+        };
+        self.optimizer.step(&mut self.params, &self.grad);
+        self.counters.version += 1;
+        if setter {
+            self.counters.setter_updates += 1;
+            if let Some(s) = &self.agent.setter {
+                s.schedule(&mut self.params, self.counters.setter_updates);
+            }
+        } else {
+            self.counters.reacher_updates += 1;
+        }
+        Some(UpdateStats { setter, loss, grad_norm, lag_mean })
+    }
+}

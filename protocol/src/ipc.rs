@@ -1,0 +1,220 @@
+//! The iceoryx2 services of a run, defined once for both sides: the learner creates them sized
+//! for the actor count, actors open them. Keeping every service's quality of service here is the
+//! transport boundary: a second transport (e.g. Zenoh for many hosts) replaces this module.
+//!
+//! Sizing: fragments are never overwritten (safe overflow off, the publisher blocks while the
+//! learner's buffer is full), so every fragment is either trained on or dropped by the learner
+//! for a reason it counts. Parameters keep only the newest snapshot (history 1, buffer 1).
+
+use crate::messages::{Control, EpisodeStats, FragmentHeader, ParamHeader, service_name};
+use iceoryx2::node::Node;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event as ev, publish_subscribe as ps};
+
+/// Sizes the learner creates the services with.
+#[derive(Clone, Copy, Debug)]
+pub struct Sizes {
+    pub actors: usize,
+    pub envs_per_actor: usize,
+    pub reacher_len: usize,
+    pub setter_len: usize,
+    pub param_len: usize,
+}
+
+/// A transport failure, with the service it happened on.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2 service {service}: {reason}")]
+pub struct TransportError {
+    pub service: String,
+    pub reason: String,
+}
+
+fn err(service: &str, e: impl std::fmt::Debug) -> TransportError {
+    TransportError { service: service.into(), reason: format!("{e:?}") }
+}
+
+pub type FragmentFactory<S> = ps::PortFactory<S, [f32], FragmentHeader>;
+pub type FragmentPublisher<S> = Publisher<S, [f32], FragmentHeader>;
+pub type FragmentSubscriber<S> = Subscriber<S, [f32], FragmentHeader>;
+
+/// Every service of one run.
+pub struct Services<S: iceoryx2::service::Service> {
+    pub spec: ps::PortFactory<S, [u8], ()>,
+    pub params: ps::PortFactory<S, [f32], ParamHeader>,
+    pub reacher: FragmentFactory<S>,
+    pub setter: FragmentFactory<S>,
+    pub stats: ps::PortFactory<S, EpisodeStats, ()>,
+    pub control: ps::PortFactory<S, Control, ()>,
+    /// Actors → learner: "something was sent".
+    pub to_learner: ev::PortFactory<S>,
+    /// Learner → actors: "new parameters".
+    pub to_actors: ev::PortFactory<S>,
+}
+
+/// A node for goalrl: default config (no config-file search), signals left to the caller.
+pub fn node<S: iceoryx2::service::Service>(name: &str) -> Result<Node<S>, TransportError> {
+    let cfg = iceoryx2::config::Config::default();
+    NodeBuilder::new()
+        .config(&cfg)
+        .name(&name.try_into().map_err(|e| err(name, e))?)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<S>()
+        .map_err(|e| err(name, e))
+}
+
+impl<S: iceoryx2::service::Service> Services<S> {
+    /// Creates the run's services (the learner).
+    pub fn create(node: &Node<S>, run_id: &str, z: Sizes) -> Result<Self, TransportError> {
+        // Restarted actors add publishers and nodes before the dead ones are cleaned up.
+        let (pubs, nodes) = (2 * z.actors + 2, 2 * z.actors + 4);
+        let frag_buffer = (z.actors * z.envs_per_actor * 4).max(8);
+        let name = |what: &str| service_name(run_id, what);
+        let sn = |n: &str| -> Result<ServiceName, TransportError> { n.try_into().map_err(|e| err(n, e)) };
+        let fragments = |what: &str| {
+            let n = name(what);
+            node.service_builder(&sn(&n)?)
+                .publish_subscribe::<[f32]>()
+                .user_header::<FragmentHeader>()
+                .max_publishers(pubs)
+                .max_subscribers(2)
+                .max_nodes(nodes)
+                .history_size(0)
+                .subscriber_max_buffer_size(frag_buffer)
+                .subscriber_max_borrowed_samples(4)
+                .enable_safe_overflow(false)
+                .create()
+                .map_err(|e| err(&n, e))
+        };
+        let n = name("spec");
+        let spec = node
+            .service_builder(&sn(&n)?)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(1)
+            .max_subscribers(pubs + 2)
+            .max_nodes(nodes)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .create()
+            .map_err(|e| err(&n, e))?;
+        let n = name("params");
+        let params = node
+            .service_builder(&sn(&n)?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<ParamHeader>()
+            .max_publishers(1)
+            .max_subscribers(pubs + 2)
+            .max_nodes(nodes)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .subscriber_max_borrowed_samples(1)
+            .enable_safe_overflow(true)
+            .create()
+            .map_err(|e| err(&n, e))?;
+        let n = name("stats");
+        let stats = node
+            .service_builder(&sn(&n)?)
+            .publish_subscribe::<EpisodeStats>()
+            .max_publishers(pubs)
+            .max_subscribers(2)
+            .max_nodes(nodes)
+            .subscriber_max_buffer_size((z.actors * z.envs_per_actor * 8).max(64))
+            .enable_safe_overflow(false)
+            .create()
+            .map_err(|e| err(&n, e))?;
+        let n = name("control");
+        let control = node
+            .service_builder(&sn(&n)?)
+            .publish_subscribe::<Control>()
+            .max_publishers(2)
+            .max_subscribers(pubs + 2)
+            .max_nodes(nodes)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .create()
+            .map_err(|e| err(&n, e))?;
+        let event = |what: &str| {
+            let n = name(what);
+            node.service_builder(&sn(&n)?)
+                .event()
+                .max_notifiers(pubs + 2)
+                .max_listeners(pubs + 2)
+                .max_nodes(nodes)
+                .create()
+                .map_err(|e| err(&n, e))
+        };
+        Ok(Self {
+            spec,
+            params,
+            reacher: fragments("fragments/reacher")?,
+            setter: fragments("fragments/setter")?,
+            stats,
+            control,
+            to_learner: event("wake/learner")?,
+            to_actors: event("wake/actors")?,
+        })
+    }
+
+    /// Opens a run's services (an actor); fails while the learner has not created them.
+    pub fn open(node: &Node<S>, run_id: &str) -> Result<Self, TransportError> {
+        let name = |what: &str| service_name(run_id, what);
+        let sn = |n: &str| -> Result<ServiceName, TransportError> { n.try_into().map_err(|e| err(n, e)) };
+        let fragments = |what: &str| {
+            let n = name(what);
+            node.service_builder(&sn(&n)?)
+                .publish_subscribe::<[f32]>()
+                .user_header::<FragmentHeader>()
+                .open()
+                .map_err(|e| err(&n, e))
+        };
+        let n = name("spec");
+        let spec =
+            node.service_builder(&sn(&n)?).publish_subscribe::<[u8]>().open().map_err(|e| err(&n, e))?;
+        let n = name("params");
+        let params = node
+            .service_builder(&sn(&n)?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<ParamHeader>()
+            .open()
+            .map_err(|e| err(&n, e))?;
+        let n = name("stats");
+        let stats = node
+            .service_builder(&sn(&n)?)
+            .publish_subscribe::<EpisodeStats>()
+            .open()
+            .map_err(|e| err(&n, e))?;
+        let n = name("control");
+        let control =
+            node.service_builder(&sn(&n)?).publish_subscribe::<Control>().open().map_err(|e| err(&n, e))?;
+        let event = |what: &str| {
+            let n = name(what);
+            node.service_builder(&sn(&n)?).event().open().map_err(|e| err(&n, e))
+        };
+        Ok(Self {
+            spec,
+            params,
+            reacher: fragments("fragments/reacher")?,
+            setter: fragments("fragments/setter")?,
+            stats,
+            control,
+            to_learner: event("wake/learner")?,
+            to_actors: event("wake/actors")?,
+        })
+    }
+}
+
+/// Removes what crashed processes left behind in iceoryx2's shared state.
+pub fn clean_dead_nodes<S: iceoryx2::service::Service>() -> usize {
+    let cfg = iceoryx2::config::Config::default();
+    let mut cleaned = 0;
+    let _ = Node::<S>::list(&cfg, |state| {
+        if let NodeState::Dead(view) = state {
+            if view.try_remove_stale_resources().is_ok() {
+                cleaned += 1;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
+}

@@ -1,0 +1,292 @@
+//! The experiment config: TOML → validated [`Config`] → each component's own settings.
+//!
+//! Every section denies unknown keys and defaults to the thesis (tables 5.1–5.3), so a
+//! misspelled hyper-parameter fails with its name, and an empty file is a runnable experiment
+//! (hierarchical point-mass gather, gated πS, closest-apple embedding).
+
+use anyhow::{Context, Result, bail};
+use goalrl_actor::env::{BodyConfig, BodyKind};
+use goalrl_actor::rollout::{Embedding, RolloutConfig};
+use goalrl_actor::task::{TaskKind, TaskSpec};
+use goalrl_agent::a3c::{A3cConfig, Correction};
+use goalrl_agent::agent::{AgentKind, AgentSpec};
+use goalrl_agent::reacher::ReacherConfig;
+use goalrl_agent::rmsprop::RmsPropConfig;
+use goalrl_agent::setter::{AttentionConfig, AttentionDims, SetterConfig, SetterKind};
+use goalrl_learner::learner::LearnerConfig;
+use serde::{Deserialize, Serialize};
+
+/// `[agent]`: which agent and how its levels are wired.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentSection {
+    pub kind: AgentKind,
+    /// φ of the hierarchical agent.
+    pub embedding: Embedding,
+    /// Steps before a learned goal is given up (default 20 point mass, 100 otherwise; 40 in 5.3).
+    pub g_max: Option<usize>,
+    /// A goal is reached within this distance (thesis: 0.1).
+    pub goal_threshold: f32,
+    /// πR's (and the flat agent's) reward scale (table 5.1: 0.1).
+    pub reward_scale: f32,
+    /// πS's reward scale (table 5.3: 1.0).
+    pub setter_reward_scale: f32,
+}
+
+impl Default for AgentSection {
+    fn default() -> Self {
+        Self {
+            kind: AgentKind::Hierarchical,
+            embedding: Embedding::ClosestApple,
+            g_max: None,
+            goal_threshold: 0.1,
+            reward_scale: 0.1,
+            setter_reward_scale: 1.0,
+        }
+    }
+}
+
+/// `[setter_a3c]`: πS's loss settings; the same keys as `[reacher_a3c]`, table 5.3 defaults.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SetterA3c {
+    pub gamma: f32,
+    pub entropy_beta: f32,
+    pub value_coef: f32,
+    pub gae_lambda: Option<f32>,
+    pub correction: Correction,
+}
+
+impl Default for SetterA3c {
+    fn default() -> Self {
+        Self {
+            gamma: 0.9,
+            entropy_beta: -0.3,
+            value_coef: 0.5,
+            gae_lambda: None,
+            correction: Correction::None,
+        }
+    }
+}
+
+impl From<SetterA3c> for A3cConfig {
+    fn from(s: SetterA3c) -> Self {
+        Self {
+            gamma: s.gamma,
+            entropy_beta: s.entropy_beta,
+            value_coef: s.value_coef,
+            gae_lambda: s.gae_lambda,
+            correction: s.correction,
+        }
+    }
+}
+
+/// `[run]`: the distributed run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// πR steps per fragment (T_max, table 5.1: 50).
+    pub t_max: usize,
+    /// πS goal-steps per fragment (table 5.3: 5).
+    pub setter_t_max: usize,
+    pub envs_per_actor: usize,
+    /// πR fragments per update.
+    pub batch_fragments: usize,
+    /// πS fragments per update.
+    pub setter_batch_fragments: usize,
+    /// Fragments made more than this many versions ago are dropped (and counted).
+    pub max_policy_lag: u64,
+    /// Global gradient-norm clip (thesis: 40).
+    pub grad_clip: f32,
+    pub seed: u64,
+    pub max_env_steps: Option<u64>,
+    pub max_minutes: Option<f64>,
+    pub report_every_s: f64,
+    pub checkpoint_every_s: f64,
+    /// How long an actor waits for its learner.
+    pub connect_timeout_s: f64,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            t_max: 50,
+            setter_t_max: 5,
+            envs_per_actor: 8,
+            batch_fragments: 16,
+            setter_batch_fragments: 16,
+            max_policy_lag: 100,
+            grad_clip: 40.0,
+            seed: 0,
+            max_env_steps: None,
+            max_minutes: Some(10.0),
+            report_every_s: 5.0,
+            checkpoint_every_s: 60.0,
+            connect_timeout_s: 30.0,
+        }
+    }
+}
+
+/// A whole experiment.
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub env: BodyConfig,
+    pub task: goalrl_actor::task::TaskConfig,
+    pub agent: AgentSection,
+    pub reacher: ReacherConfig,
+    pub setter: SetterConfig,
+    pub attention: Option<AttentionConfig>,
+    pub reacher_a3c: A3cConfig,
+    pub setter_a3c: SetterA3c,
+    pub optimizer: RmsPropConfig,
+    pub run: RunSection,
+}
+
+/// Applies `key.path=value` overrides to a TOML document (value parsed as TOML, else a string).
+pub fn apply_overrides(doc: &mut toml::Table, sets: &[String]) -> Result<()> {
+    for s in sets {
+        let (key, value) = s.split_once('=').with_context(|| format!("--set {s:?}: expected key=value"))?;
+        let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        let parts: Vec<&str> = key.trim().split('.').collect();
+        let (last, path) = parts.split_last().with_context(|| format!("--set {s:?}: empty key"))?;
+        let mut table = &mut *doc;
+        for p in path {
+            table = table
+                .entry(p.to_string())
+                .or_insert_with(|| toml::Value::Table(Default::default()))
+                .as_table_mut()
+                .with_context(|| format!("--set {s:?}: {p} is not a section"))?;
+        }
+        table.insert(last.to_string(), value);
+    }
+    Ok(())
+}
+
+impl Config {
+    /// Parses and validates a config file with overrides.
+    pub fn load(path: &std::path::Path, sets: &[String]) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+        Self::parse(&text, sets).with_context(|| format!("config {}", path.display()))
+    }
+
+    pub fn parse(text: &str, sets: &[String]) -> Result<Self> {
+        let mut doc: toml::Table = toml::from_str(text)?;
+        apply_overrides(&mut doc, sets)?;
+        let cfg: Config = toml::Value::Table(doc).try_into()?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The resolved config, as written into the run directory and the run spec.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a config always serialises")
+    }
+
+    /// Checks what spans sections, naming the key.
+    pub fn validate(&self) -> Result<()> {
+        self.task.validate()?;
+        let r = &self.run;
+        for (key, v) in [
+            ("run.t_max", r.t_max),
+            ("run.setter_t_max", r.setter_t_max),
+            ("run.envs_per_actor", r.envs_per_actor),
+            ("run.batch_fragments", r.batch_fragments),
+            ("run.setter_batch_fragments", r.setter_batch_fragments),
+            ("reacher.hidden", self.reacher.hidden),
+            ("setter.hidden", self.setter.hidden),
+        ] {
+            if v == 0 {
+                bail!("{key} must be at least 1");
+            }
+        }
+        if !(self.reacher.max_var > 0.0) {
+            bail!("reacher.max_var must be positive");
+        }
+        if !(self.agent.goal_threshold > 0.0) {
+            bail!("agent.goal_threshold must be positive");
+        }
+        if !(self.setter.min_var > 0.0 && self.setter.init_var >= self.setter.min_var) {
+            bail!("setter.min_var must be positive and setter.init_var at least min_var");
+        }
+        if !(self.optimizer.learning_rate > 0.0) {
+            bail!("optimizer.learning_rate must be positive");
+        }
+        if self.agent.g_max == Some(0) {
+            bail!("agent.g_max must be at least 1");
+        }
+        if self.agent.kind == AgentKind::Hierarchical {
+            let random_task = self.task.kind == TaskKind::RandomGoals;
+            let random_setter = self.setter.kind == SetterKind::Random;
+            if random_task != random_setter {
+                bail!("setter.kind = \"random\" goes with task.kind = \"random_goals\" and only with it");
+            }
+            match self.agent.embedding {
+                Embedding::Position if !random_task => {
+                    bail!("agent.embedding = \"position\" is for random goals")
+                }
+                Embedding::ClosestApple | Embedding::Attention if self.task.kind != TaskKind::Gather => {
+                    bail!("agent.embedding = {:?} needs task.kind = \"gather\"", self.agent.embedding)
+                }
+                Embedding::Attention if self.env.body != BodyKind::PointMass => {
+                    bail!("agent.embedding = \"attention\" is defined for the point mass only")
+                }
+                _ => {}
+            }
+            if (self.agent.embedding == Embedding::Attention) != self.attention.is_some() {
+                bail!("agent.embedding = \"attention\" and an [attention] section go together");
+            }
+        }
+        Ok(())
+    }
+
+    /// The agent this config describes, for a task of the given sizes.
+    pub fn agent_spec(&self, task: &TaskSpec) -> AgentSpec {
+        let goal_dim = match self.agent.embedding {
+            Embedding::Position => task.pos_dim,
+            _ => 2,
+        };
+        let attention = self
+            .attention
+            .filter(|_| self.agent.kind == AgentKind::Hierarchical)
+            .map(|a| (a, AttentionDims { parts: 2 + task.apples + task.bombs, indicator: task.apples }));
+        AgentSpec {
+            kind: self.agent.kind,
+            body_obs_dim: task.body_obs_dim,
+            task_obs_dim: task.obs_dim,
+            act_dim: task.act_dim,
+            goal_dim,
+            reacher: self.reacher,
+            setter: self.setter,
+            attention,
+        }
+    }
+
+    pub fn rollout(&self) -> RolloutConfig {
+        RolloutConfig {
+            t_max: self.run.t_max,
+            setter_t_max: self.run.setter_t_max,
+            g_max: self.agent.g_max.unwrap_or(if self.env.body == BodyKind::PointMass { 20 } else { 100 }),
+            goal_threshold: self.agent.goal_threshold,
+            reward_scale: self.agent.reward_scale,
+            setter_reward_scale: self.agent.setter_reward_scale,
+            embedding: self.agent.embedding,
+        }
+    }
+
+    pub fn learner(&self) -> LearnerConfig {
+        LearnerConfig {
+            batch_fragments: self.run.batch_fragments,
+            setter_batch_fragments: self.run.setter_batch_fragments,
+            max_policy_lag: self.run.max_policy_lag,
+            grad_clip: self.run.grad_clip,
+            reacher: self.reacher_a3c,
+            setter: self.setter_a3c.into(),
+            optimizer: self.optimizer,
+        }
+    }
+}

@@ -1,0 +1,386 @@
+//! Running an experiment: the learner and actor processes (`goalrl learner`, `goalrl actor`),
+//! the supervisor that starts and restarts them (`goalrl train`), and the serial mode that runs
+//! both as threads of one process over iceoryx2's `local` service.
+
+use crate::config::Config;
+use anyhow::{Context, Result, bail};
+use goalrl_actor::rollout::Rollout;
+use goalrl_actor::task::{TaskSpec, make_task};
+use goalrl_actor::worker::{ActorArgs, ActorError};
+use goalrl_agent::agent::Agent;
+use goalrl_learner::checkpoint::{self, Checkpoint};
+use goalrl_learner::learner::Learner;
+use goalrl_learner::worker::{LearnerArgs, LearnerExit};
+use goalrl_protocol::ipc::Sizes;
+use goalrl_protocol::{PROTOCOL_VERSION, ReacherLayout, RunSpec, SetterLayout};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// This build, as actors and learners compare it.
+#[cfg(debug_assertions)]
+pub const BUILD: &str = concat!(env!("CARGO_PKG_VERSION"), "-debug");
+#[cfg(not(debug_assertions))]
+pub const BUILD: &str = concat!(env!("CARGO_PKG_VERSION"), "-release");
+
+/// Exit codes of the processes.
+pub mod exit {
+    pub const OK: i32 = 0;
+    pub const FAILED: i32 = 1;
+    pub const REFUSED: i32 = 3;
+    pub const INTERRUPTED: i32 = 130;
+}
+
+/// Everything both sides derive from a config.
+pub struct Setup {
+    pub agent: Agent,
+    pub task: TaskSpec,
+    pub spec: RunSpec,
+    pub reacher_layout: ReacherLayout,
+    pub setter_layout: SetterLayout,
+}
+
+pub fn setup(config: &Config, run_id: &str) -> Result<Setup> {
+    let task = make_task(&config.env, &config.task)?.spec().clone();
+    let agent = Agent::new(&config.agent_spec(&task));
+    let r = &agent.reacher;
+    let reacher_layout =
+        ReacherLayout { t: config.run.t_max, n_in: r.input_dim(), act: r.act_dim, hidden: r.hidden };
+    let parts = agent.setter.as_ref().and_then(|s| s.attention).map_or(0, |a| a.input);
+    let setter_layout = SetterLayout { t: config.run.setter_t_max, k: agent.spec.goal_dim, parts };
+    let spec = RunSpec {
+        protocol: PROTOCOL_VERSION,
+        run_id: run_id.to_string(),
+        build: BUILD.to_string(),
+        config_toml: config.to_toml(),
+        layout_hash: agent.layout.hash(),
+        param_len: agent.layout.len,
+        reacher_len: reacher_layout.len(),
+        setter_len: setter_layout.len(),
+    };
+    Ok(Setup { agent, task, spec, reacher_layout, setter_layout })
+}
+
+/// `actors` is only used to size the services.
+pub fn sizes(config: &Config, s: &Setup, actors: usize) -> Sizes {
+    Sizes {
+        actors,
+        envs_per_actor: config.run.envs_per_actor,
+        reacher_len: s.reacher_layout.len(),
+        setter_len: s.setter_layout.len(),
+        param_len: s.spec.param_len,
+    }
+}
+
+pub fn rollout(config: &Config, agent: Agent, actor_id: u32) -> Result<Rollout> {
+    let tasks = (0..config.run.envs_per_actor)
+        .map(|_| make_task(&config.env, &config.task))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Rollout::new(agent, config.rollout(), tasks, actor_id, config.run.seed))
+}
+
+/// The learner of a run directory, fresh or resumed from its newest checkpoint.
+pub fn learner(config: &Config, s: &Setup, run_dir: &Path, resume: bool) -> Result<(Learner, f64)> {
+    let mut l = Learner::new(
+        s.agent.clone(),
+        config.learner(),
+        s.agent.init_params(config.run.seed),
+        s.reacher_layout,
+        s.setter_layout,
+    );
+    if !resume {
+        return Ok((l, 0.0));
+    }
+    let path = checkpoint::latest(&run_dir.join("checkpoints"))?;
+    let ck = Checkpoint::load(&path)?;
+    ck.check_layout(&s.agent.layout, &path)?;
+    l.params = ck.params;
+    l.optimizer = ck.optimizer;
+    l.counters = ck.counters;
+    tracing::info!(path = %path.display(), version = l.counters.version, steps = l.counters.env_steps, "resumed");
+    Ok((l, ck.wall_s))
+}
+
+/// SIGINT/SIGTERM set the returned flag (the workers check it between fragments).
+pub fn stop_on_signals() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("tokio runtime");
+        rt.block_on(async {
+            let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                .expect("SIGTERM handler");
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+        });
+        flag.store(true, Ordering::Relaxed);
+    });
+    stop
+}
+
+fn learner_args(
+    config: &Config,
+    s: &Setup,
+    run_dir: &Path,
+    run_id: &str,
+    actors: usize,
+    deterministic: bool,
+    wall: f64,
+) -> LearnerArgs {
+    LearnerArgs {
+        run_id: run_id.to_string(),
+        run_dir: run_dir.to_path_buf(),
+        spec: s.spec.clone(),
+        sizes: sizes(config, s, actors),
+        report_every: Duration::from_secs_f64(config.run.report_every_s),
+        checkpoint_every: Duration::from_secs_f64(config.run.checkpoint_every_s),
+        max_env_steps: config.run.max_env_steps,
+        max_time: config.run.max_minutes.map(|m| Duration::from_secs_f64(m * 60.0)),
+        deterministic,
+        wall_offset_s: wall,
+    }
+}
+
+fn actor_args(config: &Config, s: &Setup, run_id: &str, actor_id: u32, deterministic: bool) -> ActorArgs {
+    ActorArgs {
+        run_id: run_id.to_string(),
+        actor_id,
+        expected: s.spec.clone(),
+        connect_timeout: Duration::from_secs_f64(config.run.connect_timeout_s),
+        deterministic,
+    }
+}
+
+/// `goalrl learner`: returns the process exit code.
+pub fn learner_process(
+    run_dir: &Path,
+    run_id: &str,
+    actors: usize,
+    resume: bool,
+    deterministic: bool,
+) -> Result<i32> {
+    let config = Config::load(&run_dir.join("config.toml"), &[])?;
+    let s = setup(&config, run_id)?;
+    let (learner, wall) = learner(&config, &s, run_dir, resume)?;
+    let stop = stop_on_signals();
+    goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+    let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall);
+    let (exit, _) = goalrl_learner::worker::run::<iceoryx2::service::ipc::Service>(learner, &args, &stop)?;
+    Ok(match exit {
+        LearnerExit::Budget => exit::OK,
+        LearnerExit::Interrupted => exit::INTERRUPTED,
+    })
+}
+
+/// `goalrl actor`: returns the process exit code.
+pub fn actor_process(
+    run_dir: &Path,
+    run_id: &str,
+    actor_id: u32,
+    config: Option<&Path>,
+    deterministic: bool,
+) -> Result<i32> {
+    let path = config.map(Path::to_path_buf).unwrap_or_else(|| run_dir.join("config.toml"));
+    let config = Config::load(&path, &[])?;
+    let s = setup(&config, run_id)?;
+    let ro = rollout(&config, s.agent.clone(), actor_id)?;
+    let stop = stop_on_signals();
+    let args = actor_args(&config, &s, run_id, actor_id, deterministic);
+    match goalrl_actor::worker::run::<iceoryx2::service::ipc::Service>(ro, &args, &stop) {
+        Ok(_) => Ok(exit::OK),
+        Err(e @ ActorError::Mismatch(_)) => {
+            tracing::error!("{e}");
+            Ok(exit::REFUSED)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// `goalrl train --serial`: learner and one actor as threads over iceoryx2's `local` service.
+pub fn serial(
+    config: &Config,
+    run_dir: &Path,
+    run_id: &str,
+    resume: bool,
+    deterministic: bool,
+) -> Result<i32> {
+    use iceoryx2::service::local::Service as Local;
+    let s = setup(config, run_id)?;
+    let (learner, wall) = learner(config, &s, run_dir, resume)?;
+    let ro = rollout(config, s.agent.clone(), 0)?;
+    let stop = stop_on_signals();
+    let largs = learner_args(config, &s, run_dir, run_id, 1, deterministic, wall);
+    let aargs = actor_args(config, &s, run_id, 0, deterministic);
+    let actor_stop = Arc::new(AtomicBool::new(false));
+    let result = std::thread::scope(|scope| {
+        let a_stop = actor_stop.clone();
+        let actor = scope.spawn(move || goalrl_actor::worker::run::<Local>(ro, &aargs, &a_stop));
+        let out = goalrl_learner::worker::run::<Local>(learner, &largs, &stop);
+        actor_stop.store(true, Ordering::Relaxed);
+        let a = actor.join();
+        (out, a)
+    });
+    let (exit, _) = result.0?;
+    match result.1 {
+        Ok(Ok(_)) | Ok(Err(ActorError::Lost(_))) => {}
+        Ok(Err(e)) => bail!("actor: {e}"),
+        Err(_) => bail!("the actor thread panicked"),
+    }
+    Ok(match exit {
+        LearnerExit::Budget => exit::OK,
+        LearnerExit::Interrupted => exit::INTERRUPTED,
+    })
+}
+
+/// A fresh run directory under `runs/` (or the one asked for), with the resolved config.
+pub fn prepare_run_dir(config: &Config, run_dir: Option<PathBuf>) -> Result<PathBuf> {
+    let dir = match run_dir {
+        Some(d) => d,
+        None => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
+            PathBuf::from("runs").join(format!("{}-{}", stamp, std::process::id()))
+        }
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating run directory {}", dir.display()))?;
+    std::fs::write(dir.join("config.toml"), config.to_toml())
+        .with_context(|| format!("writing {}/config.toml", dir.display()))?;
+    Ok(dir)
+}
+
+/// A run id unique on this machine: iceoryx2 service names are built from it.
+pub fn new_run_id(run_dir: &Path) -> String {
+    let name = run_dir.file_name().and_then(|n| n.to_str()).unwrap_or("run");
+    let clean: String =
+        name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).take(40).collect();
+    let nonce = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("{clean}-{}-{nonce:x}", std::process::id())
+}
+
+/// Supervises a learner and `actors` actor processes until the learner exits.
+pub fn supervise(
+    run_dir: &Path,
+    run_id: &str,
+    actors: usize,
+    resume: bool,
+    deterministic: bool,
+) -> Result<i32> {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    rt.block_on(supervise_async(run_dir, run_id, actors, resume, deterministic))
+}
+
+async fn supervise_async(
+    run_dir: &Path,
+    run_id: &str,
+    actors: usize,
+    resume: bool,
+    deterministic: bool,
+) -> Result<i32> {
+    use tokio::process::{Child, Command};
+    let exe = std::env::current_exe().context("locating the goalrl executable")?;
+    let log = |name: &str| -> Result<std::fs::File> {
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(run_dir.join(name))
+            .with_context(|| format!("opening {name}"))
+    };
+    goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+    let mut lcmd = Command::new(&exe);
+    lcmd.args(["learner", "--run-dir"]).arg(run_dir).args([
+        "--run-id",
+        run_id,
+        "--actors",
+        &actors.to_string(),
+    ]);
+    lcmd.arg("--log-file").arg(run_dir.join("learner.log"));
+    if resume {
+        lcmd.arg("--resume");
+    }
+    if deterministic {
+        lcmd.arg("--deterministic");
+    }
+    let mut learner = lcmd.kill_on_drop(true).spawn().context("starting the learner")?;
+    let spawn_actor = |i: usize| -> Result<Child> {
+        let mut c = Command::new(&exe);
+        c.args(["actor", "--run-dir"]).arg(run_dir).args(["--run-id", run_id, "--actor-id", &i.to_string()]);
+        if deterministic {
+            c.arg("--deterministic");
+        }
+        c.stdout(log(&format!("actor-{i}.log"))?).stderr(log(&format!("actor-{i}.log"))?);
+        Ok(c.kill_on_drop(true).spawn()?)
+    };
+    let mut children: Vec<Option<Child>> =
+        (0..actors).map(|i| spawn_actor(i).map(Some)).collect::<Result<_>>()?;
+    let mut restarts = vec![0u32; actors];
+    const MAX_RESTARTS: u32 = 5;
+    let mut interrupted = false;
+    loop {
+        // Wait for the learner, a signal, or any actor to exit.
+        let actor_exit = async {
+            loop {
+                for (i, c) in children.iter_mut().enumerate() {
+                    if let Some(child) = c {
+                        if let Ok(Some(status)) = child.try_wait() {
+                            return (i, status);
+                        }
+                    }
+                }
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        };
+        tokio::select! {
+            status = learner.wait() => {
+                let code = status?.code().unwrap_or(exit::FAILED);
+                // The learner told the actors to stop; give them a moment, then end them.
+                for c in children.iter_mut().flatten() {
+                    let _ = tokio::time::timeout(Duration::from_secs(5), c.wait()).await;
+                    let _ = c.start_kill();
+                }
+                goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+                if code != exit::OK && code != exit::INTERRUPTED {
+                    bail!("the learner exited with code {code}; see {}", run_dir.join("learner.log").display());
+                }
+                return Ok(if interrupted { exit::INTERRUPTED } else { code });
+            }
+            _ = tokio::signal::ctrl_c(), if !interrupted => {
+                // Ctrl-C reached the whole process group: the learner writes its final
+                // checkpoint and stops the actors; wait for it.
+                tracing::info!("interrupted; waiting for the learner's final checkpoint");
+                interrupted = true;
+            }
+            (i, status) = actor_exit => {
+                children[i] = None;
+                if interrupted {
+                    continue;
+                }
+                let code = status.code();
+                if code == Some(exit::REFUSED) {
+                    tracing::error!(actor = i, "actor refused the run; see {}", run_dir.join(format!("actor-{i}.log")).display());
+                    continue;
+                }
+                if code == Some(exit::OK) {
+                    continue;
+                }
+                goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+                if restarts[i] >= MAX_RESTARTS {
+                    tracing::error!(actor = i, "actor died {MAX_RESTARTS} times; not restarting it");
+                    continue;
+                }
+                restarts[i] += 1;
+                let backoff = Duration::from_millis(200 << restarts[i].min(5));
+                tracing::warn!(actor = i, ?status, restart = restarts[i], "actor died; restarting in {backoff:?}");
+                tokio::time::sleep(backoff).await;
+                children[i] = Some(spawn_actor(i)?);
+            }
+        }
+    }
+}
