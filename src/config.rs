@@ -143,6 +143,10 @@ pub struct Config {
     pub run: RunSection,
 }
 
+fn positive(x: f32) -> bool {
+    x > 0.0 && x.is_finite()
+}
+
 /// Applies `key.path=value` overrides to a TOML document (value parsed as TOML, else a string).
 pub fn apply_overrides(doc: &mut toml::Table, sets: &[String]) -> Result<()> {
     for s in sets {
@@ -204,16 +208,16 @@ impl Config {
                 bail!("{key} must be at least 1");
             }
         }
-        if !(self.reacher.max_var > 0.0) {
+        if !positive(self.reacher.max_var) {
             bail!("reacher.max_var must be positive");
         }
-        if !(self.agent.goal_threshold > 0.0) {
+        if !positive(self.agent.goal_threshold) {
             bail!("agent.goal_threshold must be positive");
         }
-        if !(self.setter.min_var > 0.0 && self.setter.init_var >= self.setter.min_var) {
+        if !positive(self.setter.min_var) || self.setter.init_var < self.setter.min_var {
             bail!("setter.min_var must be positive and setter.init_var at least min_var");
         }
-        if !(self.optimizer.learning_rate > 0.0) {
+        if !positive(self.optimizer.learning_rate) {
             bail!("optimizer.learning_rate must be positive");
         }
         if self.agent.g_max == Some(0) {

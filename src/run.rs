@@ -328,10 +328,10 @@ async fn supervise_async(
         let actor_exit = async {
             loop {
                 for (i, c) in children.iter_mut().enumerate() {
-                    if let Some(child) = c {
-                        if let Ok(Some(status)) = child.try_wait() {
-                            return (i, status);
-                        }
+                    if let Some(child) = c
+                        && let Ok(Some(status)) = child.try_wait()
+                    {
+                        return (i, status);
                     }
                 }
                 tokio::time::sleep(Duration::from_millis(100)).await;

@@ -313,6 +313,8 @@ impl Rollout {
         }
     }
 
+    // `b` indexes the bodies, the tasks, the goals and the batched outputs alike.
+    #[allow(clippy::needless_range_loop)]
     /// Runs one πR fragment of T steps for every environment, writing env `b`'s body into
     /// `bodies[b]`. `version` is the parameter version `p` came with.
     pub fn fragment(&mut self, p: &[f32], version: u64, bodies: &mut [&mut [f32]], sink: &mut dyn Sink) {

@@ -199,11 +199,11 @@ pub fn run<S: iceoryx2::service::Service>(
         if stop.load(Ordering::Relaxed) {
             return Ok(ActorExit::Shutdown);
         }
-        if let Ok(Some(c)) = control_sub.receive() {
-            if c.payload().command == CONTROL_SHUTDOWN {
-                tracing::info!(actor = args.actor_id, "learner asked to stop");
-                return Ok(ActorExit::Shutdown);
-            }
+        if let Ok(Some(c)) = control_sub.receive()
+            && c.payload().command == CONTROL_SHUTDOWN
+        {
+            tracing::info!(actor = args.actor_id, "learner asked to stop");
+            return Ok(ActorExit::Shutdown);
         }
         // ---- one fragment per environment, written in place into loaned samples
         let mut samples = Vec::with_capacity(envs);

@@ -209,10 +209,10 @@ pub fn clean_dead_nodes<S: iceoryx2::service::Service>() -> usize {
     let cfg = iceoryx2::config::Config::default();
     let mut cleaned = 0;
     let _ = Node::<S>::list(&cfg, |state| {
-        if let NodeState::Dead(view) = state {
-            if view.try_remove_stale_resources().is_ok() {
-                cleaned += 1;
-            }
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
         }
         CallbackProgression::Continue
     });

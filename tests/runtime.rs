@@ -1,0 +1,270 @@
+//! End-to-end tests of the runtime: the real `goalrl` binary, real iceoryx2 shared memory, real
+//! learner and actor processes. Each test has its own run directory (and so its own run id
+//! and services); children are killed on drop; budgets are tiny; no test asserts a run time.
+
+use goalrl_learner::checkpoint::{self, Checkpoint};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Tiny, quick settings for point-mass gather.
+const SMALL: &[&str] = &[
+    "--set",
+    "run.envs_per_actor=4",
+    "--set",
+    "run.batch_fragments=4",
+    "--set",
+    "run.setter_batch_fragments=4",
+    "--set",
+    "run.t_max=20",
+    "--set",
+    "run.report_every_s=0.5",
+    "--set",
+    "reacher.hidden=16",
+];
+
+fn goalrl() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_goalrl"));
+    c.env("RUST_LOG", "info");
+    c
+}
+
+fn train(dir: &Path, extra: &[&str]) -> Output {
+    let out = goalrl()
+        .arg("train")
+        .arg("--run-dir")
+        .arg(dir)
+        .args(SMALL)
+        .args(extra)
+        .output()
+        .expect("goalrl runs");
+    if !out.status.success() {
+        eprintln!("stderr: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    out
+}
+
+fn newest(dir: &Path) -> Checkpoint {
+    let path = checkpoint::latest(&dir.join("checkpoints")).expect("a checkpoint");
+    Checkpoint::load(&path).expect("a valid checkpoint")
+}
+
+fn metrics_rows(dir: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
+}
+
+struct Guard(Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !f() {
+        assert!(start.elapsed() < timeout, "gave up waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn read(path: PathBuf) -> String {
+    std::fs::read_to_string(path).unwrap_or_default()
+}
+
+#[test]
+fn serial_run_trains_and_writes_metrics_and_a_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("serial");
+    let out = train(&dir, &["--serial", "--max-env-steps", "20000"]);
+    assert!(out.status.success());
+    let ck = newest(&dir);
+    assert!(ck.counters.env_steps >= 20000, "{:?}", ck.counters);
+    assert!(ck.counters.reacher_updates > 0 && ck.counters.setter_updates > 0, "{:?}", ck.counters);
+    assert_eq!(ck.counters.dropped_mismatch, 0);
+    assert!(!metrics_rows(&dir).is_empty());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("serial"));
+}
+
+#[test]
+fn processes_train_and_resume_continues_the_counters() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("procs");
+    assert!(train(&dir, &["--actors", "1", "--max-env-steps", "16000"]).status.success());
+    let first = newest(&dir);
+    assert!(first.counters.env_steps >= 16000 && first.counters.version > 0);
+    assert!(read(dir.join("learner.log")).contains("learner up"));
+    assert!(read(dir.join("actor-0.log")).contains("connected to the learner"));
+    let out = goalrl()
+        .arg("train")
+        .arg("--resume")
+        .arg(&dir)
+        .args(["--actors", "1", "--max-env-steps", "32000"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let second = newest(&dir);
+    assert!(second.counters.env_steps >= 32000, "{:?}", second.counters);
+    assert!(second.counters.version > first.counters.version);
+    assert!(second.wall_s > first.wall_s);
+}
+
+#[test]
+fn deterministic_runs_give_identical_checkpoints() {
+    let tmp = tempfile::tempdir().unwrap();
+    // 4 envs × 20 steps per round: a budget of whole rounds.
+    let run = |name: &str| {
+        let dir = tmp.path().join(name);
+        assert!(train(&dir, &["--deterministic", "--max-env-steps", "4000"]).status.success());
+        newest(&dir)
+    };
+    let (a, b) = (run("a"), run("b"));
+    assert_eq!(a.counters, b.counters);
+    assert!(a.counters.version > 0);
+    assert!(a.params.iter().zip(&b.params).all(|(x, y)| x.to_bits() == y.to_bits()), "parameters differ");
+    assert_eq!(a.optimizer, b.optimizer);
+}
+
+#[test]
+fn a_killed_actor_is_restarted_and_training_goes_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("kill");
+    let child = goalrl()
+        .arg("train")
+        .arg("--run-dir")
+        .arg(&dir)
+        .args(SMALL)
+        .args(["--actors", "1", "--max-env-steps", "120000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut sup = Guard(child);
+    let log = dir.join("actor-0.log");
+    wait_for("the actor to connect", Duration::from_secs(60), || read(log.clone()).contains("connected"));
+    let pids =
+        Command::new("pgrep").args(["-f", &format!("actor --run-dir {}", dir.display())]).output().unwrap();
+    let pid = String::from_utf8_lossy(&pids.stdout).lines().next().expect("the actor's pid").to_string();
+    assert!(Command::new("kill").args(["-9", &pid]).status().unwrap().success());
+    wait_for("the restarted actor", Duration::from_secs(60), || {
+        read(log.clone()).matches("connected").count() >= 2
+    });
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = sup.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(start.elapsed() < Duration::from_secs(240), "training did not finish");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(status.success());
+    assert!(newest(&dir).counters.env_steps >= 120000);
+}
+
+#[test]
+fn an_actor_with_another_config_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("refuse");
+    let child = goalrl()
+        .arg("train")
+        .arg("--run-dir")
+        .arg(&dir)
+        .args(SMALL)
+        .args(["--actors", "1", "--max-minutes", "5"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let _sup = Guard(child);
+    let llog = dir.join("learner.log");
+    wait_for("the learner", Duration::from_secs(60), || read(llog.clone()).contains("learner up"));
+    let text = read(llog);
+    let run_id = text
+        .split("run=")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .expect("run id in learner.log")
+        .to_string();
+    let other = tmp.path().join("other.toml");
+    let mine = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    std::fs::write(&other, mine.replace("hidden = 16", "hidden = 24")).unwrap();
+    let out = goalrl()
+        .args(["actor", "--run-id", &run_id, "--actor-id", "7", "--run-dir"])
+        .arg(&dir)
+        .arg("--config")
+        .arg(&other)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{err}");
+    assert!(err.contains("refusing") && err.contains("config") && err.contains("hidden = 24"), "{err}");
+}
+
+#[test]
+fn two_runs_at_once_stay_apart() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spawn = |name: &str| {
+        let dir = tmp.path().join(name);
+        let child = goalrl()
+            .arg("train")
+            .arg("--run-dir")
+            .arg(&dir)
+            .args(SMALL)
+            .args(["--actors", "1", "--max-env-steps", "16000"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        (dir, Guard(child))
+    };
+    let (da, mut a) = spawn("one");
+    let (db, mut b) = spawn("two");
+    assert!(a.0.wait().unwrap().success());
+    assert!(b.0.wait().unwrap().success());
+    for d in [da, db] {
+        let c = newest(&d).counters;
+        assert_eq!((c.dropped_mismatch, c.dropped_stale), (0, 0), "{}", d.display());
+        // Every fragment came from this run's own single actor: its episodes match its steps.
+        assert!(c.env_steps >= 16000 && c.env_steps < 16000 + 4 * 20 * 50, "{c:?}");
+    }
+}
+
+#[test]
+fn a_corrupt_checkpoint_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("corrupt");
+    assert!(train(&dir, &["--serial", "--max-env-steps", "4000"]).status.success());
+    let path = checkpoint::latest(&dir.join("checkpoints")).unwrap();
+    let mut bytes = std::fs::read(&path).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0xFF;
+    std::fs::write(&path, &bytes).unwrap();
+    let out = goalrl().arg("train").arg("--resume").arg(&dir).arg("--serial").output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("corrupt") && err.contains(&path.display().to_string()), "{err}");
+}
+
+#[test]
+fn bad_configs_are_refused_naming_the_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases = [
+        ("[reacher]\nhiden = 16\n", "hiden"),
+        ("[reacher]\nhidden = \"big\"\n", "hidden"),
+        ("[reacher]\nhidden = 0\n", "reacher.hidden"),
+        ("[task]\npickup_radius = -1.0\n", "task.pickup_radius"),
+        ("[env]\nbody = \"hopper\"\n", "point_mass"),
+    ];
+    for (i, (text, key)) in cases.iter().enumerate() {
+        let f = tmp.path().join(format!("bad{i}.toml"));
+        std::fs::write(&f, text).unwrap();
+        let out = goalrl().arg("check-config").arg(&f).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(key), "{text}: {err}");
+    }
+    let out = goalrl().args(["train", "--actors", "0"]).output().unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--actors"));
+}
