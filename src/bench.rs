@@ -15,7 +15,9 @@ pub fn run(suite: &str, json: bool, scale: f64) -> Result<()> {
     let rows = match suite {
         "envs" => envs(scale)?,
         "nn" => nn(scale),
-        other => bail!("unknown bench suite {other:?}; valid: envs, nn"),
+        "ipc" => crate::ipcbench::run(scale)?,
+        "system" => crate::sysbench::run(scale)?,
+        other => bail!("unknown bench suite {other:?}; valid: envs, nn, ipc, system"),
     };
     for row in rows {
         if json {

@@ -104,6 +104,14 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The far end of `bench ipc` (started by it).
+    #[command(hide = true)]
+    BenchPeer {
+        #[arg(long)]
+        id: String,
+        #[arg(long)]
+        peers: usize,
+    },
     /// Measures speed; one JSON object per line with --json.
     Bench {
         /// envs or nn
@@ -136,6 +144,7 @@ pub fn run(cli: Cli) -> Result<i32> {
             }
             crate::bench::run(&suite, json, scale)?;
         }
+        Command::BenchPeer { id, peers } => crate::ipcbench::peer(&id, peers)?,
         Command::CheckConfig { file, sets } => {
             let c = Config::load(&file, &sets)?;
             print!("{}", c.to_toml());

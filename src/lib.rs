@@ -11,6 +11,8 @@
 pub mod bench;
 pub mod cli;
 pub mod config;
+pub mod ipcbench;
 pub mod logging;
 pub mod plot;
 pub mod run;
+pub mod sysbench;

@@ -1,0 +1,144 @@
+//! `goalrl bench system`: whole training runs (learner + 1 and + 2 actor processes) against the
+//! same work done in one process without IPC, measured in the same invocation.
+//!
+//! `cpu_us_per_step` is the CPU time of every process of the run (read from this process's
+//! waited-for children in /proc/self/stat) per environment step; `overhead` is that over the
+//! single-process cost of the same steps, forwards and updates, minus one.
+
+use crate::config::Config;
+use crate::run;
+use anyhow::{Context, Result};
+use goalrl_actor::rollout::Sink;
+use goalrl_protocol::{FragmentHeader, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION};
+use serde_json::json;
+use std::time::Instant;
+
+/// CPU seconds of this process's waited-for children (utime + stime of all descendants).
+fn children_cpu_s() -> Result<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat")?;
+    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    // After the command name: field 14/15 of stat are cutime/cstime (0-based 13, 14 here).
+    let ticks: f64 = fields[13].parse::<f64>()? + fields[14].parse::<f64>()?;
+    Ok(ticks / 100.0)
+}
+
+/// CPU seconds of this process itself.
+fn self_cpu_s() -> Result<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat")?;
+    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    Ok((fields[11].parse::<f64>()? + fields[12].parse::<f64>()?) / 100.0)
+}
+
+struct Collect {
+    bodies: Vec<Vec<f32>>,
+    done: Vec<Vec<f32>>,
+    len: usize,
+}
+
+impl Sink for Collect {
+    fn setter_body(&mut self, env: usize) -> &mut [f32] {
+        &mut self.bodies[env]
+    }
+    fn setter_done(&mut self, env: usize) {
+        let fresh = vec![0.0; self.len];
+        self.done.push(std::mem::replace(&mut self.bodies[env], fresh));
+    }
+    fn episode(&mut self, _: goalrl_protocol::EpisodeStats) {}
+}
+
+/// CPU µs per env step of rollout + learner in one thread, no IPC.
+fn single_process(cfg: &Config, seconds: f64) -> Result<f64> {
+    let s = run::setup(cfg, "bench")?;
+    let mut ro = run::rollout(cfg, s.agent.clone(), 0)?;
+    let (mut learner, _) = run::learner(cfg, &s, std::path::Path::new("."), false)?;
+    let (rl, sl) = (s.reacher_layout, s.setter_layout);
+    let envs = ro.envs();
+    let mut sink = Collect { bodies: vec![vec![0.0; sl.len()]; envs], done: Vec::new(), len: sl.len() };
+    let mut bodies = vec![vec![0.0f32; rl.len()]; envs];
+    let header = |kind, len: usize, version| FragmentHeader {
+        protocol: PROTOCOL_VERSION,
+        kind,
+        layout_hash: s.spec.layout_hash,
+        len: len as u32,
+        policy_version: version,
+        ..Default::default()
+    };
+    ro.start(&learner.params, &mut sink);
+    let (cpu0, t0) = (self_cpu_s()?, Instant::now());
+    let mut steps = 0u64;
+    while t0.elapsed().as_secs_f64() < seconds {
+        let params = learner.params.clone();
+        let version = learner.counters.version;
+        {
+            let mut refs: Vec<&mut [f32]> = bodies.iter_mut().map(|b| b.as_mut_slice()).collect();
+            ro.fragment(&params, version, &mut refs, &mut sink);
+        }
+        for b in &bodies {
+            let _ = learner.push_reacher(&header(KIND_REACHER, rl.len(), version), b);
+        }
+        for b in sink.done.drain(..) {
+            let _ = learner.push_setter(&header(KIND_SETTER, sl.len(), version), &b);
+        }
+        steps += (rl.t * envs) as u64;
+    }
+    Ok((self_cpu_s()? - cpu0) * 1e6 / steps as f64)
+}
+
+fn system(cfg_path: &std::path::Path, name: &str, actors: usize, seconds: f64) -> Result<serde_json::Value> {
+    let tmp = std::env::temp_dir().join(format!("goalrl-bench-{}-{name}-{actors}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let exe = std::env::current_exe()?;
+    let cpu0 = children_cpu_s()?;
+    let status = std::process::Command::new(exe)
+        .args(["train", "--config"])
+        .arg(cfg_path)
+        .args(["--actors", &actors.to_string(), "--max-minutes", &format!("{}", seconds / 60.0), "--run-dir"])
+        .arg(&tmp)
+        .args(["--set", "run.report_every_s=5"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .context("running goalrl train")?;
+    let cpu = children_cpu_s()? - cpu0;
+    anyhow::ensure!(status.success(), "training run failed: {status}");
+    let ck = goalrl_learner::checkpoint::Checkpoint::load(&goalrl_learner::checkpoint::latest(
+        &tmp.join("checkpoints"),
+    )?)?;
+    let text = std::fs::read_to_string(tmp.join("metrics.csv"))?;
+    let rows: Vec<Vec<f64>> =
+        text.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect()).collect();
+    let lags: Vec<f64> = rows.iter().map(|r| r[6]).filter(|v| v.is_finite()).collect();
+    let lag_mean = lags.iter().sum::<f64>() / lags.len().max(1) as f64;
+    let c = ck.counters;
+    let _ = std::fs::remove_dir_all(&tmp);
+    Ok(json!({
+        "bench": format!("system.{name}.{actors}"),
+        "steps_per_s": c.env_steps as f64 / ck.wall_s,
+        "updates_per_s": c.version as f64 / ck.wall_s,
+        "lag_mean": lag_mean,
+        "cpu_us_per_step": cpu * 1e6 / c.env_steps as f64,
+        "wall_s": ck.wall_s,
+        "env_steps": c.env_steps,
+    }))
+}
+
+pub fn run(scale: f64) -> Result<Vec<serde_json::Value>> {
+    let seconds = 60.0 * scale;
+    let mut rows = Vec::new();
+    for (name, path) in [
+        ("pointmass_gather", "configs/pointmass_gather_gated.toml"),
+        ("halfcheetah_random_goals", "configs/halfcheetah_random_goals.toml"),
+    ] {
+        let path = std::path::Path::new(path);
+        let cfg = Config::load(path, &[])?;
+        let single = single_process(&cfg, (seconds / 6.0).max(2.0))?;
+        for actors in [1, 2] {
+            let mut row = system(path, name, actors, seconds)?;
+            let cpu = row["cpu_us_per_step"].as_f64().unwrap_or(f64::NAN);
+            row["single_process_cpu_us_per_step"] = json!(single);
+            row["overhead"] = json!(cpu / single - 1.0);
+            rows.push(row);
+        }
+    }
+    Ok(rows)
+}
