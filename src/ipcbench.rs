@@ -20,17 +20,11 @@ struct Ends {
     woken: iceoryx2::port::listener::Listener<Ipc>,
 }
 
-fn services(
-    node: &Node<Ipc>,
-    id: &str,
-    peers: usize,
-    create: bool,
-) -> Result<(
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ()>,
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ()>,
-    iceoryx2::service::port_factory::event::PortFactory<Ipc>,
-    iceoryx2::service::port_factory::event::PortFactory<Ipc>,
-)> {
+type Bytes = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ()>;
+type Event = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
+
+/// ping (main → peers), pong (peers → main) and their wake-up events.
+fn services(node: &Node<Ipc>, id: &str, peers: usize, create: bool) -> Result<(Bytes, Bytes, Event, Event)> {
     let n = |w: &str| -> Result<ServiceName> { Ok(format!("goalrl-bench/{id}/{w}").as_str().try_into()?) };
     let ps = |w: &str, pubs: usize, subs: usize| -> Result<_> {
         let b = node
