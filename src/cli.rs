@@ -92,6 +92,20 @@ pub enum Command {
         #[arg(long)]
         deterministic: bool,
     },
+    /// Evaluates a checkpoint with the mean policy on fixed evaluation seeds (or, with
+    /// --oracle, the scripted gather policy on a config).
+    Eval {
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        #[arg(long)]
+        oracle: bool,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, default_value_t = 20)]
+        episodes: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Validates a config and prints it resolved.
     CheckConfig {
         file: PathBuf,
@@ -145,6 +159,22 @@ pub fn run(cli: Cli) -> Result<i32> {
             crate::bench::run(&suite, json, scale)?;
         }
         Command::BenchPeer { id, peers } => crate::ipcbench::peer(&id, peers)?,
+        Command::Eval { checkpoint, oracle, config, episodes, json } => {
+            if episodes == 0 {
+                bail!("--episodes must be at least 1");
+            }
+            let out = match (oracle, checkpoint, config) {
+                (true, _, Some(c)) => crate::eval::oracle(&Config::load(&c, &[])?, episodes)?,
+                (true, _, None) => bail!("--oracle needs --config"),
+                (false, Some(p), _) => crate::eval::checkpoint(&p, episodes)?,
+                (false, None, _) => bail!("give --checkpoint FILE (or --oracle --config FILE)"),
+            };
+            if json {
+                println!("{out}");
+            } else {
+                println!("{}", serde_json::to_string_pretty(&out)?);
+            }
+        }
         Command::CheckConfig { file, sets } => {
             let c = Config::load(&file, &sets)?;
             print!("{}", c.to_toml());

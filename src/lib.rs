@@ -11,6 +11,7 @@
 pub mod bench;
 pub mod cli;
 pub mod config;
+pub mod eval;
 pub mod ipcbench;
 pub mod logging;
 pub mod plot;

@@ -8,7 +8,7 @@
 mod ant;
 mod half_cheetah;
 mod mujoco;
-mod point_mass;
+pub mod point_mass;
 
 pub use ant::Ant;
 pub use half_cheetah::HalfCheetah;

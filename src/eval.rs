@@ -1,0 +1,129 @@
+//! `goalrl eval`: deterministic evaluation of a checkpoint (mean actions, mean goals) on fixed
+//! evaluation seeds that training never uses, and the scripted oracle that bounds gather scores.
+
+use crate::config::Config;
+use crate::run;
+use anyhow::{Context, Result, bail};
+use goalrl_actor::env::BodyKind;
+use goalrl_actor::env::point_mass::{A_MAX, V_MAX};
+use goalrl_actor::rollout::Sink;
+use goalrl_actor::task::{ObjectKind, TaskKind, make_task};
+use goalrl_learner::checkpoint::Checkpoint;
+use goalrl_protocol::EpisodeStats;
+use serde_json::json;
+use std::path::Path;
+
+/// Actor id reserved for evaluation, so its episode seeds differ from every training actor's.
+const EVAL_ACTOR: u32 = u32::MAX;
+
+#[derive(Default)]
+struct Episodes {
+    done: Vec<EpisodeStats>,
+    setter: Vec<Vec<f32>>,
+}
+
+impl Sink for Episodes {
+    fn setter_body(&mut self, env: usize) -> &mut [f32] {
+        &mut self.setter[env]
+    }
+    fn setter_done(&mut self, _: usize) {}
+    fn episode(&mut self, s: EpisodeStats) {
+        self.done.push(s);
+    }
+}
+
+/// Summary statistics of finished episodes, as `goalrl eval --json` prints them.
+pub fn summary(eps: &[EpisodeStats]) -> serde_json::Value {
+    let n = eps.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&EpisodeStats) -> f64| eps.iter().map(f).sum::<f64>() / n;
+    let ret = mean(&|e| e.ret);
+    let std = (eps.iter().map(|e| (e.ret - ret).powi(2)).sum::<f64>() / n).sqrt();
+    let set: f64 = eps.iter().map(|e| e.goals_set as f64).sum();
+    let reached: f64 = eps.iter().map(|e| e.goals_reached as f64).sum();
+    json!({
+        "episodes": eps.len(),
+        "return_mean": ret,
+        "return_std": std,
+        "goals_set_mean": set / n,
+        "goals_reached_mean": reached / n,
+        "goals_reached_pct": if set > 0.0 { 100.0 * reached / set } else { 0.0 },
+        "apples_mean": mean(&|e| e.apples as f64),
+        "bombs_mean": mean(&|e| e.bombs as f64),
+    })
+}
+
+/// Evaluates a checkpoint for `episodes` episodes with the mean policy.
+pub fn checkpoint(path: &Path, episodes: usize) -> Result<serde_json::Value> {
+    let ck = Checkpoint::load(path)?;
+    let cfg = Config::parse(&ck.config_toml, &[])
+        .with_context(|| format!("the config stored in {}", path.display()))?;
+    let s = run::setup(&cfg, "eval")?;
+    ck.check_layout(&s.agent.layout, path)?;
+    let mut ro = run::rollout(&cfg, s.agent.clone(), EVAL_ACTOR)?;
+    ro.deterministic = true;
+    let (rl, sl) = (s.reacher_layout, s.setter_layout);
+    let envs = ro.envs();
+    let mut sink = Episodes { done: Vec::new(), setter: vec![vec![0.0; sl.len()]; envs] };
+    let mut bodies = vec![vec![0.0f32; rl.len()]; envs];
+    ro.start(&ck.params, &mut sink);
+    while sink.done.len() < episodes {
+        let mut refs: Vec<&mut [f32]> = bodies.iter_mut().map(|b| b.as_mut_slice()).collect();
+        ro.fragment(&ck.params, ck.counters.version, &mut refs, &mut sink);
+    }
+    sink.done.truncate(episodes);
+    let mut out = summary(&sink.done);
+    out["checkpoint_version"] = json!(ck.counters.version);
+    out["env_steps_trained"] = json!(ck.counters.env_steps);
+    Ok(out)
+}
+
+/// The scripted gather policy: head for the nearest uncollected apple at full speed, braking
+/// so as to stop on it (point mass only).
+pub fn oracle(cfg: &Config, episodes: usize) -> Result<serde_json::Value> {
+    if cfg.env.body != BodyKind::PointMass || cfg.task.kind != TaskKind::Gather {
+        bail!("the oracle is defined for point-mass gather only");
+    }
+    let mut task = make_task(&cfg.env, &cfg.task)?;
+    let mut done = Vec::new();
+    for ep in 0..episodes {
+        task.reset(0xE7A1_0000 + ep as u64);
+        loop {
+            let o = task.observation().to_vec();
+            let (pos, vel) = ([o[0], o[1]], [o[2], o[3]]);
+            let target = task
+                .objects()
+                .iter()
+                .filter(|x| x.kind == ObjectKind::Apple && !x.collected)
+                .min_by(|a, b| {
+                    let d = |x: &goalrl_actor::task::Object| {
+                        (x.pos[0] - pos[0]).powi(2) + (x.pos[1] - pos[1]).powi(2)
+                    };
+                    d(a).total_cmp(&d(b))
+                })
+                .map(|x| x.pos);
+            let mut a = [0.0f32; 2];
+            if let Some(t) = target {
+                let d = [t[0] - pos[0], t[1] - pos[1]];
+                for i in 0..2 {
+                    // Fastest approach that can still stop: v² = 2·a·distance, per axis.
+                    let stop_v = (2.0 * A_MAX * d[i].abs()).sqrt().min(V_MAX);
+                    let want = d[i].signum() * stop_v.min(d[i].abs());
+                    a[i] = (want - vel[i]).clamp(-A_MAX, A_MAX) as f32;
+                }
+            }
+            let s = task.step(&a)?;
+            if s.done() {
+                let st = task.stats();
+                done.push(EpisodeStats {
+                    steps: st.steps as u32,
+                    apples: st.apples,
+                    bombs: st.bombs,
+                    ret: st.ret,
+                    ..Default::default()
+                });
+                break;
+            }
+        }
+    }
+    Ok(summary(&done))
+}

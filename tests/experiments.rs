@@ -1,0 +1,137 @@
+//! Every experiment config parses, resolves and runs a few hundred steps through a learner and
+//! an actor; `goalrl eval` and `goalrl plot` produce what they promise.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn goalrl() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_goalrl"))
+}
+
+fn configs() -> Vec<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    v.sort();
+    assert!(v.len() >= 12, "{v:?}");
+    v
+}
+
+#[test]
+fn every_config_resolves_and_runs_a_few_hundred_steps() {
+    let tmp = tempfile::tempdir().unwrap();
+    for c in configs() {
+        let out = goalrl().arg("check-config").arg(&c).output().unwrap();
+        assert!(out.status.success(), "{}: {}", c.display(), String::from_utf8_lossy(&out.stderr));
+        let resolved = String::from_utf8_lossy(&out.stdout);
+        assert!(resolved.contains("[reacher]") && resolved.contains("t_max"), "{resolved}");
+        let dir = tmp.path().join(c.file_stem().unwrap());
+        let out = goalrl()
+            .args(["train", "--serial", "--max-env-steps", "400", "--config"])
+            .arg(&c)
+            .arg("--run-dir")
+            .arg(&dir)
+            .args([
+                "--set",
+                "run.envs_per_actor=2",
+                "--set",
+                "run.t_max=10",
+                "--set",
+                "run.batch_fragments=2",
+            ])
+            .args(["--set", "run.setter_batch_fragments=1", "--set", "run.setter_t_max=1"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}: {}", c.display(), String::from_utf8_lossy(&out.stderr));
+        assert!(dir.join("metrics.csv").exists() && dir.join("checkpoints").exists(), "{}", c.display());
+    }
+}
+
+#[test]
+fn eval_prints_the_promised_fields_and_oracle_bounds_gather() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("ev");
+    let out = goalrl()
+        .args(["train", "--serial", "--max-env-steps", "2000", "--run-dir"])
+        .arg(&dir)
+        .args(["--set", "run.envs_per_actor=2", "--set", "run.batch_fragments=2"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ck = goalrl_learner::checkpoint::latest(&dir.join("checkpoints")).unwrap();
+    let out = goalrl()
+        .arg("eval")
+        .arg("--checkpoint")
+        .arg(&ck)
+        .args(["--episodes", "3", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in
+        ["return_mean", "return_std", "goals_reached_mean", "goals_reached_pct", "apples_mean", "bombs_mean"]
+    {
+        assert!(v[key].is_number(), "{key} missing in {v}");
+    }
+    assert_eq!(v["episodes"], 3);
+    // Deterministic: the same evaluation twice gives the same numbers.
+    let again = goalrl()
+        .arg("eval")
+        .arg("--checkpoint")
+        .arg(&ck)
+        .args(["--episodes", "3", "--json"])
+        .output()
+        .unwrap();
+    assert_eq!(out.stdout, again.stdout);
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/pointmass_gather_gated.toml");
+    let out = goalrl()
+        .args(["eval", "--oracle", "--episodes", "20", "--json", "--config"])
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r = v["return_mean"].as_f64().unwrap();
+    assert!(r > 4.0 && r <= 5.0, "oracle score {r}");
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let b = std::fs::read(path).unwrap();
+    assert_eq!(&b[1..4], b"PNG");
+    let be = |i: usize| u32::from_be_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+    (be(16), be(20))
+}
+
+#[test]
+fn plot_draws_learning_curves_of_several_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let header = "wall_s,env_steps,steps_per_s,updates,reacher_updates,setter_updates,lag_mean,episodes,return_mean,goals_set_mean,goals_reached_mean,goals_reached_pct,apples_mean,bombs_mean,policy_loss,value_loss,entropy,setter_policy_loss,setter_value_loss,dropped,skipped";
+    let mut dirs = Vec::new();
+    for run in 0..2 {
+        let d = tmp.path().join(format!("run{run}"));
+        std::fs::create_dir_all(&d).unwrap();
+        let rows: Vec<String> = (1..20)
+            .map(|i| {
+                format!(
+                    "{},{},0,0,0,0,1,10,{},20,{},50,1,0,0,0,0,0,0,0,0",
+                    i,
+                    i * 1000,
+                    i as f64 * 0.1 + run as f64,
+                    i
+                )
+            })
+            .collect();
+        std::fs::write(d.join("metrics.csv"), format!("{header}\n{}\n", rows.join("\n"))).unwrap();
+        dirs.push(d);
+    }
+    let out_dir = tmp.path().join("figs");
+    let out = goalrl().arg("plot").args(&dirs).arg("--out").arg(&out_dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["curve_return.png", "curve_goals.png"] {
+        let p = out_dir.join(f);
+        assert!(std::fs::metadata(&p).unwrap().len() > 10_000, "{f} is nearly empty");
+        assert_eq!(png_size(&p), (900, 540));
+    }
+}
