@@ -351,8 +351,9 @@ impl Rollout {
             // ---- step each environment
             for b in 0..b_n {
                 let a = &self.out.actions[b * act..(b + 1) * act];
+                let scale = self.tasks[b].body().action_scale();
                 for (c, &v) in clipped.iter_mut().zip(a) {
-                    *c = v.clamp(-1.0, 1.0);
+                    *c = v.clamp(-1.0, 1.0) * scale;
                 }
                 if self.hierarchical() {
                     self.embed(b, &mut z_t);

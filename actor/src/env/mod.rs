@@ -96,6 +96,11 @@ pub trait Env: Send {
     fn pos_dim(&self) -> usize;
     /// Time one step stands for, in seconds (1 for the point mass, whose unit is the step).
     fn dt(&self) -> f64;
+    /// What a policy output of ±1 means for this body: the rollout multiplies its [−1, 1]
+    /// actions by this, so the whole tanh range is usable (the point mass accepts ±0.1).
+    fn action_scale(&self) -> f32 {
+        1.0
+    }
     /// Starts an episode whose initial state is drawn from `seed` alone.
     fn reset(&mut self, seed: u64);
     /// Applies `action` (each component in [−1, 1] by convention) for one step.
@@ -121,6 +126,9 @@ impl<E: Env + ?Sized> Env for Box<E> {
     }
     fn dt(&self) -> f64 {
         (**self).dt()
+    }
+    fn action_scale(&self) -> f32 {
+        (**self).action_scale()
     }
     fn reset(&mut self, seed: u64) {
         (**self).reset(seed)

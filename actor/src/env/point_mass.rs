@@ -40,6 +40,9 @@ impl Env for PointMass {
     fn dt(&self) -> f64 {
         1.0
     }
+    fn action_scale(&self) -> f32 {
+        A_MAX as f32
+    }
     fn reset(&mut self, _seed: u64) {
         self.state = [0.0; 4];
     }
