@@ -26,6 +26,9 @@ pub struct A3cConfig {
     pub value_coef: f32,
     /// GAE(λ) instead of n-step returns (with correction = "none").
     pub gae_lambda: Option<f32>,
+    /// Default V-trace, not the thesis's plain A3C: the thesis's Hogwild workers had almost no
+    /// policy lag, goalrl's actors run ~8 updates behind the learner, and plain A3C collapsed
+    /// there (point-mass gather after 3 minutes: return 0.33 with "none", 4.13 with "vtrace").
     pub correction: Correction,
 }
 

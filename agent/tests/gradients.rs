@@ -5,7 +5,7 @@
 mod common;
 
 use common::*;
-use goalrl_agent::a3c::A3cConfig;
+use goalrl_agent::a3c::{A3cConfig, Correction};
 use goalrl_agent::categorical;
 use goalrl_agent::gaussian::Spherical;
 use goalrl_agent::linear::Linear;
@@ -446,12 +446,20 @@ fn reacher_targets(
 
 #[test]
 fn reacher_loss_gradient_nstep() {
-    check_reacher_loss(2, A3cConfig { gamma: 0.9, ..Default::default() }, "πR n-step");
+    check_reacher_loss(
+        2,
+        A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() },
+        "πR n-step",
+    );
 }
 
 #[test]
 fn reacher_loss_gradient_gae_and_vtrace() {
-    check_reacher_loss(2, A3cConfig { gamma: 0.9, gae_lambda: Some(0.95), ..Default::default() }, "πR GAE");
+    check_reacher_loss(
+        2,
+        A3cConfig { gamma: 0.9, gae_lambda: Some(0.95), correction: Correction::None, ..Default::default() },
+        "πR GAE",
+    );
     let vt =
         A3cConfig { gamma: 0.9, correction: goalrl_agent::a3c::Correction::Vtrace, ..Default::default() };
     check_reacher_loss(2, vt, "πR V-trace");
@@ -459,5 +467,9 @@ fn reacher_loss_gradient_gae_and_vtrace() {
 
 #[test]
 fn flat_loss_gradient() {
-    check_reacher_loss(0, A3cConfig { entropy_beta: 0.05, ..Default::default() }, "flat A3C");
+    check_reacher_loss(
+        0,
+        A3cConfig { entropy_beta: 0.05, correction: Correction::None, ..Default::default() },
+        "flat A3C",
+    );
 }

@@ -2,7 +2,7 @@
 //! goal-reaching problem, πS on a two-armed contextual bandit, and bit-identical parameters
 //! for the same seed.
 
-use goalrl_agent::a3c::A3cConfig;
+use goalrl_agent::a3c::{A3cConfig, Correction};
 use goalrl_agent::params::Layout;
 use goalrl_agent::reacher::{
     ActOutput, ActScratch, Reacher, ReacherBatch, ReacherConfig, ReacherState, ReacherWorkspace,
@@ -26,7 +26,7 @@ fn train_reacher(updates: usize, epsilon: f32, seed: u64) -> (Vec<f32>, Vec<f32>
     let mut p = vec![0.0; layout.len];
     r.init(&mut p, &mut rng);
     let mut opt = RmsProp::new(RmsPropConfig { learning_rate: 3e-4, decay: 0.99, epsilon }, layout.len);
-    let cfg = A3cConfig { gamma: 0.9, ..Default::default() };
+    let cfg = A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() };
     let (mut x, mut goal, mut steps) = (vec![0.0f32; B], vec![0.0f32; B], vec![0usize; B]);
     for g in &mut goal {
         *g = if rng.random::<bool>() { 1.0 } else { -1.0 };
@@ -145,7 +145,7 @@ fn setter_solves_a_two_armed_contextual_bandit() {
     let mut p = vec![0.0; layout.len];
     s.init(&mut p, &mut rng);
     let mut opt = RmsProp::new(RmsPropConfig { learning_rate: 1e-2, ..Default::default() }, layout.len);
-    let a3c = A3cConfig { gamma: 0.9, entropy_beta: 0.0, ..Default::default() };
+    let a3c = A3cConfig { gamma: 0.9, entropy_beta: 0.0, correction: Correction::None, ..Default::default() };
     let n = 32;
     let mut curve = Vec::new();
     for _ in 0..300 {

@@ -211,14 +211,14 @@ fn linear_setter_goals_rule() {
     check(
         cfg(SetterKind::Linear, UpdateRule::Goals),
         None,
-        A3cConfig { gamma: 0.9, ..Default::default() },
+        A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() },
         "linear πS",
     );
 }
 
 #[test]
 fn gated_setter_both_rules_and_vtrace() {
-    let a3c = A3cConfig { gamma: 0.9, ..Default::default() };
+    let a3c = A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() };
     check(cfg(SetterKind::Gated, UpdateRule::Goals), None, a3c, "gated πS goals");
     check(cfg(SetterKind::Gated, UpdateRule::States), None, a3c, "gated πS states");
     let vt = A3cConfig { correction: Correction::Vtrace, ..a3c };
@@ -227,7 +227,7 @@ fn gated_setter_both_rules_and_vtrace() {
 
 #[test]
 fn soft_attention_trained_end_to_end() {
-    let a3c = A3cConfig { gamma: 0.9, ..Default::default() };
+    let a3c = A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() };
     let att = AttentionConfig {
         kind: AttentionKind::Soft,
         net: AttentionNet::Linear,
@@ -241,7 +241,7 @@ fn soft_attention_trained_end_to_end() {
 
 #[test]
 fn hard_attention_as_a_discrete_action() {
-    let a3c = A3cConfig { gamma: 0.9, ..Default::default() };
+    let a3c = A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() };
     let att = AttentionConfig {
         kind: AttentionKind::Hard,
         net: AttentionNet::Linear,
