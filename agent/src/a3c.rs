@@ -57,22 +57,48 @@ pub struct LossStats {
     pub samples: usize,
 }
 
-/// Value targets and advantages for one batch, following `cfg`.
+/// How each step of a batch ended, time-major (index t·B + b).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Ends<'a> {
+    pub t: usize,
+    pub b: usize,
+    pub rewards: &'a [f32],
+    pub terminal: &'a [f32],
+    pub truncated: &'a [f32],
+    pub boot: &'a [f32],
+}
+
+/// Value targets and advantages (T·B each) for one batch, following `cfg`; `values` holds
+/// V_0..V_T and `log_rho` the log ratios of learner and behaviour policy.
 pub(crate) fn targets(
     cfg: &A3cConfig,
-    steps: &crate::returns::Steps,
+    ends: Ends,
+    values: &[f32],
     log_rho: &[f32],
-    targets: &mut [f32],
-    adv: &mut [f32],
+    targets: &mut Vec<f32>,
+    adv: &mut Vec<f32>,
 ) {
-    use crate::returns::{gae, nstep, vtrace};
+    use crate::returns::{Steps, gae, nstep, vtrace};
+    let tb = ends.t * ends.b;
+    targets.resize(tb, 0.0);
+    adv.resize(tb, 0.0);
+    let steps = Steps {
+        t: ends.t,
+        b: ends.b,
+        rewards: ends.rewards,
+        terminal: ends.terminal,
+        truncated: ends.truncated,
+        boot: ends.boot,
+        values,
+        gamma: cfg.gamma,
+    };
     match (cfg.correction, cfg.gae_lambda) {
-        (Correction::Vtrace, _) => vtrace(steps, log_rho, 1.0, 1.0, targets, adv),
-        (Correction::None, Some(lambda)) => gae(steps, lambda, adv, targets),
+        (Correction::Vtrace, _) => vtrace(&steps, log_rho, 1.0, 1.0, targets, adv),
+        (Correction::None, Some(lambda)) => gae(&steps, lambda, adv, targets),
         (Correction::None, None) => {
-            nstep(steps, targets);
+            nstep(&steps, targets);
             for (i, a) in adv.iter_mut().enumerate() {
-                *a = targets[i] - steps.values[i];
+                *a = targets[i] - values[i];
             }
         }
     }
