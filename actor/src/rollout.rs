@@ -132,6 +132,8 @@ impl Rollout {
             ReacherLayout { t: cfg.t_max, n_in: r.input_dim(), act: r.act_dim, hidden: r.hidden };
         let parts = agent.setter.as_ref().and_then(|s| s.attention).map_or(0, |a| a.input);
         let z_dim = agent.spec.goal_dim;
+        // Invariants of every embedding goalrl defines; the per-step buffers rely on them.
+        assert!(z_dim <= 2 && parts <= 64, "goal space of {z_dim} dimensions, attention input of {parts}");
         let setter_layout = SetterLayout { t: cfg.setter_t_max, k: z_dim, parts };
         let alpha = 1.0 / tasks[0].spec().dt as f32;
         let mut ro = Self {
@@ -207,8 +209,10 @@ impl Rollout {
             },
             Embedding::Attention => {
                 let slot = &self.goals[env];
-                let mut x = vec![0.0; slot.parts.len()];
-                attention_input(task, &mut x);
+                // 12 parts of 2 values and 5 indicators fit on the stack: no allocation per step.
+                let mut buf = [0.0f32; 64];
+                let x = &mut buf[..slot.parts.len()];
+                attention_input(task, x);
                 let att = self.agent.setter.as_ref().and_then(|s| s.attention).expect("attention configured");
                 let k = self.z_dim;
                 match att.cfg.kind {
@@ -293,8 +297,9 @@ impl Rollout {
             *c = *o as f32;
         }
         let k = self.z_dim;
-        let mut z = vec![0.0; k];
-        self.embed(env, &mut z);
+        let mut zbuf = [0.0f32; 2];
+        let z = &mut zbuf[..k];
+        self.embed(env, z);
         let g = &self.goals[env].goal;
         let col = &mut self.inputs[env * n_in..(env + 1) * n_in];
         for d in 0..k {
