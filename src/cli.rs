@@ -112,9 +112,13 @@ pub enum Command {
         #[arg(long = "set")]
         sets: Vec<String>,
     },
-    /// Draws the learning curves of run directories as PNG.
+    /// Draws the learning curves of run directories as PNG (one line per run, or per
+    /// --group NAME=DIR,DIR,... averaged with a ±1 std band).
     Plot {
         runs: Vec<PathBuf>,
+        #[arg(long = "group")]
+        groups: Vec<String>,
+        /// Output directory (default: the first run directory).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -179,8 +183,17 @@ pub fn run(cli: Cli) -> Result<i32> {
             let c = Config::load(&file, &sets)?;
             print!("{}", c.to_toml());
         }
-        Command::Plot { runs, out } => {
-            for p in crate::plot::learning_curves(&runs, out.as_deref())? {
+        Command::Plot { runs, groups, out } => {
+            let mut all: Vec<crate::plot::Group> =
+                groups.iter().map(|g| crate::plot::Group::parse(g)).collect::<Result<_>>()?;
+            for r in &runs {
+                let name = r.file_name().and_then(|n| n.to_str()).unwrap_or("run").to_string();
+                all.push(crate::plot::Group { name, runs: vec![r.clone()] });
+            }
+            let out = out
+                .or_else(|| all.first().and_then(|g| g.runs.first().cloned()))
+                .context("give a run directory")?;
+            for p in crate::plot::learning_curves(&all, &out)? {
                 println!("{}", p.display());
             }
         }

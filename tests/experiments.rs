@@ -127,9 +127,17 @@ fn plot_draws_learning_curves_of_several_runs() {
         dirs.push(d);
     }
     let out_dir = tmp.path().join("figs");
-    let out = goalrl().arg("plot").args(&dirs).arg("--out").arg(&out_dir).output().unwrap();
+    let group = format!("both={},{}", dirs[0].display(), dirs[1].display());
+    let out = goalrl()
+        .arg("plot")
+        .args(&dirs)
+        .args(["--group", &group])
+        .arg("--out")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for f in ["curve_return.png", "curve_goals.png"] {
+    for f in ["curve_return.png", "curve_goals.png", "curve_goals_pct.png"] {
         let p = out_dir.join(f);
         assert!(std::fs::metadata(&p).unwrap().len() > 10_000, "{f} is nearly empty");
         assert_eq!(png_size(&p), (900, 540));
