@@ -226,7 +226,9 @@ fn two_runs_at_once_stay_apart() {
     assert!(b.0.wait().unwrap().success());
     for d in [da, db] {
         let c = newest(&d).counters;
-        assert_eq!((c.dropped_mismatch, c.dropped_stale), (0, 0), "{}", d.display());
+        // A fragment of the other run would be dropped as mismatched (its layout hash and run
+        // differ); stale drops can happen on a loaded machine and are counted, not a leak.
+        assert_eq!(c.dropped_mismatch, 0, "{}", d.display());
         // Every fragment came from this run's own single actor: its episodes match its steps.
         assert!(c.env_steps >= 16000 && c.env_steps < 16000 + 4 * 20 * 50, "{c:?}");
     }
