@@ -66,9 +66,14 @@ fn at(c: &[(f64, f64)], x: f64) -> f64 {
 
 /// Mean and std of a group's curves on a common grid of env steps (up to the shortest run).
 fn band(curves: &[Vec<(f64, f64)>]) -> Vec<(f64, f64, f64)> {
+    // A run without this metric (e.g. % of goals for the flat agent) contributes nothing.
+    let curves: Vec<&Vec<(f64, f64)>> = curves.iter().filter(|c| !c.is_empty()).collect();
+    if curves.is_empty() {
+        return Vec::new();
+    }
     let start = curves.iter().filter_map(|c| c.first().map(|p| p.0)).fold(0.0, f64::max);
     let end = curves.iter().filter_map(|c| c.last().map(|p| p.0)).fold(f64::MAX, f64::min);
-    if curves.is_empty() || end <= start {
+    if end <= start {
         return curves.first().map(|c| c.iter().map(|p| (p.0, p.1, 0.0)).collect()).unwrap_or_default();
     }
     (0..=60)

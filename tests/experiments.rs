@@ -113,9 +113,11 @@ fn plot_draws_learning_curves_of_several_runs() {
         let d = tmp.path().join(format!("run{run}"));
         std::fs::create_dir_all(&d).unwrap();
         let rows: Vec<String> = (1..20)
+            // Run 1 has no % of goals (a flat agent sets none): its curve is simply left out.
             .map(|i| {
+                let pct = if run == 0 { "50" } else { "" };
                 format!(
-                    "{},{},0,0,0,0,1,10,{},20,{},50,1,0,0,0,0,0,0,0,0",
+                    "{},{},0,0,0,0,1,10,{},20,{},{pct},1,0,0,0,0,0,0,0,0",
                     i,
                     i * 1000,
                     i as f64 * 0.1 + run as f64,

@@ -166,20 +166,6 @@ impl Rollout {
         self.tasks.len()
     }
 
-    pub fn task(&self, env: usize) -> &dyn Task {
-        self.tasks[env].as_ref()
-    }
-
-    /// The goal environment `env` is pursuing (empty for the flat agent).
-    pub fn goal(&self, env: usize) -> &[f32] {
-        &self.goals[env].goal
-    }
-
-    /// Attention weights of the active goal (empty without attention).
-    pub fn attention_weights(&self, env: usize) -> &[f32] {
-        &self.goals[env].action.weights
-    }
-
     fn episode_seed(&self, env: usize, episode: u64) -> u64 {
         let mix = |x: u64| x.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(29);
         mix(self.seed ^ mix((self.actor_id as u64) << 32 | env as u64) ^ mix(episode + 1))
