@@ -154,6 +154,13 @@ fn actor_args(config: &Config, s: &Setup, run_id: &str, actor_id: u32, determini
     }
 }
 
+fn exit_code(e: LearnerExit) -> i32 {
+    match e {
+        LearnerExit::Budget => exit::OK,
+        LearnerExit::Interrupted => exit::INTERRUPTED,
+    }
+}
+
 /// `goalrl learner`: returns the process exit code.
 pub fn learner_process(
     run_dir: &Path,
@@ -169,10 +176,7 @@ pub fn learner_process(
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
     let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall);
     let (exit, _) = goalrl_learner::worker::run::<iceoryx2::service::ipc::Service>(learner, &args, &stop)?;
-    Ok(match exit {
-        LearnerExit::Budget => exit::OK,
-        LearnerExit::Interrupted => exit::INTERRUPTED,
-    })
+    Ok(exit_code(exit))
 }
 
 /// `goalrl actor`: returns the process exit code.
@@ -229,10 +233,7 @@ pub fn serial(
         Ok(Err(e)) => bail!("actor: {e}"),
         Err(_) => bail!("the actor thread panicked"),
     }
-    Ok(match exit {
-        LearnerExit::Budget => exit::OK,
-        LearnerExit::Interrupted => exit::INTERRUPTED,
-    })
+    Ok(exit_code(exit))
 }
 
 /// A fresh run directory under `runs/` (or the one asked for), with the resolved config.

@@ -295,6 +295,32 @@ fn batch<'a>(f: &'a Fixture, t: usize, b: usize) -> ReacherBatch<'a> {
     }
 }
 
+/// The f64 reference forward of sequence `j`: actor outputs over T steps, critic over T + 1,
+/// with the state zeroed after every episode end, from the fragment's stored state.
+fn reference_unroll(
+    q: &[f64],
+    r: &Reacher,
+    f: &Fixture,
+    t: usize,
+    b: usize,
+    j: usize,
+) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let (n_in, h) = (r.input_dim(), r.hidden);
+    let xs: Vec<Vec<f64>> =
+        (0..=t).map(|s| to64(&f.inputs[(s * b + j) * n_in..(s * b + j + 1) * n_in])).collect();
+    let mut keep = vec![1.0; t + 1];
+    for s in 0..t {
+        if f.terminal[s * b + j] > 0.5 || f.truncated[s * b + j] > 0.5 {
+            keep[s + 1] = 0.0;
+        }
+    }
+    let st = &f.state;
+    let col = |v: &[f32]| to64(&v[j * h..(j + 1) * h]);
+    let ys = recurrent(q, &r.actor, &xs[..t], &keep[..t], &col(&st.actor_h), &col(&st.actor_c));
+    let vs = recurrent(q, &r.critic, &xs, &keep, &col(&st.critic_h), &col(&st.critic_c));
+    (ys, vs)
+}
+
 /// The surrogate A3C loss in f64 with the targets and advantages held fixed (they are
 /// constants of the gradient: A3C does not differentiate through them).
 fn reacher_reference(
@@ -307,35 +333,9 @@ fn reacher_reference(
     targets: &[f64],
     adv: &[f64],
 ) -> f64 {
-    let n_in = r.input_dim();
-    let h = r.hidden;
     let mut total = 0.0;
     for j in 0..b {
-        let xs: Vec<Vec<f64>> =
-            (0..=t).map(|s| to64(&f.inputs[(s * b + j) * n_in..(s * b + j + 1) * n_in])).collect();
-        let mut keep = vec![1.0; t + 1];
-        for s in 0..t {
-            if f.terminal[s * b + j] > 0.5 || f.truncated[s * b + j] > 0.5 {
-                keep[s + 1] = 0.0;
-            }
-        }
-        let st = &f.state;
-        let ys = recurrent(
-            q,
-            &r.actor,
-            &xs[..t],
-            &keep[..t],
-            &to64(&st.actor_h[j * h..(j + 1) * h]),
-            &to64(&st.actor_c[j * h..(j + 1) * h]),
-        );
-        let vs = recurrent(
-            q,
-            &r.critic,
-            &xs,
-            &keep,
-            &to64(&st.critic_h[j * h..(j + 1) * h]),
-            &to64(&st.critic_c[j * h..(j + 1) * h]),
-        );
+        let (ys, vs) = reference_unroll(q, r, f, t, b, j);
         for s in 0..t {
             let i = s * b + j;
             let a = to64(&f.actions[i * r.act_dim..(i + 1) * r.act_dim]);
@@ -378,36 +378,10 @@ fn reacher_targets(
 ) -> (Vec<f64>, Vec<f64>) {
     use goalrl_agent::returns::Steps;
     let q = to64(p);
-    let n_in = r.input_dim();
-    let h = r.hidden;
     let mut values = vec![0.0f32; (t + 1) * b];
     let mut log_rho = vec![0.0f32; t * b];
     for j in 0..b {
-        let xs: Vec<Vec<f64>> =
-            (0..=t).map(|s| to64(&f.inputs[(s * b + j) * n_in..(s * b + j + 1) * n_in])).collect();
-        let mut keep = vec![1.0; t + 1];
-        for s in 0..t {
-            if f.terminal[s * b + j] > 0.5 || f.truncated[s * b + j] > 0.5 {
-                keep[s + 1] = 0.0;
-            }
-        }
-        let st = &f.state;
-        let vs = recurrent(
-            &q,
-            &r.critic,
-            &xs,
-            &keep,
-            &to64(&st.critic_h[j * h..(j + 1) * h]),
-            &to64(&st.critic_c[j * h..(j + 1) * h]),
-        );
-        let ys = recurrent(
-            &q,
-            &r.actor,
-            &xs[..t],
-            &keep[..t],
-            &to64(&st.actor_h[j * h..(j + 1) * h]),
-            &to64(&st.actor_c[j * h..(j + 1) * h]),
-        );
+        let (ys, vs) = reference_unroll(&q, r, f, t, b, j);
         for s in 0..=t {
             values[s * b + j] = vs[s][0] as f32;
         }

@@ -108,6 +108,18 @@ pub struct Learner {
     sws: SetterWorkspace,
 }
 
+/// Counts one more fragment into a batch of `b`; when that fills it, empties the count and
+/// returns the batch's mean policy lag.
+fn fill(filled: &mut usize, lag_sum: &mut u64, b: usize, lag: u64) -> Option<f32> {
+    *filled += 1;
+    *lag_sum += lag;
+    if *filled < b {
+        return None;
+    }
+    *filled = 0;
+    Some(std::mem::take(lag_sum) as f32 / b as f32)
+}
+
 /// Copies column block `src` (rows × cols, fragment-major) into columns t·B + b of `dst`.
 fn scatter(dst: &mut [f32], src: &[f32], rows: usize, b: usize, big_b: usize) {
     for (t, col) in src.chunks_exact(rows).enumerate() {
@@ -211,15 +223,12 @@ impl Learner {
         {
             dst[b * hd..(b + 1) * hd].copy_from_slice(&f.state[m * hd..(m + 1) * hd]);
         }
-        rb.lag_sum += self.counters.version.saturating_sub(h.policy_version);
-        rb.filled += 1;
         self.counters.env_steps += l.t as u64;
         self.counters.fragments_trained += 1;
-        if rb.filled < rb.b {
+        let lag = self.counters.version.saturating_sub(h.policy_version);
+        let Some(lag_mean) = fill(&mut rb.filled, &mut rb.lag_sum, rb.b, lag) else {
             return Ok(None);
-        }
-        rb.filled = 0;
-        let lag_mean = std::mem::take(&mut rb.lag_sum) as f32 / rb.b as f32;
+        };
         let batch = ReacherBatch {
             t: l.t,
             b: rb.b,
@@ -269,13 +278,10 @@ impl Learner {
         scatter(&mut sb.truncated, f.truncated, 1, b, bb);
         scatter(&mut sb.boot, f.boot, 1, b, bb);
         scatter(&mut sb.logp, f.logp, 1, b, bb);
-        sb.lag_sum += self.counters.version.saturating_sub(h.policy_version);
-        sb.filled += 1;
-        if sb.filled < sb.b {
+        let lag = self.counters.version.saturating_sub(h.policy_version);
+        let Some(lag_mean) = fill(&mut sb.filled, &mut sb.lag_sum, sb.b, lag) else {
             return Ok(None);
-        }
-        sb.filled = 0;
-        let lag_mean = std::mem::take(&mut sb.lag_sum) as f32 / sb.b as f32;
+        };
         let batch = SetterBatch {
             t: l.t,
             b: sb.b,
