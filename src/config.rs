@@ -64,7 +64,7 @@ impl Default for SetterA3c {
             entropy_beta: -0.3,
             value_coef: 0.5,
             gae_lambda: None,
-            correction: Correction::None,
+            correction: Correction::Vtrace,
         }
     }
 }
@@ -292,5 +292,22 @@ impl Config {
             setter: self.setter_a3c.into(),
             optimizer: self.optimizer,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The thesis's plain A3C collapses under this runtime's policy lag (docs/RESULTS.md), so an
+    /// experiment that names no correction must get V-trace at both levels.
+    #[test]
+    fn both_levels_default_to_vtrace() {
+        let c = Config::parse("", &[]).unwrap();
+        assert_eq!(c.reacher_a3c.correction, Correction::Vtrace);
+        assert_eq!(c.setter_a3c.correction, Correction::Vtrace);
+        assert_eq!(A3cConfig::default().correction, Correction::Vtrace);
+        let c = Config::parse("", &["reacher_a3c.correction=\"none\"".into()]).unwrap();
+        assert_eq!(c.reacher_a3c.correction, Correction::None);
     }
 }

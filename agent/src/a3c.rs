@@ -39,7 +39,7 @@ impl Default for A3cConfig {
             entropy_beta: 0.01,
             value_coef: 0.5,
             gae_lambda: None,
-            correction: Correction::None,
+            correction: Correction::Vtrace,
         }
     }
 }
