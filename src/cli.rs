@@ -105,6 +105,9 @@ pub enum Command {
         episodes: usize,
         #[arg(long)]
         json: bool,
+        /// Record the first episode (positions, goals, objects, values, attention) as JSON.
+        #[arg(long)]
+        trace: Option<PathBuf>,
     },
     /// Validates a config and prints it resolved.
     CheckConfig {
@@ -118,6 +121,13 @@ pub enum Command {
         runs: Vec<PathBuf>,
         #[arg(long = "group")]
         groups: Vec<String>,
+        /// A trace from `goalrl eval --trace`: draws trajectory.png (and attention.png when the
+        /// agent attends).
+        #[arg(long)]
+        trace: Option<PathBuf>,
+        /// A point-mass checkpoint: draws πR's value over the map (value_map.png).
+        #[arg(long)]
+        value_map: Option<PathBuf>,
         /// Output directory (default: the first run directory).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -163,14 +173,14 @@ pub fn run(cli: Cli) -> Result<i32> {
             crate::bench::run(&suite, json, scale)?;
         }
         Command::BenchPeer { id, peers } => crate::ipcbench::peer(&id, peers)?,
-        Command::Eval { checkpoint, oracle, config, episodes, json } => {
+        Command::Eval { checkpoint, oracle, config, episodes, json, trace } => {
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
             }
             let out = match (oracle, checkpoint, config) {
                 (true, _, Some(c)) => crate::eval::oracle(&Config::load(&c, &[])?, episodes)?,
                 (true, _, None) => bail!("--oracle needs --config"),
-                (false, Some(p), _) => crate::eval::checkpoint(&p, episodes)?,
+                (false, Some(p), _) => crate::eval::checkpoint(&p, episodes, trace.as_deref())?,
                 (false, None, _) => bail!("give --checkpoint FILE (or --oracle --config FILE)"),
             };
             if json {
@@ -183,7 +193,7 @@ pub fn run(cli: Cli) -> Result<i32> {
             let c = Config::load(&file, &sets)?;
             print!("{}", c.to_toml());
         }
-        Command::Plot { runs, groups, out } => {
+        Command::Plot { runs, groups, trace, value_map, out } => {
             let mut all: Vec<crate::plot::Group> =
                 groups.iter().map(|g| crate::plot::Group::parse(g)).collect::<Result<_>>()?;
             for r in &runs {
@@ -192,8 +202,25 @@ pub fn run(cli: Cli) -> Result<i32> {
             }
             let out = out
                 .or_else(|| all.first().and_then(|g| g.runs.first().cloned()))
-                .context("give a run directory")?;
-            for p in crate::plot::learning_curves(&all, &out)? {
+                .context("give a run directory or --out DIR")?;
+            let mut written = Vec::new();
+            if !all.is_empty() {
+                written.extend(crate::plot::learning_curves(&all, &out)?);
+            }
+            if let Some(t) = trace {
+                let t = crate::plot::read_trace(&t)?;
+                written.push(crate::plot::trajectory(&t, &out)?);
+                if !t.steps[0].weights.is_empty() {
+                    written.push(crate::plot::attention(&t, &out)?);
+                }
+            }
+            if let Some(c) = value_map {
+                written.push(crate::plot::value_map(&crate::eval::value_map(&c, 61)?, &out)?);
+            }
+            if written.is_empty() {
+                bail!("nothing to draw: give run directories, --group, --trace or --value-map");
+            }
+            for p in written {
                 println!("{}", p.display());
             }
         }

@@ -6,8 +6,9 @@ use crate::run;
 use anyhow::{Context, Result, bail};
 use goalrl_actor::env::BodyKind;
 use goalrl_actor::env::point_mass::{A_MAX, V_MAX};
-use goalrl_actor::rollout::Sink;
+use goalrl_actor::rollout::{Embedding, Sink};
 use goalrl_actor::task::{ObjectKind, TaskKind, make_task};
+use goalrl_actor::trace::{Trace, gather_part_names};
 use goalrl_learner::checkpoint::Checkpoint;
 use goalrl_protocol::EpisodeStats;
 use serde_json::json;
@@ -52,8 +53,9 @@ pub fn summary(eps: &[EpisodeStats]) -> serde_json::Value {
     })
 }
 
-/// Evaluates a checkpoint for `episodes` episodes with the mean policy.
-pub fn checkpoint(path: &Path, episodes: usize) -> Result<serde_json::Value> {
+/// Evaluates a checkpoint for `episodes` episodes with the mean policy; with `trace`, writes the
+/// first episode of environment 0 there as JSON ([`Trace`]).
+pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<serde_json::Value> {
     let ck = Checkpoint::load(path)?;
     let cfg = Config::parse(&ck.config_toml, &[])
         .with_context(|| format!("the config stored in {}", path.display()))?;
@@ -65,12 +67,23 @@ pub fn checkpoint(path: &Path, episodes: usize) -> Result<serde_json::Value> {
     let envs = ro.envs();
     let mut sink = Episodes { done: Vec::new(), setter: vec![vec![0.0; sl.len()]; envs] };
     let mut bodies = vec![vec![0.0f32; rl.len()]; envs];
+    if trace.is_some() {
+        let parts = match cfg.agent.embedding {
+            Embedding::Attention => gather_part_names(cfg.task.apples, cfg.task.bombs),
+            _ => Vec::new(),
+        };
+        ro.trace = Some(Trace { body: format!("{:?}", cfg.env.body), parts, ..Default::default() });
+    }
     ro.start(&ck.params, &mut sink);
-    while sink.done.len() < episodes {
+    while sink.done.len() < episodes || ro.trace.as_ref().is_some_and(|t| !t.done) {
         let mut refs: Vec<&mut [f32]> = bodies.iter_mut().map(|b| b.as_mut_slice()).collect();
         ro.fragment(&ck.params, ck.counters.version, &mut refs, &mut sink);
     }
     sink.done.truncate(episodes);
+    if let (Some(file), Some(t)) = (trace, &ro.trace) {
+        let text = serde_json::to_string(t)?;
+        std::fs::write(file, text).with_context(|| format!("writing the trace {}", file.display()))?;
+    }
     let mut out = summary(&sink.done);
     out["checkpoint_version"] = json!(ck.counters.version);
     out["env_steps_trained"] = json!(ck.counters.env_steps);
@@ -126,4 +139,56 @@ pub fn oracle(cfg: &Config, episodes: usize) -> Result<serde_json::Value> {
         }
     }
     Ok(summary(&done))
+}
+
+/// πR's value over the point-mass map for one goal (thesis fig. 5.4 right): the body at rest at
+/// each of `n` × `n` positions in [−range, range]², a fresh LSTM state, and the goal "be at the
+/// origin" (for the closest-apple embedding: an apple at the origin and the goal z = 0).
+pub struct ValueMap {
+    pub range: f64,
+    pub n: usize,
+    /// Row-major, y outer: `values[iy·n + ix]`.
+    pub values: Vec<f32>,
+}
+
+pub fn value_map(path: &Path, n: usize) -> Result<ValueMap> {
+    let ck = Checkpoint::load(path)?;
+    let cfg = Config::parse(&ck.config_toml, &[])
+        .with_context(|| format!("the config stored in {}", path.display()))?;
+    if cfg.env.body != BodyKind::PointMass {
+        bail!(
+            "the value map is drawn for the point mass only ({} has body {:?})",
+            path.display(),
+            cfg.env.body
+        );
+    }
+    let sign = match (cfg.agent.kind, cfg.agent.embedding) {
+        // g − z with z = apple − position and g = 0.
+        (goalrl_agent::agent::AgentKind::Hierarchical, Embedding::ClosestApple) => 1.0,
+        // g − z with z = position and g = 0.
+        (goalrl_agent::agent::AgentKind::Hierarchical, Embedding::Position) => -1.0,
+        (kind, emb) => bail!("no value map for a {kind:?} agent with the {emb:?} embedding"),
+    };
+    let s = run::setup(&cfg, "eval")?;
+    ck.check_layout(&s.agent.layout, path)?;
+    let r = &s.agent.reacher;
+    let range = cfg.task.placement_range;
+    let (n_in, state) = (r.input_dim(), goalrl_agent::reacher::ReacherState::zeros(r.hidden, n));
+    let mut scratch = Default::default();
+    let (mut row, mut values) = (Vec::new(), Vec::with_capacity(n * n));
+    for iy in 0..n {
+        let y = -range + 2.0 * range * iy as f64 / (n - 1) as f64;
+        let mut inputs = vec![0.0f32; n_in * n];
+        for ix in 0..n {
+            let x = -range + 2.0 * range * ix as f64 / (n - 1) as f64;
+            let col = &mut inputs[ix * n_in..(ix + 1) * n_in];
+            col[0] = x as f32;
+            col[1] = y as f32;
+            col[n_in - 2] = (sign * x) as f32;
+            col[n_in - 1] = (sign * y) as f32;
+        }
+        r.value(&ck.params, &inputs, &state, &mut scratch, &mut row);
+        values.extend_from_slice(&row);
+    }
+    Ok(ValueMap { range, n, values })
 }

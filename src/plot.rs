@@ -44,12 +44,12 @@ impl Group {
     }
 }
 
-/// `metric` over env steps for one run.
-fn curve(dir: &Path, metric: &str) -> Result<Vec<(f64, f64)>> {
+/// `metric` over the column `x` (scaled by `x_scale`) for one run.
+fn curve(dir: &Path, x: &str, x_scale: f64, metric: &str) -> Result<Vec<(f64, f64)>> {
     let (h, rows) = read_metrics(dir)?;
-    let x = column(&rows, &h, "env_steps");
+    let xs = column(&rows, &h, x);
     let y = column(&rows, &h, metric);
-    Ok(x.iter().zip(&y).filter_map(|(a, b)| Some(((*a)?, (*b)?))).collect())
+    Ok(xs.iter().zip(&y).filter_map(|(a, b)| Some(((*a)? * x_scale, (*b)?))).collect())
 }
 
 /// Linear interpolation of a curve at `x` (clamped to its ends).
@@ -87,8 +87,8 @@ fn band(curves: &[Vec<(f64, f64)>]) -> Vec<(f64, f64, f64)> {
         .collect()
 }
 
-/// Draws return, goals reached and % of goals reached over env steps, one line per group (its
-/// runs averaged, ±1 std shaded) into `out`. Returns the files written.
+/// Draws return, goals reached and % of goals reached over env steps and over wall time, one
+/// line per group (its runs averaged, ±1 std shaded) into `out`. Returns the files written.
 pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
     use plotters::prelude::*;
     if groups.iter().all(|g| g.runs.is_empty()) {
@@ -97,14 +97,20 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
     fonts();
     std::fs::create_dir_all(out)?;
     let mut written = Vec::new();
-    for (metric, label, file) in [
-        ("return_mean", "episode return", "curve_return.png"),
-        ("goals_reached_mean", "goals reached per episode", "curve_goals.png"),
-        ("goals_reached_pct", "goals reached (% of goals set)", "curve_goals_pct.png"),
-    ] {
+    let metrics = [
+        ("return_mean", "episode return", "curve_return"),
+        ("goals_reached_mean", "goals reached per episode", "curve_goals"),
+        ("goals_reached_pct", "goals reached (% of goals set)", "curve_goals_pct"),
+    ];
+    let axes =
+        [("env_steps", 1.0, "environment steps", ""), ("wall_s", 1.0 / 60.0, "wall time (minutes)", "_time")];
+    for ((metric, label, file), (x_col, x_scale, x_desc, suffix)) in
+        metrics.iter().flat_map(|m| axes.iter().map(move |a| (m, a)))
+    {
         let mut series = Vec::new();
         for g in groups {
-            let curves = g.runs.iter().map(|r| curve(r, metric)).collect::<Result<Vec<_>>>()?;
+            let curves =
+                g.runs.iter().map(|r| curve(r, x_col, *x_scale, metric)).collect::<Result<Vec<_>>>()?;
             let b = band(&curves);
             if !b.is_empty() {
                 let name = if g.runs.len() > 1 {
@@ -126,17 +132,17 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
             y_max = y_max.max(p.1 + p.2);
         }
         let pad = ((y_max - y_min) * 0.1).max(0.1);
-        let path = out.join(file);
+        let path = out.join(format!("{file}{suffix}.png"));
         {
             let root = BitMapBackend::new(&path, (900, 540)).into_drawing_area();
             root.fill(&WHITE)?;
             let mut chart = ChartBuilder::on(&root)
-                .caption(label, ("sans-serif", 26))
+                .caption(*label, ("sans-serif", 26))
                 .margin(16)
                 .x_label_area_size(44)
                 .y_label_area_size(64)
                 .build_cartesian_2d(0.0..x_max, (y_min - pad)..(y_max + pad))?;
-            chart.configure_mesh().x_desc("environment steps").y_desc(label).draw()?;
+            chart.configure_mesh().x_desc(*x_desc).y_desc(*label).draw()?;
             for (i, (name, b)) in series.iter().enumerate() {
                 let color = Palette99::pick(i).to_rgba();
                 let upper = b.iter().map(|p| (p.0, p.1 + p.2));
@@ -156,4 +162,259 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
         written.push(path);
     }
     Ok(written)
+}
+
+/// Blue (low) → red (high) for u in [0, 1].
+fn heat(u: f64) -> plotters::style::RGBColor {
+    let u = u.clamp(0.0, 1.0);
+    let lerp = |a: f64, b: f64, t: f64| (a + (b - a) * t) as u8;
+    // Three stops: dark blue, pale yellow, dark red.
+    let (a, b, t) = if u < 0.5 {
+        ((49.0, 54.0, 149.0), (255.0, 255.0, 191.0), u * 2.0)
+    } else {
+        ((255.0, 255.0, 191.0), (165.0, 0.0, 38.0), u * 2.0 - 1.0)
+    };
+    plotters::style::RGBColor(lerp(a.0, b.0, t), lerp(a.1, b.1, t), lerp(a.2, b.2, t))
+}
+
+/// Reads a trace written by `goalrl eval --trace`.
+pub fn read_trace(path: &Path) -> Result<goalrl_actor::trace::Trace> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let t: goalrl_actor::trace::Trace =
+        serde_json::from_str(&text).with_context(|| format!("{} is not a goalrl trace", path.display()))?;
+    if t.steps.is_empty() {
+        bail!("{} holds no steps", path.display());
+    }
+    Ok(t)
+}
+
+/// The episode's path with its goals and objects (thesis fig. 5.4 left, 5.9): x-y for a 2-D
+/// body, x over time for a 1-D one. Returns the file written.
+pub fn trajectory(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> {
+    use goalrl_actor::task::ObjectKind;
+    use plotters::prelude::*;
+    fonts();
+    std::fs::create_dir_all(out)?;
+    let path = out.join("trajectory.png");
+    // The backend borrows its path until it is dropped; keep one copy to return.
+    let file = path.clone();
+    let root = BitMapBackend::new(&file, (900, 760)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let goals: Vec<(usize, &Vec<f64>)> =
+        t.steps.iter().enumerate().filter_map(|(i, s)| s.goal_world.as_ref().map(|g| (i, g))).collect();
+    let reached = t.steps.iter().filter(|s| s.reached).count();
+    let apples = t.objects.iter().filter(|o| o.kind == ObjectKind::Apple && o.collected_at.is_some()).count();
+    let bombs = t.objects.iter().filter(|o| o.kind == ObjectKind::Bomb && o.collected_at.is_some()).count();
+    let caption = if t.objects.is_empty() {
+        format!("{} episode: {} steps, {reached} goals reached", t.body, t.steps.len())
+    } else {
+        format!("{} episode: {} steps, {apples} apples, {bombs} bombs", t.body, t.steps.len())
+    };
+    if t.steps[0].pos.len() == 1 {
+        // 1-D body: position and goal over time.
+        let ys = t.steps.iter().map(|s| s.pos[0]).chain(goals.iter().map(|g| g.1[0]));
+        let (lo, hi) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
+        let pad = ((hi - lo) * 0.05).max(0.5);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(caption, ("sans-serif", 24))
+            .margin(16)
+            .x_label_area_size(44)
+            .y_label_area_size(64)
+            .build_cartesian_2d(0.0..t.steps.len() as f64, (lo - pad)..(hi + pad))?;
+        chart.configure_mesh().x_desc("step").y_desc("x position (m)").draw()?;
+        chart
+            .draw_series(LineSeries::new(
+                t.steps.iter().enumerate().map(|(i, s)| (i as f64, s.pos[0])),
+                BLUE.stroke_width(2),
+            ))?
+            .label("body")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLUE.stroke_width(2)));
+        chart
+            .draw_series(goals.iter().map(|(i, g)| Circle::new((*i as f64, g[0]), 1, RED.filled())))?
+            .label("goal")
+            .legend(|(x, y)| Circle::new((x + 9, y), 3, RED.filled()));
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        root.present()?;
+        return Ok(path);
+    }
+    let r = t
+        .steps
+        .iter()
+        .flat_map(|s| s.pos.iter().copied())
+        .chain(t.objects.iter().flat_map(|o| o.pos))
+        .fold(1.0f64, |m, v| m.max(v.abs()))
+        * 1.05;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(caption, ("sans-serif", 24))
+        .margin(16)
+        .x_label_area_size(44)
+        .y_label_area_size(56)
+        .build_cartesian_2d(-r..r, -r..r)?;
+    chart.configure_mesh().x_desc("x").y_desc("y").draw()?;
+    let n = t.steps.len().max(2) as f64;
+    // The path, coloured from blue (start) to red (end).
+    chart.draw_series(t.steps.windows(2).enumerate().map(|(i, w)| {
+        PathElement::new(
+            vec![(w[0].pos[0], w[0].pos[1]), (w[1].pos[0], w[1].pos[1])],
+            heat(i as f64 / n).stroke_width(2),
+        )
+    }))?;
+    chart
+        .draw_series(std::iter::once(Circle::new((t.steps[0].pos[0], t.steps[0].pos[1]), 6, BLACK.filled())))?
+        .label("start")
+        .legend(|(x, y)| Circle::new((x + 9, y), 5, BLACK.filled()));
+    for (kind, colour, name) in
+        [(ObjectKind::Apple, RGBColor(0, 150, 0), "apple"), (ObjectKind::Bomb, RGBColor(200, 0, 0), "bomb")]
+    {
+        let objs: Vec<_> = t.objects.iter().filter(|o| o.kind == kind).collect();
+        chart
+            .draw_series(objs.iter().map(|o| {
+                let style = if o.collected_at.is_some() { colour.filled() } else { colour.stroke_width(2) };
+                Circle::new((o.pos[0], o.pos[1]), 8, style)
+            }))?
+            .label(format!("{name} (filled: collected)"))
+            .legend(move |(x, y)| Circle::new((x + 9, y), 6, colour.filled()));
+        chart.draw_series(objs.iter().filter_map(|o| {
+            o.collected_at.map(|s| {
+                Text::new(format!("t={s}"), (o.pos[0] + r * 0.02, o.pos[1] + r * 0.02), ("sans-serif", 14))
+            })
+        }))?;
+    }
+    // Goals, drawn over the objects: one cross where each new goal was set.
+    let mut last: Option<&Vec<f64>> = None;
+    let mut crosses = Vec::new();
+    for (_, g) in &goals {
+        if last != Some(*g) {
+            crosses.push((g[0], g[1]));
+        }
+        last = Some(*g);
+    }
+    chart
+        .draw_series(crosses.iter().map(|&p| Cross::new(p, 5, MAGENTA.stroke_width(2))))?
+        .label("goal")
+        .legend(|(x, y)| Cross::new((x + 9, y), 5, MAGENTA.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(path)
+}
+
+/// πS's attention weights over the episode, one row per state part, with the steps where an
+/// apple (green) or a bomb (red) was collected (thesis fig. 5.11). Returns the file written.
+pub fn attention(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> {
+    use goalrl_actor::task::ObjectKind;
+    use plotters::prelude::*;
+    let parts = t.steps[0].weights.len();
+    if parts == 0 {
+        bail!("the trace has no attention weights (its agent does not use attention)");
+    }
+    fonts();
+    std::fs::create_dir_all(out)?;
+    let path = out.join("attention.png");
+    // The backend borrows its path until it is dropped; keep one copy to return.
+    let file = path.clone();
+    let root = BitMapBackend::new(&file, (1000, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let steps = t.steps.len();
+    let names: Vec<String> =
+        (0..parts).map(|j| t.parts.get(j).cloned().unwrap_or_else(|| format!("part {j}"))).collect();
+    let mut chart = ChartBuilder::on(&root)
+        .caption("attention weights over an episode (dark: high)", ("sans-serif", 24))
+        .margin(16)
+        .x_label_area_size(44)
+        .y_label_area_size(90)
+        .build_cartesian_2d(0.0..steps as f64, 0.0..parts as f64)?;
+    let label_names = names.clone();
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("step")
+        .y_labels(parts)
+        .y_label_formatter(&move |y| {
+            let j = parts as f64 - 1.0 - y.floor();
+            label_names.get(j as usize).cloned().unwrap_or_default()
+        })
+        .draw()?;
+    // Row j from the top; darker is a larger weight.
+    chart.draw_series(t.steps.iter().enumerate().flat_map(|(i, s)| {
+        s.weights.iter().enumerate().map(move |(j, &w)| {
+            let row = (parts - 1 - j) as f64;
+            let v = (255.0 * (1.0 - w.clamp(0.0, 1.0) as f64)) as u8;
+            Rectangle::new([(i as f64, row), (i as f64 + 1.0, row + 1.0)], RGBColor(v, v, 255).filled())
+        })
+    }))?;
+    for (kind, colour, name) in [
+        (ObjectKind::Apple, RGBColor(0, 150, 0), "apple collected"),
+        (ObjectKind::Bomb, RED, "bomb collected"),
+    ] {
+        let at: Vec<usize> =
+            t.objects.iter().filter(|o| o.kind == kind).filter_map(|o| o.collected_at).collect();
+        chart
+            .draw_series(at.iter().map(|&s| {
+                PathElement::new(vec![(s as f64, 0.0), (s as f64, parts as f64)], colour.stroke_width(2))
+            }))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(path)
+}
+
+/// πR's value over the map for the goal at the origin (thesis fig. 5.4 right).
+pub fn value_map(m: &crate::eval::ValueMap, out: &Path) -> Result<PathBuf> {
+    use plotters::prelude::*;
+    fonts();
+    std::fs::create_dir_all(out)?;
+    let path = out.join("value_map.png");
+    // The backend borrows its path until it is dropped; keep one copy to return.
+    let file = path.clone();
+    let root = BitMapBackend::new(&file, (900, 760)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (main, bar) = root.split_horizontally(790);
+    let (lo, hi) = m.values.iter().fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    let span = (hi - lo).max(1e-6) as f64;
+    let (r, n) = (m.range, m.n);
+    let cell = 2.0 * r / (n - 1) as f64;
+    let mut chart = ChartBuilder::on(&main)
+        .caption("πR value, body at rest, goal at the origin (+)", ("sans-serif", 24))
+        .margin(16)
+        .x_label_area_size(44)
+        .y_label_area_size(56)
+        .build_cartesian_2d(-r - cell / 2.0..r + cell / 2.0, -r - cell / 2.0..r + cell / 2.0)?;
+    chart.configure_mesh().disable_mesh().x_desc("x").y_desc("y").draw()?;
+    chart.draw_series(m.values.iter().enumerate().map(|(i, &v)| {
+        let (x, y) = (-r + cell * (i % n) as f64, -r + cell * (i / n) as f64);
+        let c = heat((v - lo) as f64 / span);
+        Rectangle::new([(x - cell / 2.0, y - cell / 2.0), (x + cell / 2.0, y + cell / 2.0)], c.filled())
+    }))?;
+    chart.draw_series(std::iter::once(Cross::new((0.0, 0.0), 8, BLACK.stroke_width(3))))?;
+    let mut scale = ChartBuilder::on(&bar)
+        .margin_top(56)
+        .margin_bottom(60)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0.0..1.0, lo as f64..hi as f64)?;
+    scale
+        .configure_mesh()
+        .disable_mesh()
+        .disable_x_axis()
+        .y_desc("V")
+        .axis_desc_style(("sans-serif", 18))
+        .label_style(("sans-serif", 13))
+        .draw()?;
+    scale.draw_series((0..100).map(|i| {
+        let (a, b) = (lo as f64 + span * i as f64 / 100.0, lo as f64 + span * (i + 1) as f64 / 100.0);
+        Rectangle::new([(0.0, a), (1.0, b)], heat(i as f64 / 100.0).filled())
+    }))?;
+    root.present()?;
+    Ok(path)
 }

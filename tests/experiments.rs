@@ -139,9 +139,97 @@ fn plot_draws_learning_curves_of_several_runs() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for f in ["curve_return.png", "curve_goals.png", "curve_goals_pct.png"] {
+    for f in [
+        "curve_return.png",
+        "curve_goals.png",
+        "curve_goals_pct.png",
+        "curve_return_time.png",
+        "curve_goals_time.png",
+    ] {
         let p = out_dir.join(f);
         assert!(std::fs::metadata(&p).unwrap().len() > 10_000, "{f} is nearly empty");
         assert_eq!(png_size(&p), (900, 540));
+    }
+}
+
+/// Trains a few hundred steps of `config` and returns the newest checkpoint.
+fn tiny_checkpoint(dir: &Path, config: &str) -> PathBuf {
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(config);
+    let out = goalrl()
+        .args(["train", "--serial", "--max-env-steps", "800", "--config"])
+        .arg(&cfg)
+        .arg("--run-dir")
+        .arg(dir)
+        .args(["--set", "run.envs_per_actor=2", "--set", "run.t_max=10", "--set", "run.batch_fragments=2"])
+        .args(["--set", "run.setter_batch_fragments=1", "--set", "run.setter_t_max=1"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{config}: {}", String::from_utf8_lossy(&out.stderr));
+    goalrl_learner::checkpoint::latest(&dir.join("checkpoints")).unwrap()
+}
+
+#[test]
+fn eval_trace_records_an_episode_and_plot_draws_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (config, attends) in
+        [("pointmass_gather_gated.toml", false), ("pointmass_gather_hard_attention.toml", true)]
+    {
+        let ck = tiny_checkpoint(&tmp.path().join(config), config);
+        let trace = tmp.path().join(format!("{config}.trace.json"));
+        let out = goalrl()
+            .arg("eval")
+            .arg("--checkpoint")
+            .arg(&ck)
+            .args(["--episodes", "1", "--json", "--trace"])
+            .arg(&trace)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let t: serde_json::Value = serde_json::from_slice(&std::fs::read(&trace).unwrap()).unwrap();
+        let steps = t["steps"].as_array().unwrap();
+        // A gather episode is 400 steps; 5 apples and 5 bombs.
+        assert_eq!(steps.len(), 400, "{config}");
+        assert_eq!(t["objects"].as_array().unwrap().len(), 10);
+        assert_eq!(t["done"], true);
+        // Each velocity component is at most v_max = 0.1 per step (dt = 1).
+        for w in steps.windows(2) {
+            let d: f64 = (0..2)
+                .map(|i| (w[1]["pos"][i].as_f64().unwrap() - w[0]["pos"][i].as_f64().unwrap()).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            assert!(d <= 0.1 * 2f64.sqrt() + 1e-9, "{config}: a step of {d}");
+        }
+        // The rewards are the collected objects: +1 per apple, −1 per bomb.
+        let ret: f64 = steps.iter().map(|s| s["reward"].as_f64().unwrap()).sum();
+        let picked: f64 = t["objects"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|o| !o["collected_at"].is_null())
+            .map(|o| if o["kind"] == "apple" { 1.0 } else { -1.0 })
+            .sum();
+        assert_eq!(ret, picked, "{config}");
+        let w = steps[0]["weights"].as_array().unwrap();
+        if attends {
+            assert_eq!(w.len(), 12);
+            let sum: f64 = w.iter().map(|x| x.as_f64().unwrap()).sum();
+            assert!((sum - 1.0).abs() < 1e-5, "weights sum to {sum}");
+        } else {
+            assert!(w.is_empty() && !steps[0]["goal_world"].is_null());
+        }
+        let figs = tmp.path().join(format!("{config}.figs"));
+        let mut plot = goalrl();
+        plot.arg("plot").arg("--trace").arg(&trace).arg("--out").arg(&figs);
+        if !attends {
+            plot.arg("--value-map").arg(&ck);
+        }
+        let out = plot.output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(png_size(&figs.join("trajectory.png")), (900, 760));
+        if attends {
+            assert_eq!(png_size(&figs.join("attention.png")), (1000, 560));
+        } else {
+            assert_eq!(png_size(&figs.join("value_map.png")), (900, 760));
+        }
     }
 }

@@ -4,8 +4,10 @@
 //! - [`env`]: bodies behind the [`env::Env`] trait (point mass, HalfCheetah, Ant).
 //! - [`task`]: tasks that wrap a body (random goals, gather) behind [`task::Task`].
 //! - [`rollout`]: stepping environments with the agent and writing fragments (pure).
+//! - [`trace`]: a recorded evaluation episode.
 
 pub mod env;
 pub mod rollout;
 pub mod task;
+pub mod trace;
 pub mod worker;

@@ -13,6 +13,7 @@
 
 use crate::env::EndReason;
 use crate::task::{ObjectKind, Task};
+use crate::trace::{Trace, TraceObject, TraceStep};
 use goalrl_agent::agent::{Agent, AgentKind};
 use goalrl_agent::reacher::{ActOutput, ActScratch, ReacherState};
 use goalrl_agent::rewards::{distance, intrinsic};
@@ -100,6 +101,8 @@ pub struct Rollout {
     values: Vec<f32>,
     /// Evaluation: mean actions and mean goals.
     pub deterministic: bool,
+    /// Evaluation: records environment 0's current episode while set and not `done`.
+    pub trace: Option<Trace>,
 }
 
 /// The attention input of the point-mass gather state: 12 parts of 2 values, scaled to about
@@ -154,6 +157,7 @@ impl Rollout {
             z_dim,
             values: Vec::new(),
             deterministic: false,
+            trace: None,
         };
         for env in 0..b {
             let s = ro.episode_seed(env, 0);
@@ -349,6 +353,10 @@ impl Rollout {
                 if self.hierarchical() {
                     self.embed(b, &mut z_t);
                 }
+                let recording = b == 0 && self.trace.as_ref().is_some_and(|t| !t.done);
+                if recording {
+                    self.record_before(&z_t);
+                }
                 let step = self.tasks[b]
                     .step(&clipped)
                     .expect("the policy's actions are finite and of the right size");
@@ -382,6 +390,9 @@ impl Rollout {
                     f.truncated[t] = step.truncated as u8 as f32;
                     f.boot[t] = boot;
                 }
+                if recording {
+                    self.record_after(&z_next, &step);
+                }
                 // ---- goal bookkeeping
                 if self.hierarchical() {
                     let slot = &mut self.goals[b];
@@ -410,6 +421,62 @@ impl Rollout {
         for (b, body) in bodies.iter_mut().enumerate() {
             l.fields_mut(body).inputs[l.t * n_in..].copy_from_slice(&self.inputs[b * n_in..(b + 1) * n_in]);
         }
+    }
+
+    /// Trace of environment 0: its state before a step.
+    fn record_before(&mut self, z: &[f32]) {
+        let task = self.tasks[0].as_ref();
+        let slot = &self.goals[0];
+        let pos = task.body().position().to_vec();
+        let goal_world = match (self.cfg.embedding, self.agent.setter.is_some()) {
+            _ if !self.hierarchical() => None,
+            (Embedding::Position, _) | (_, false) => Some(slot.goal.iter().map(|&g| g as f64).collect()),
+            // z = apple − position, so the goal z = g is reached at apple − g.
+            (Embedding::ClosestApple, true) => slot.apple.map(|i| {
+                let o = task.objects()[i].pos;
+                vec![o[0] - slot.goal[0] as f64, o[1] - slot.goal[1] as f64]
+            }),
+            (Embedding::Attention, true) => None,
+        };
+        let trace = self.trace.as_mut().expect("recording");
+        if trace.steps.is_empty() {
+            trace.objects = task
+                .objects()
+                .iter()
+                .map(|o| TraceObject { kind: o.kind, pos: o.pos, collected_at: None })
+                .collect();
+        }
+        trace.steps.push(TraceStep {
+            pos,
+            goal: slot.goal.clone(),
+            goal_world,
+            z: z.to_vec(),
+            value: self.out.values[0],
+            weights: slot.action.weights.clone(),
+            choice: slot.action.choice,
+            ..Default::default()
+        });
+    }
+
+    /// Trace of environment 0: what the step did.
+    fn record_after(&mut self, z_next: &[f32], step: &crate::task::TaskStep) {
+        let reached = if self.agent.setter.is_none() {
+            step.goal_reached
+        } else {
+            self.hierarchical() && distance(z_next, &self.goals[0].goal) <= self.cfg.goal_threshold
+        };
+        let task = self.tasks[0].as_ref();
+        let trace = self.trace.as_mut().expect("recording");
+        let t = trace.steps.len() - 1;
+        let last = &mut trace.steps[t];
+        last.reward = step.reward;
+        last.reached = reached;
+        for (o, now) in trace.objects.iter_mut().zip(task.objects()) {
+            if now.collected && o.collected_at.is_none() {
+                o.collected_at = Some(t);
+            }
+        }
+        trace.done = step.done();
     }
 
     fn value_of(&mut self, p: &[f32], b: usize) -> f32 {

@@ -164,7 +164,8 @@ pub struct EpisodeStats {
 }
 
 /// Whether an object is an apple (+1) or a bomb (−1).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum ObjectKind {
     Apple,
     Bomb,

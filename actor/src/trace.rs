@@ -1,0 +1,55 @@
+//! A recorded evaluation episode (`goalrl eval --trace FILE`): where the body went, the goals it
+//! was given, the objects, πR's value estimates and πS's attention weights, step by step.
+
+use crate::task::ObjectKind;
+use serde::{Deserialize, Serialize};
+
+/// One object of a gather episode, and the step it was collected at.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TraceObject {
+    pub kind: ObjectKind,
+    pub pos: [f64; 2],
+    pub collected_at: Option<usize>,
+}
+
+/// One environment step, recorded before the action is applied.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TraceStep {
+    /// The body's position (x, or x-y).
+    pub pos: Vec<f64>,
+    /// The active goal in goal space, and where it lies in the world when the embedding says
+    /// (position and closest-apple embeddings; `None` for learned goals).
+    pub goal: Vec<f32>,
+    pub goal_world: Option<Vec<f64>>,
+    /// The embedding z_t = φ(s_t) the goal is compared with.
+    pub z: Vec<f32>,
+    /// πR's (or the flat agent's) value estimate.
+    pub value: f32,
+    /// πS's attention weights over the state's parts when the goal was set (empty without
+    /// attention), and the attended part.
+    pub weights: Vec<f32>,
+    pub choice: usize,
+    /// The goal was reached on this step.
+    pub reached: bool,
+    pub reward: f64,
+}
+
+/// The first episode of environment 0.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Trace {
+    pub body: String,
+    pub objects: Vec<TraceObject>,
+    /// Names of the attention parts, in the order of `weights`.
+    pub parts: Vec<String>,
+    pub steps: Vec<TraceStep>,
+    /// The episode ended (a trace is written once it has).
+    pub done: bool,
+}
+
+/// The 12 parts of the point-mass gather state that attention chooses from.
+pub fn gather_part_names(apples: usize, bombs: usize) -> Vec<String> {
+    let mut v = vec!["position".to_string(), "velocity".to_string()];
+    v.extend((1..=apples).map(|i| format!("apple {i}")));
+    v.extend((1..=bombs).map(|i| format!("bomb {i}")));
+    v
+}
