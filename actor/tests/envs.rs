@@ -4,7 +4,7 @@
 use goalrl_actor::env::{
     Ant, BodyConfig, BodyKind, EndReason, Env, EnvError, HalfCheetah, PointMass, assets_dir, make_body,
 };
-use goalrl_actor::task::{ObjectKind, Task, TaskConfig, TaskKind, make_task};
+use goalrl_actor::task::{ObjectKind, TaskConfig, TaskKind, make_task};
 
 fn body(kind: BodyKind) -> BodyConfig {
     BodyConfig { body: kind, ..Default::default() }

@@ -129,7 +129,11 @@ fn fragments_episodes_and_lstm_state_line_up() {
             let fl = l.fields(&f[env]);
             for t in 0..l.t {
                 let i = k * l.t + t;
-                assert_eq!(fl.truncated[t], ((i + 1) % EPISODE == 0) as u8 as f32, "env {env} step {i}");
+                assert_eq!(
+                    fl.truncated[t],
+                    (i + 1).is_multiple_of(EPISODE) as u8 as f32,
+                    "env {env} step {i}"
+                );
                 assert_eq!(fl.terminal[t], 0.0);
                 assert_eq!(fl.rewards[t], 0.5);
             }
@@ -144,9 +148,9 @@ fn fragments_episodes_and_lstm_state_line_up() {
             let fl = l.fields(&frags[k][env]);
             let h = l.hidden;
             let mut keep = vec![1.0; l.t];
-            for t in 1..l.t {
-                if fl.truncated[t - 1] > 0.5 {
-                    keep[t] = 0.0;
+            for (k, &tr) in keep[1..].iter_mut().zip(&fl.truncated[..l.t - 1]) {
+                if tr > 0.5 {
+                    *k = 0.0;
                 }
             }
             let mut h_end = cache_h_last(&p, &agent.reacher.actor, &fl, &keep, l.t, h);
@@ -154,8 +158,8 @@ fn fragments_episodes_and_lstm_state_line_up() {
             if fl.truncated[l.t - 1] > 0.5 {
                 h_end.iter_mut().for_each(|v| *v = 0.0);
             }
-            for u in 0..h {
-                assert!((h_end[u] - next.state[u]).abs() < 1e-5, "env {env} fragment {k}: state {u}");
+            for (u, (a, b)) in h_end.iter().zip(&next.state[..h]).enumerate() {
+                assert!((a - b).abs() < 1e-5, "env {env} fragment {k}: state {u}");
             }
         }
     }
@@ -164,6 +168,8 @@ fn fragments_episodes_and_lstm_state_line_up() {
 }
 
 /// h_T of the actor LSTM after a fragment, stepping the network from the fragment's state.
+// `t` indexes the fragment's inputs and `keep` alike.
+#[allow(clippy::needless_range_loop)]
 fn cache_h_last(
     p: &[f32],
     net: &goalrl_agent::recurrent::RecurrentNet,
