@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Runs one experiment for several seeds, one after another, then plots them together.
+# Runs one experiment for several seeds, one after another, then plots them together and
+# evaluates each (200 episodes, the first recorded as trace.json and drawn).
 #   scripts/experiment.sh NAME [SEEDS] [extra goalrl train flags...]
 # NAME is a config in configs/ (without .toml); SEEDS defaults to "1 2 3".
 # Example: scripts/experiment.sh pointmass_gather_gated "1 2 3" --actors 2 --max-minutes 5
@@ -23,5 +24,9 @@ done
 list=$(IFS=,; echo "${dirs[*]}")
 ./target/release/goalrl plot --group "$name=$list" --out "runs/$name"
 for d in "${dirs[@]}"; do
-  ./target/release/goalrl eval --checkpoint "$(ls "$d"/checkpoints/ckpt-*.bin | tail -n 1)" --episodes 200 --json
+  ./target/release/goalrl eval --checkpoint "$(ls "$d"/checkpoints/ckpt-*.bin | tail -n 1)" --episodes 200 --json \
+    --trace "$d/trace.json"
 done
+# The first seed's first evaluation episode: its path, goals and objects (and attention weights).
+./target/release/goalrl plot --trace "${dirs[0]}/trace.json" --out "runs/$name"
+
