@@ -53,14 +53,20 @@ pub fn summary(eps: &[EpisodeStats]) -> serde_json::Value {
     })
 }
 
-/// Evaluates a checkpoint for `episodes` episodes with the mean policy; with `trace`, writes the
-/// first episode of environment 0 there as JSON ([`Trace`]).
-pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<serde_json::Value> {
+/// A checkpoint, the config it was trained with, and its agent (layout checked).
+fn load(path: &Path) -> Result<(Checkpoint, Config, run::Setup)> {
     let ck = Checkpoint::load(path)?;
     let cfg = Config::parse(&ck.config_toml, &[])
         .with_context(|| format!("the config stored in {}", path.display()))?;
     let s = run::setup(&cfg, "eval")?;
     ck.check_layout(&s.agent.layout, path)?;
+    Ok((ck, cfg, s))
+}
+
+/// Evaluates a checkpoint for `episodes` episodes with the mean policy; with `trace`, writes the
+/// first episode of environment 0 there as JSON ([`Trace`]).
+pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<serde_json::Value> {
+    let (ck, cfg, s) = load(path)?;
     let mut ro = run::rollout(&cfg, s.agent.clone(), EVAL_ACTOR)?;
     ro.deterministic = true;
     let (rl, sl) = (s.reacher_layout, s.setter_layout);
@@ -152,9 +158,7 @@ pub struct ValueMap {
 }
 
 pub fn value_map(path: &Path, n: usize) -> Result<ValueMap> {
-    let ck = Checkpoint::load(path)?;
-    let cfg = Config::parse(&ck.config_toml, &[])
-        .with_context(|| format!("the config stored in {}", path.display()))?;
+    let (ck, cfg, s) = load(path)?;
     if cfg.env.body != BodyKind::PointMass {
         bail!(
             "the value map is drawn for the point mass only ({} has body {:?})",
@@ -169,8 +173,6 @@ pub fn value_map(path: &Path, n: usize) -> Result<ValueMap> {
         (goalrl_agent::agent::AgentKind::Hierarchical, Embedding::Position) => -1.0,
         (kind, emb) => bail!("no value map for a {kind:?} agent with the {emb:?} embedding"),
     };
-    let s = run::setup(&cfg, "eval")?;
-    ck.check_layout(&s.agent.layout, path)?;
     let r = &s.agent.reacher;
     let range = cfg.task.placement_range;
     let (n_in, state) = (r.input_dim(), goalrl_agent::reacher::ReacherState::zeros(r.hidden, n));

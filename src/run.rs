@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
+use tokio::signal::unix::SignalKind;
 
 /// This build, as actors and learners compare it.
 #[cfg(debug_assertions)]
@@ -324,6 +325,8 @@ async fn supervise_async(
     let mut restarts = vec![0u32; actors];
     const MAX_RESTARTS: u32 = 5;
     let mut interrupted = false;
+    let signal = |kind| tokio::signal::unix::signal(kind).context("installing a signal handler");
+    let (mut sigint, mut sigterm) = (signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?);
     loop {
         // Wait for the learner, a signal, or any actor to exit.
         let actor_exit = async {
@@ -352,9 +355,14 @@ async fn supervise_async(
                 }
                 return Ok(if interrupted { exit::INTERRUPTED } else { code });
             }
-            _ = tokio::signal::ctrl_c(), if !interrupted => {
-                // Ctrl-C reached the whole process group: the learner writes its final
+            _ = async { tokio::select! { _ = sigint.recv() => {}, _ = sigterm.recv() => {} } }, if !interrupted => {
+                // A terminal's Ctrl-C reaches the whole process group, but `kill` or a job
+                // system signals this process alone: pass it on. The learner writes its final
                 // checkpoint and stops the actors; wait for it.
+                if let Some(pid) = learner.id() {
+                    // SAFETY: kill(2) with a child's pid and a valid signal number.
+                    unsafe { libc::kill(pid as libc::pid_t, libc::SIGINT) };
+                }
                 tracing::info!("interrupted; waiting for the learner's final checkpoint");
                 interrupted = true;
             }

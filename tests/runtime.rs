@@ -165,6 +165,42 @@ fn a_killed_actor_is_restarted_and_training_goes_on() {
 }
 
 #[test]
+fn sigterm_to_the_supervisor_alone_stops_the_run_with_a_final_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("term");
+    let child = goalrl()
+        .arg("train")
+        .arg("--run-dir")
+        .arg(&dir)
+        .args(SMALL)
+        .args(["--actors", "1", "--max-minutes", "10"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut sup = Guard(child);
+    let log = dir.join("learner.log");
+    wait_for("a progress report", Duration::from_secs(60), || read(log.clone()).contains("steps "));
+    // Only the supervisor gets the signal, as from `kill` or a job scheduler.
+    let pid = sup.0.id().to_string();
+    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = sup.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "the run did not stop after SIGTERM");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    // Interrupted (not failed), and the final checkpoint holds the steps the log reported.
+    assert_eq!(status.code(), Some(130), "{}", read(log.clone()));
+    assert!(read(log).contains("learner done"));
+    assert!(newest(&dir).counters.env_steps > 0);
+    let pids = Command::new("pgrep").args(["-f", &format!("--run-dir {}", dir.display())]).output().unwrap();
+    assert!(pids.stdout.is_empty(), "processes left: {}", String::from_utf8_lossy(&pids.stdout));
+}
+
+#[test]
 fn an_actor_with_another_config_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("refuse");

@@ -390,22 +390,24 @@ impl Rollout {
                     f.truncated[t] = step.truncated as u8 as f32;
                     f.boot[t] = boot;
                 }
+                // A random goal is the task's to judge; a learned one is reached in goal space.
+                let reached = match (self.hierarchical(), &self.agent.setter) {
+                    (false, _) => false,
+                    (true, None) => step.goal_reached,
+                    (true, Some(_)) => distance(&z_next, &self.goals[b].goal) <= self.cfg.goal_threshold,
+                };
                 if recording {
-                    self.record_after(&z_next, &step);
+                    self.record_after(reached, &step);
                 }
                 // ---- goal bookkeeping
                 if self.hierarchical() {
                     let slot = &mut self.goals[b];
                     slot.steps += 1;
                     slot.extrinsic += step.reward as f32;
-                    if self.agent.setter.is_none() {
-                        slot.goals_reached += step.goal_reached as u32;
-                    } else {
-                        let reached = distance(&z_next, &slot.goal) <= self.cfg.goal_threshold;
-                        slot.goals_reached += reached as u32;
-                        if reached || slot.steps >= self.cfg.g_max || step.done() {
-                            self.end_goal(p, b, &z_next, &step, sink);
-                        }
+                    slot.goals_reached += reached as u32;
+                    let learned = self.agent.setter.is_some();
+                    if learned && (reached || slot.steps >= self.cfg.g_max || step.done()) {
+                        self.end_goal(p, b, &z_next, &step, sink);
                     }
                 }
                 if step.done() {
@@ -459,12 +461,7 @@ impl Rollout {
     }
 
     /// Trace of environment 0: what the step did.
-    fn record_after(&mut self, z_next: &[f32], step: &crate::task::TaskStep) {
-        let reached = if self.agent.setter.is_none() {
-            step.goal_reached
-        } else {
-            self.hierarchical() && distance(z_next, &self.goals[0].goal) <= self.cfg.goal_threshold
-        };
+    fn record_after(&mut self, reached: bool, step: &crate::task::TaskStep) {
         let task = self.tasks[0].as_ref();
         let trace = self.trace.as_mut().expect("recording");
         let t = trace.steps.len() - 1;

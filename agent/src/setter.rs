@@ -264,7 +264,14 @@ impl Setter {
 
     pub fn init(&self, p: &mut [f32], rng: &mut impl Rng) {
         match self.mean {
-            Mean::Linear(l) => l.init(p, rng),
+            // Zero: the first goals are the origin of z (the apple itself for relative
+            // positions), reachable and rewarded, instead of W·z + b scattered up to ~10 world
+            // units away where a 40-step goal cannot get (point-mass hard attention did not
+            // learn in 7 minutes with a uniform initialisation).
+            Mean::Linear(l) => {
+                p[l.w.range()].fill(0.0);
+                p[l.b.range()].fill(0.0);
+            }
             Mean::Gated(a, b) => {
                 a.init(p, rng);
                 b.init(p, rng);

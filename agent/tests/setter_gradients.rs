@@ -50,6 +50,10 @@ fn case(cfg: SetterConfig, att: Option<AttentionConfig>) -> Case {
     );
     let mut p = vec![0.0f32; layout.len];
     setter.init(&mut p, &mut rand_pcg::Pcg64Mcg::seed_from_u64(3));
+    // init() zeroes the linear mean; every path of the gradient must be exercised.
+    for (i, x) in p.iter_mut().enumerate() {
+        *x += noise(5000 + i, 0.3);
+    }
     p[setter.var.offset] = 0.7;
     let (t, b) = (4, 3);
     let (tb, n) = (t * b, (t + 1) * b);
