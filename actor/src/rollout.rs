@@ -105,14 +105,17 @@ pub struct Rollout {
     pub trace: Option<Trace>,
 }
 
+/// The point mass's position and velocity scaled to about [−1, 1] (by the placement range and
+/// v_max), for the learned embedding, whose inputs the thesis normalises (5.3.2).
+const BODY_SCALES: [f32; 4] = [0.1, 0.1, 10.0, 10.0];
+
 /// The attention input of the point-mass gather state: 12 parts of 2 values, scaled to about
 /// [−1, 1] (positions by the placement range, velocity by v_max, relative positions by twice
 /// the range), then the apples' collected indicator.
 fn attention_input(task: &dyn Task, out: &mut [f32]) {
     let obs = task.observation();
-    let scales = [0.1, 0.1, 10.0, 10.0];
     for (i, &o) in obs.iter().enumerate().take(24) {
-        out[i] = o as f32 * if i < 4 { scales[i] } else { 0.05 };
+        out[i] = o as f32 * if i < 4 { BODY_SCALES[i] } else { 0.05 };
     }
     for (i, o) in task.objects().iter().filter(|o| o.kind == ObjectKind::Apple).enumerate() {
         if 24 + i < out.len() {
@@ -283,8 +286,10 @@ impl Rollout {
             return;
         }
         let body = task.body().observation();
-        for (c, o) in col.iter_mut().zip(body) {
-            *c = *o as f32;
+        // With a learned embedding g − z is normalised too; raw positions (±10) would drown it.
+        let normalise = self.cfg.embedding == Embedding::Attention;
+        for (i, (c, o)) in col.iter_mut().zip(body).enumerate() {
+            *c = *o as f32 * if normalise { BODY_SCALES[i] } else { 1.0 };
         }
         let k = self.z_dim;
         let mut zbuf = [0.0f32; 2];
