@@ -327,7 +327,7 @@ pub fn attention(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> 
         .margin(16)
         .x_label_area_size(44)
         .y_label_area_size(90)
-        .build_cartesian_2d(0.0..steps as f64, 0.0..parts as f64)?;
+        .build_cartesian_2d(0.0..steps as f64, -0.5..parts as f64 - 0.5)?; // integer y = row centre
     let label_names = names.clone();
     chart
         .configure_mesh()
@@ -335,7 +335,7 @@ pub fn attention(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> 
         .x_desc("step")
         .y_labels(parts)
         .y_label_formatter(&move |y| {
-            let j = parts as f64 - 1.0 - y.floor();
+            let j = parts as f64 - 1.0 - y.round();
             label_names.get(j as usize).cloned().unwrap_or_default()
         })
         .draw()?;
@@ -344,7 +344,7 @@ pub fn attention(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> 
         s.weights.iter().enumerate().map(move |(j, &w)| {
             let row = (parts - 1 - j) as f64;
             let v = (255.0 * (1.0 - w.clamp(0.0, 1.0) as f64)) as u8;
-            Rectangle::new([(i as f64, row), (i as f64 + 1.0, row + 1.0)], RGBColor(v, v, 255).filled())
+            Rectangle::new([(i as f64, row - 0.5), (i as f64 + 1.0, row + 0.5)], RGBColor(v, v, 255).filled())
         })
     }))?;
     for (kind, colour, name) in [
@@ -355,7 +355,10 @@ pub fn attention(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> 
             t.objects.iter().filter(|o| o.kind == kind).filter_map(|o| o.collected_at).collect();
         chart
             .draw_series(at.iter().map(|&s| {
-                PathElement::new(vec![(s as f64, 0.0), (s as f64, parts as f64)], colour.stroke_width(2))
+                PathElement::new(
+                    vec![(s as f64, -0.5), (s as f64, parts as f64 - 0.5)],
+                    colour.stroke_width(2),
+                )
             }))?
             .label(name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
