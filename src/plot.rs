@@ -29,6 +29,29 @@ fn fonts() {
     });
 }
 
+type Canvas<'a> =
+    plotters::drawing::DrawingArea<plotters::backend::BitMapBackend<'a>, plotters::coord::Shift>;
+
+/// Draws one `size` PNG at `out/name` (white, with the bundled font) and returns its path.
+fn figure(
+    out: &Path,
+    name: &str,
+    size: (u32, u32),
+    draw: impl FnOnce(&Canvas) -> Result<()>,
+) -> Result<PathBuf> {
+    use plotters::prelude::*;
+    fonts();
+    std::fs::create_dir_all(out)?;
+    let path = out.join(name);
+    {
+        let root = BitMapBackend::new(&path, size).into_drawing_area();
+        root.fill(&WHITE)?;
+        draw(&root)?;
+        root.present()?;
+    }
+    Ok(path)
+}
+
 /// A named set of runs of one experiment, drawn as their mean with a ±1 std band.
 pub struct Group {
     pub name: String,
@@ -94,8 +117,6 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
     if groups.iter().all(|g| g.runs.is_empty()) {
         bail!("give at least one run directory");
     }
-    fonts();
-    std::fs::create_dir_all(out)?;
     let mut written = Vec::new();
     let metrics = [
         ("return_mean", "episode return", "curve_return"),
@@ -132,11 +153,8 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
             y_max = y_max.max(p.1 + p.2);
         }
         let pad = ((y_max - y_min) * 0.1).max(0.1);
-        let path = out.join(format!("{file}{suffix}.png"));
-        {
-            let root = BitMapBackend::new(&path, (900, 540)).into_drawing_area();
-            root.fill(&WHITE)?;
-            let mut chart = ChartBuilder::on(&root)
+        let path = figure(out, &format!("{file}{suffix}.png"), (900, 540), |root| {
+            let mut chart = ChartBuilder::on(root)
                 .caption(*label, ("sans-serif", 26))
                 .margin(16)
                 .x_label_area_size(44)
@@ -157,8 +175,8 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
             }
             chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
-            root.present()?;
-        }
+            Ok(())
+        })?;
         written.push(path);
     }
     Ok(written)
@@ -191,15 +209,12 @@ pub fn read_trace(path: &Path) -> Result<goalrl_actor::trace::Trace> {
 /// The episode's path with its goals and objects (thesis fig. 5.4 left, 5.9): x-y for a 2-D
 /// body, x over time for a 1-D one. Returns the file written.
 pub fn trajectory(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> {
+    figure(out, "trajectory.png", (900, 760), |root| draw_trajectory(t, root))
+}
+
+fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> {
     use goalrl_actor::task::ObjectKind;
     use plotters::prelude::*;
-    fonts();
-    std::fs::create_dir_all(out)?;
-    let path = out.join("trajectory.png");
-    // The backend borrows its path until it is dropped; keep one copy to return.
-    let file = path.clone();
-    let root = BitMapBackend::new(&file, (900, 760)).into_drawing_area();
-    root.fill(&WHITE)?;
     let goals: Vec<(usize, &Vec<f64>)> =
         t.steps.iter().enumerate().filter_map(|(i, s)| s.goal_world.as_ref().map(|g| (i, g))).collect();
     let reached = t.steps.iter().filter(|s| s.reached).count();
@@ -215,7 +230,7 @@ pub fn trajectory(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf>
         let ys = t.steps.iter().map(|s| s.pos[0]).chain(goals.iter().map(|g| g.1[0]));
         let (lo, hi) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
         let pad = ((hi - lo) * 0.05).max(0.5);
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(caption, ("sans-serif", 24))
             .margin(16)
             .x_label_area_size(44)
@@ -234,8 +249,7 @@ pub fn trajectory(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf>
             .label("goal")
             .legend(|(x, y)| Circle::new((x + 9, y), 3, RED.filled()));
         chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
-        root.present()?;
-        return Ok(path);
+        return Ok(());
     }
     let r = t
         .steps
@@ -244,7 +258,7 @@ pub fn trajectory(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf>
         .chain(t.objects.iter().flat_map(|o| o.pos))
         .fold(1.0f64, |m, v| m.max(v.abs()))
         * 1.05;
-    let mut chart = ChartBuilder::on(&root)
+    let mut chart = ChartBuilder::on(root)
         .caption(caption, ("sans-serif", 24))
         .margin(16)
         .x_label_area_size(44)
@@ -299,30 +313,26 @@ pub fn trajectory(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf>
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()?;
-    root.present()?;
-    Ok(path)
+    Ok(())
 }
 
 /// πS's attention weights over the episode, one row per state part, with the steps where an
 /// apple (green) or a bomb (red) was collected (thesis fig. 5.11). Returns the file written.
 pub fn attention(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> {
-    use goalrl_actor::task::ObjectKind;
-    use plotters::prelude::*;
     let parts = t.steps[0].weights.len();
     if parts == 0 {
         bail!("the trace has no attention weights (its agent does not use attention)");
     }
-    fonts();
-    std::fs::create_dir_all(out)?;
-    let path = out.join("attention.png");
-    // The backend borrows its path until it is dropped; keep one copy to return.
-    let file = path.clone();
-    let root = BitMapBackend::new(&file, (1000, 560)).into_drawing_area();
-    root.fill(&WHITE)?;
+    figure(out, "attention.png", (1000, 560), |root| draw_attention(t, parts, root))
+}
+
+fn draw_attention(t: &goalrl_actor::trace::Trace, parts: usize, root: &Canvas) -> Result<()> {
+    use goalrl_actor::task::ObjectKind;
+    use plotters::prelude::*;
     let steps = t.steps.len();
     let names: Vec<String> =
         (0..parts).map(|j| t.parts.get(j).cloned().unwrap_or_else(|| format!("part {j}"))).collect();
-    let mut chart = ChartBuilder::on(&root)
+    let mut chart = ChartBuilder::on(root)
         .caption("attention weights over an episode (dark: high)", ("sans-serif", 24))
         .margin(16)
         .x_label_area_size(44)
@@ -369,20 +379,16 @@ pub fn attention(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> 
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()?;
-    root.present()?;
-    Ok(path)
+    Ok(())
 }
 
 /// πR's value over the map for the goal at the origin (thesis fig. 5.4 right).
 pub fn value_map(m: &crate::eval::ValueMap, out: &Path) -> Result<PathBuf> {
+    figure(out, "value_map.png", (900, 760), |root| draw_value_map(m, root))
+}
+
+fn draw_value_map(m: &crate::eval::ValueMap, root: &Canvas) -> Result<()> {
     use plotters::prelude::*;
-    fonts();
-    std::fs::create_dir_all(out)?;
-    let path = out.join("value_map.png");
-    // The backend borrows its path until it is dropped; keep one copy to return.
-    let file = path.clone();
-    let root = BitMapBackend::new(&file, (900, 760)).into_drawing_area();
-    root.fill(&WHITE)?;
     let (main, bar) = root.split_horizontally(790);
     let (lo, hi) = m.values.iter().fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
     let span = (hi - lo).max(1e-6) as f64;
@@ -418,6 +424,5 @@ pub fn value_map(m: &crate::eval::ValueMap, out: &Path) -> Result<PathBuf> {
         let (a, b) = (lo as f64 + span * i as f64 / 100.0, lo as f64 + span * (i + 1) as f64 / 100.0);
         Rectangle::new([(0.0, a), (1.0, b)], heat(i as f64 / 100.0).filled())
     }))?;
-    root.present()?;
-    Ok(path)
+    Ok(())
 }

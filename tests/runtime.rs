@@ -63,6 +63,36 @@ impl Drop for Guard {
     }
 }
 
+impl Guard {
+    /// The exit status, failing the test after `timeout`.
+    fn exit_within(&mut self, timeout: Duration, what: &str) -> std::process::ExitStatus {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.0.try_wait().unwrap() {
+                return s;
+            }
+            assert!(start.elapsed() < timeout, "{what}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+/// `goalrl train` in the background with the small settings, one actor, and `extra`.
+fn spawn_train(dir: &Path, extra: &[&str]) -> Guard {
+    let child = goalrl()
+        .arg("train")
+        .arg("--run-dir")
+        .arg(dir)
+        .args(SMALL)
+        .args(["--actors", "1"])
+        .args(extra)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    Guard(child)
+}
+
 fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     let start = Instant::now();
     while !f() {
@@ -132,17 +162,7 @@ fn deterministic_runs_give_identical_checkpoints() {
 fn a_killed_actor_is_restarted_and_training_goes_on() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("kill");
-    let child = goalrl()
-        .arg("train")
-        .arg("--run-dir")
-        .arg(&dir)
-        .args(SMALL)
-        .args(["--actors", "1", "--max-env-steps", "120000"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut sup = Guard(child);
+    let mut sup = spawn_train(&dir, &["--max-env-steps", "120000"]);
     let log = dir.join("actor-0.log");
     wait_for("the actor to connect", Duration::from_secs(60), || read(log.clone()).contains("connected"));
     let pids =
@@ -152,14 +172,7 @@ fn a_killed_actor_is_restarted_and_training_goes_on() {
     wait_for("the restarted actor", Duration::from_secs(60), || {
         read(log.clone()).matches("connected").count() >= 2
     });
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = sup.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(start.elapsed() < Duration::from_secs(240), "training did not finish");
-        std::thread::sleep(Duration::from_millis(200));
-    };
+    let status = sup.exit_within(Duration::from_secs(240), "training did not finish");
     assert!(status.success());
     assert!(newest(&dir).counters.env_steps >= 120000);
 }
@@ -168,30 +181,13 @@ fn a_killed_actor_is_restarted_and_training_goes_on() {
 fn sigterm_to_the_supervisor_alone_stops_the_run_with_a_final_checkpoint() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("term");
-    let child = goalrl()
-        .arg("train")
-        .arg("--run-dir")
-        .arg(&dir)
-        .args(SMALL)
-        .args(["--actors", "1", "--max-minutes", "10"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut sup = Guard(child);
+    let mut sup = spawn_train(&dir, &["--max-minutes", "10"]);
     let log = dir.join("learner.log");
     wait_for("a progress report", Duration::from_secs(60), || read(log.clone()).contains("steps "));
     // Only the supervisor gets the signal, as from `kill` or a job scheduler.
     let pid = sup.0.id().to_string();
     assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = sup.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(start.elapsed() < Duration::from_secs(60), "the run did not stop after SIGTERM");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let status = sup.exit_within(Duration::from_secs(60), "the run did not stop after SIGTERM");
     // Interrupted (not failed), and the final checkpoint holds the steps the log reported.
     assert_eq!(status.code(), Some(130), "{}", read(log.clone()));
     assert!(read(log).contains("learner done"));
@@ -204,17 +200,7 @@ fn sigterm_to_the_supervisor_alone_stops_the_run_with_a_final_checkpoint() {
 fn an_actor_with_another_config_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("refuse");
-    let child = goalrl()
-        .arg("train")
-        .arg("--run-dir")
-        .arg(&dir)
-        .args(SMALL)
-        .args(["--actors", "1", "--max-minutes", "5"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let _sup = Guard(child);
+    let _sup = spawn_train(&dir, &["--max-minutes", "5"]);
     let llog = dir.join("learner.log");
     wait_for("the learner", Duration::from_secs(60), || read(llog.clone()).contains("learner up"));
     let text = read(llog);
@@ -244,17 +230,8 @@ fn two_runs_at_once_stay_apart() {
     let tmp = tempfile::tempdir().unwrap();
     let spawn = |name: &str| {
         let dir = tmp.path().join(name);
-        let child = goalrl()
-            .arg("train")
-            .arg("--run-dir")
-            .arg(&dir)
-            .args(SMALL)
-            .args(["--actors", "1", "--max-env-steps", "16000"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        (dir, Guard(child))
+        let guard = spawn_train(&dir, &["--max-env-steps", "16000"]);
+        (dir, guard)
     };
     let (da, mut a) = spawn("one");
     let (db, mut b) = spawn("two");

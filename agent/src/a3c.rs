@@ -2,6 +2,7 @@
 //! entropy bonus β, squared value loss, and the choice of return estimator and off-policy
 //! correction.
 
+use crate::returns::{Steps, gae, nstep, vtrace};
 use serde::{Deserialize, Serialize};
 
 /// How value targets and advantages are formed from a fragment.
@@ -57,48 +58,25 @@ pub struct LossStats {
     pub samples: usize,
 }
 
-/// How each step of a batch ended, time-major (index t·B + b).
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Ends<'a> {
-    pub t: usize,
-    pub b: usize,
-    pub rewards: &'a [f32],
-    pub terminal: &'a [f32],
-    pub truncated: &'a [f32],
-    pub boot: &'a [f32],
-}
-
-/// Value targets and advantages (T·B each) for one batch, following `cfg`; `values` holds
-/// V_0..V_T and `log_rho` the log ratios of learner and behaviour policy.
+/// Value targets and advantages (T·B each) for one batch, following `cfg` (`steps.gamma` is
+/// the discount); `log_rho` holds the log ratios of learner and behaviour policy.
 pub(crate) fn targets(
     cfg: &A3cConfig,
-    ends: Ends,
-    values: &[f32],
+    steps: &Steps,
     log_rho: &[f32],
     targets: &mut Vec<f32>,
     adv: &mut Vec<f32>,
 ) {
-    use crate::returns::{Steps, gae, nstep, vtrace};
-    let tb = ends.t * ends.b;
+    let tb = steps.t * steps.b;
     targets.resize(tb, 0.0);
     adv.resize(tb, 0.0);
-    let steps = Steps {
-        t: ends.t,
-        b: ends.b,
-        rewards: ends.rewards,
-        terminal: ends.terminal,
-        truncated: ends.truncated,
-        boot: ends.boot,
-        values,
-        gamma: cfg.gamma,
-    };
     match (cfg.correction, cfg.gae_lambda) {
-        (Correction::Vtrace, _) => vtrace(&steps, log_rho, 1.0, 1.0, targets, adv),
-        (Correction::None, Some(lambda)) => gae(&steps, lambda, adv, targets),
+        (Correction::Vtrace, _) => vtrace(steps, log_rho, 1.0, 1.0, targets, adv),
+        (Correction::None, Some(lambda)) => gae(steps, lambda, adv, targets),
         (Correction::None, None) => {
-            nstep(&steps, targets);
+            nstep(steps, targets);
             for (i, a) in adv.iter_mut().enumerate() {
-                *a = targets[i] - values[i];
+                *a = targets[i] - steps.values[i];
             }
         }
     }

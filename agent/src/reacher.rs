@@ -4,11 +4,12 @@
 //!
 //! Input per step: observation ⧺ (g − z_t) (UVFA), `obs_dim + goal_dim` values.
 
-use crate::a3c::{A3cConfig, Ends, LossStats, targets};
+use crate::a3c::{A3cConfig, LossStats, targets};
 use crate::gaussian::Spherical;
 use crate::mat::ensure;
 use crate::params::{Layout, ParamError, check_finite};
 use crate::recurrent::{NetCache, NetScratch, RecurrentNet};
+use crate::returns::Steps;
 use nalgebra::DMatrix;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -268,15 +269,17 @@ impl Reacher {
             stats.entropy += self.head.entropy(&y[i * o..(i + 1) * o]);
         }
         // ---- targets and advantages
-        let ends = Ends {
+        let steps = Steps {
             t: t_len,
             b,
             rewards: batch.rewards,
             terminal: batch.terminal,
             truncated: batch.truncated,
             boot: batch.boot,
+            values: &ws.values,
+            gamma: cfg.gamma,
         };
-        targets(cfg, ends, &ws.values, &ws.log_rho, &mut ws.targets, &mut ws.adv);
+        targets(cfg, &steps, &ws.log_rho, &mut ws.targets, &mut ws.adv);
         // ---- output gradients, scaled by 1/B (mean over fragments)
         let scale = 1.0 / b as f32;
         ensure(&mut ws.dy_actor, o, tb);

@@ -12,7 +12,7 @@
 //! sampled one-hot (hard: the part is an extra discrete action trained with the same
 //! actor-critic update). x_t is S_t flattened, optionally ⧺ a binary "apple collected" vector.
 
-use crate::a3c::{A3cConfig, Ends, LossStats, targets};
+use crate::a3c::{A3cConfig, LossStats, targets};
 use crate::activation::{
     elu_backward, elu_inplace, sigmoid, sigmoid_grad_from_output, softmax, softmax_backward,
 };
@@ -21,6 +21,7 @@ use crate::gaussian::log_prob_fixed;
 use crate::linear::Linear;
 use crate::mat::ensure;
 use crate::params::{Layout, ParamError, Slot, check_finite};
+use crate::returns::Steps;
 use nalgebra::DMatrix;
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -524,15 +525,17 @@ impl Setter {
             stats.log_ratio += ws.log_rho[i].abs();
         }
         // ---- targets and advantages
-        let ends = Ends {
+        let steps = Steps {
             t: t_len,
             b,
             rewards: batch.rewards,
             terminal: batch.terminal,
             truncated: batch.truncated,
             boot: batch.boot,
+            values: &ws.values,
+            gamma: cfg.gamma,
         };
-        targets(cfg, ends, &ws.values, &ws.log_rho, &mut ws.targets, &mut ws.adv);
+        targets(cfg, &steps, &ws.log_rho, &mut ws.targets, &mut ws.adv);
         // ---- gradients of the mean and the value (the bootstrap columns get none)
         let scale = 1.0 / b as f32;
         ensure(&mut ws.d_mean, k, n);
