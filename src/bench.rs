@@ -11,10 +11,10 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 /// Runs one suite.
-pub fn run(suite: &str, json: bool, scale: f64) -> Result<()> {
+pub fn run(suite: &str, json: bool, scale: f64, only: Option<&str>) -> Result<()> {
     let rows = match suite {
         "envs" => envs(scale)?,
-        "nn" => nn(scale),
+        "nn" => nn(scale, only),
         "ipc" => crate::ipcbench::run(scale)?,
         "system" => crate::sysbench::run(scale)?,
         other => bail!("unknown bench suite {other:?}; valid: envs, nn, ipc, system"),
@@ -161,15 +161,21 @@ fn net_flops(input: usize, hidden: usize, output: usize) -> f64 {
     2.0 * (input * hidden + 4 * hidden * 2 * hidden + hidden * output) as f64
 }
 
-fn nn(scale: f64) -> Vec<serde_json::Value> {
+/// `goalrl bench nn`: πR's forward (one env step, actor + critic) and A3C update (T = 50, with
+/// clipping and RMSprop) at HalfCheetah's sizes, and the GEMM underneath: ours with every kernel
+/// this CPU has, next to matrixmultiply (nalgebra's) on the same operands. `only` keeps the
+/// cases whose name contains it (names as `reacher.update.h128.b16`, `gemm.512x512x512`).
+fn nn(scale: f64, only: Option<&str>) -> Vec<serde_json::Value> {
     use goalrl_agent::a3c::A3cConfig;
     use goalrl_agent::params::Layout;
     use goalrl_agent::reacher::{ActOutput, ActScratch, Reacher, ReacherBatch, ReacherConfig, ReacherState};
     use goalrl_agent::rmsprop::{RmsProp, clip_global_norm};
     let budget = Duration::from_secs_f64(0.5 * scale);
+    let wanted = |name: &str| only.is_none_or(|o| name.contains(o));
     let (obs, goal, act) = (17, 1, 6);
     let mut rows = Vec::new();
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
+    let kernel = goalrl_agent::gemm::kernel().name;
     for hidden in [64, 128] {
         let mut layout = Layout::default();
         let r = Reacher::new(&mut layout, "reacher", obs, goal, act, &ReacherConfig { hidden, max_var: 0.1 });
@@ -178,6 +184,9 @@ fn nn(scale: f64) -> Vec<serde_json::Value> {
         let n_in = r.input_dim();
         let flops = net_flops(n_in, hidden, act + 1) + net_flops(n_in, hidden, 1);
         for batch in [1, 8, 16] {
+            if !wanted(&format!("reacher.forward.h{hidden}.b{batch}")) {
+                continue;
+            }
             let inputs: Vec<f32> = (0..n_in * batch).map(|i| ((i * 37) % 17) as f32 / 17.0 - 0.5).collect();
             let mut state = ReacherState::zeros(hidden, batch);
             let (mut scratch, mut out) = (ActScratch::default(), ActOutput::default());
@@ -185,11 +194,16 @@ fn nn(scale: f64) -> Vec<serde_json::Value> {
                 r.act(&p, &inputs, &mut state, &mut scratch, false, &mut rng, &mut out);
                 black_box(&out);
             });
-            rows.push(json!({"bench": "nn.reacher.forward", "hidden": hidden, "batch": batch,
-                "us_per_call": s * 1e6, "gflops": flops * batch as f64 / s / 1e9}));
+            rows.push(
+                json!({"bench": "nn.reacher.forward", "hidden": hidden, "batch": batch, "kernel": kernel,
+                "us_per_call": s * 1e6, "gflops": flops * batch as f64 / s / 1e9}),
+            );
         }
         let t = 50;
         for batch in [1, 16] {
+            if !wanted(&format!("reacher.update.h{hidden}.b{batch}")) {
+                continue;
+            }
             let tb = t * batch;
             let inputs: Vec<f32> =
                 (0..n_in * (tb + batch)).map(|i| ((i * 37) % 17) as f32 / 17.0 - 0.5).collect();
@@ -225,19 +239,55 @@ fn nn(scale: f64) -> Vec<serde_json::Value> {
             let f = 3.0
                 * (net_flops(n_in, hidden, act + 1) * tb as f64
                     + net_flops(n_in, hidden, 1) * (tb + batch) as f64);
-            rows.push(json!({"bench": "nn.reacher.update", "hidden": hidden, "batch": batch, "t": t,
+            rows.push(json!({"bench": "nn.reacher.update", "hidden": hidden, "batch": batch, "t": t, "kernel": kernel,
                 "us_per_call": s * 1e6, "gflops": f / s / 1e9}));
         }
     }
-    let n = 512;
-    let a = nalgebra::DMatrix::<f32>::from_fn(n, n, |i, j| ((i * 7 + j) % 13) as f32 / 13.0);
-    let b = a.transpose();
-    let mut c = nalgebra::DMatrix::<f32>::zeros(n, n);
-    let s = time_per_call(budget, || {
-        c.gemm(1.0, &a, &b, 0.0);
-        black_box(&c);
-    });
-    rows.push(json!({"bench": "nn.gemm", "hidden": n, "batch": n, "us_per_call": s * 1e6,
-        "gflops": 2.0 * (n * n * n) as f64 / s / 1e9}));
+    rows.extend(gemm_rows(budget, &wanted));
+    rows
+}
+
+/// C = A·B at 512³ and at the shape of one recurrent step of a 16-fragment H-128 unroll
+/// (torch's row-major 16×128 · 128×512 is, on the same memory, our column-major
+/// 512×128 · 128×16; `m`, `k`, `n` are given as torch's), for each of our kernels and for
+/// matrixmultiply.
+fn gemm_rows(budget: Duration, wanted: &dyn Fn(&str) -> bool) -> Vec<serde_json::Value> {
+    use goalrl_agent::gemm::{MatMut, MatRef, available_kernels, gemm_with};
+    let mut rows = Vec::new();
+    for (m, k, n) in [(512, 512, 512), (16, 128, 512)] {
+        if !wanted(&format!("gemm.{m}x{k}x{n}")) {
+            continue;
+        }
+        // Column-major: C (n × m) = B (n × k) · A (k × m).
+        let a: Vec<f32> = (0..k * m).map(|i| ((i * 7) % 13) as f32 / 13.0).collect();
+        let b: Vec<f32> = (0..n * k).map(|i| ((i * 5) % 11) as f32 / 11.0).collect();
+        let mut c = vec![0.0f32; n * m];
+        let gflops = |s: f64| 2.0 * (m * k * n) as f64 / s / 1e9;
+        for kern in available_kernels() {
+            let s = time_per_call(budget, || {
+                gemm_with(
+                    kern,
+                    MatMut::col_major(&mut c, n),
+                    MatRef::col_major(&b, n),
+                    MatRef::col_major(&a, k),
+                    0.0,
+                );
+                black_box(&c);
+            });
+            rows.push(
+                json!({"bench": "nn.gemm", "impl": "goalrl", "kernel": kern.name, "m": m, "k": k, "n": n,
+                "us_per_call": s * 1e6, "gflops": gflops(s)}),
+            );
+        }
+        let (av, bv) =
+            (nalgebra::DMatrixView::from_slice(&a, k, m), nalgebra::DMatrixView::from_slice(&b, n, k));
+        let mut cm = nalgebra::DMatrix::<f32>::zeros(n, m);
+        let s = time_per_call(budget, || {
+            cm.gemm(1.0, &bv, &av, 0.0);
+            black_box(&cm);
+        });
+        rows.push(json!({"bench": "nn.gemm", "impl": "matrixmultiply", "m": m, "k": k, "n": n,
+            "us_per_call": s * 1e6, "gflops": gflops(s)}));
+    }
     rows
 }

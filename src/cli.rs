@@ -149,6 +149,9 @@ pub enum Command {
         /// Scale the measuring time (1.0 = the default budget).
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
+        /// nn: run only the cases whose name contains this (e.g. `update.h128`, `gemm`).
+        #[arg(long)]
+        only: Option<String>,
     },
 }
 
@@ -166,11 +169,11 @@ pub fn run(cli: Cli) -> Result<i32> {
             let kind: TaskKind = parse_name("task", &task)?;
             run_env(body, kind, steps, seed)?;
         }
-        Command::Bench { suite, json, scale } => {
+        Command::Bench { suite, json, scale, only } => {
             if scale.is_nan() || scale <= 0.0 {
                 bail!("--scale must be positive, got {scale}");
             }
-            crate::bench::run(&suite, json, scale)?;
+            crate::bench::run(&suite, json, scale, only.as_deref())?;
         }
         Command::BenchPeer { id, peers } => crate::ipcbench::peer(&id, peers)?,
         Command::Eval { checkpoint, oracle, config, episodes, json, trace } => {

@@ -22,7 +22,12 @@ pub fn exp(x: f32) -> f32 {
     let p = p * r + 1.666_666_5e-1;
     let p = p * r + 5e-1;
     let e = p * r * r + r + 1.0;
-    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    // 2ⁿ built from n's bits without a float → int conversion, whose saturating `as` does not
+    // vectorise: adding 1.5·2²³ puts the integer n in the low mantissa bits (NaN stays NaN-ish
+    // garbage, never undefined behaviour).
+    let t = n + 12_582_912.0;
+    let biased = t.to_bits().wrapping_sub(0x4B40_0000).wrapping_add(127);
+    e * f32::from_bits(biased << 23)
 }
 
 /// ELU(x) = x for x > 0, eˣ − 1 otherwise (α = 1).

@@ -13,6 +13,7 @@ pub mod activation;
 pub mod agent;
 pub mod categorical;
 pub mod gaussian;
+pub mod gemm;
 pub mod linear;
 pub mod lstm;
 pub mod mat;

@@ -18,7 +18,8 @@
 //! da_g = dc·i·(1−g²); da_o = dh·tanh(c)·o(1−o); dc_{t−1} = dc·f; dh_{t−1} = W_hᵀ·da.
 
 use crate::activation::{sigmoid, sigmoid_grad_from_output, tanh, tanh_grad_from_output};
-use crate::mat::{add_bias, add_row_sums, ensure, gemm, gemm_tn, mm, v, vt};
+use crate::gemm::{MatMut, MatRef, PackedA, gemm};
+use crate::mat::{add_bias, add_row_sums, ensure};
 use crate::params::{Layout, Slot, init_uniform};
 use nalgebra::DMatrix;
 use rand::Rng;
@@ -49,6 +50,9 @@ pub struct LstmCache {
     dgates: DMatrix<f32>,
     dh_next: DMatrix<f32>,
     dc_next: DMatrix<f32>,
+    /// W_h packed once per unroll for its T products, and W_hᵀ for the backward pass's.
+    wh: PackedA,
+    wh_t: PackedA,
 }
 
 /// Scratch buffers of an inference step.
@@ -58,10 +62,10 @@ pub struct StepScratch {
     a: DMatrix<f32>,
 }
 
+crate::multiversion! {
 /// Applies the gate non-linearities to pre-activations `a` (4H × N) in place (leaving i, f, g,
 /// o) and advances c (H × N, holding c_{t−1}) and h in place; stores tanh(c_t) when asked.
 /// Written as separate element-wise passes over contiguous runs so each one vectorises.
-#[inline]
 fn cell(hd: usize, a: &mut [f32], c: &mut [f32], h: &mut [f32], tanh_c: Option<&mut [f32]>) {
     for (j, col) in a.chunks_exact_mut(4 * hd).enumerate() {
         let (ifg, o) = col.split_at_mut(3 * hd);
@@ -88,6 +92,45 @@ fn cell(hd: usize, a: &mut [f32], c: &mut [f32], h: &mut [f32], tanh_c: Option<&
             *hv *= ov;
         }
     }
+}
+}
+
+crate::multiversion! {
+/// The gate pre-activation gradients of one step (see the module doc) for every column, and
+/// dc carried to step t − 1 (before the keep mask).
+fn gate_grads(
+    hd: usize,
+    gates: &[f32],
+    tanh_c: &[f32],
+    c_prev: &[f32],
+    dh_in: &[f32],
+    dh_next: &[f32],
+    dc_next: &mut [f32],
+    dgates: &mut [f32],
+) {
+    for (j, (gc, dg)) in gates.chunks_exact(4 * hd).zip(dgates.chunks_exact_mut(4 * hd)).enumerate() {
+        let r = j * hd..(j + 1) * hd;
+        let (tanh_c, c_prev, dh_in, dh_next) = (&tanh_c[r.clone()], &c_prev[r.clone()], &dh_in[r.clone()], &dh_next[r.clone()]);
+        let dc_next = &mut dc_next[r];
+        let (gi, rest) = gc.split_at(hd);
+        let (gf, rest) = rest.split_at(hd);
+        let (gg, go) = rest.split_at(hd);
+        let (di, rest) = dg.split_at_mut(hd);
+        let (df, rest) = rest.split_at_mut(hd);
+        let (dgg, dgo) = rest.split_at_mut(hd);
+        for u in 0..hd {
+            let (i, f, g, o) = (gi[u], gf[u], gg[u], go[u]);
+            let tc = tanh_c[u];
+            let dh_t = dh_in[u] + dh_next[u];
+            let dc = dc_next[u] + dh_t * o * tanh_grad_from_output(tc);
+            di[u] = dc * g * sigmoid_grad_from_output(i);
+            df[u] = dc * c_prev[u] * sigmoid_grad_from_output(f);
+            dgg[u] = dc * i * tanh_grad_from_output(g);
+            dgo[u] = dh_t * tc * sigmoid_grad_from_output(o);
+            dc_next[u] = dc * f;
+        }
+    }
+}
 }
 
 impl Lstm {
@@ -117,7 +160,13 @@ impl Lstm {
             col[..i].copy_from_slice(&x[j * i..(j + 1) * i]);
             col[i..].copy_from_slice(&h[j * hd..(j + 1) * hd]);
         }
-        gemm(s.a.as_mut_slice(), &p[self.w.range()], 4 * hd, s.xh.as_slice(), 0.0);
+        let w = MatRef::col_major(&p[self.w.range()], 4 * hd);
+        gemm(
+            MatMut::col_major(s.a.as_mut_slice(), 4 * hd),
+            w,
+            MatRef::col_major(s.xh.as_slice(), i + hd),
+            0.0,
+        );
         add_bias(s.a.as_mut_slice(), &p[self.b.range()]);
         cell(hd, s.a.as_mut_slice(), c, h, None);
     }
@@ -136,7 +185,9 @@ impl Lstm {
         ensure(&mut cache.gates, 4 * hd, tb);
         let (wx, wh) = p[self.w.range()].split_at(4 * hd * self.input);
         // The input contribution of all T steps in one product.
-        gemm(cache.gates.as_mut_slice(), wx, 4 * hd, x, 0.0);
+        let gates = MatMut::col_major(cache.gates.as_mut_slice(), 4 * hd);
+        gemm(gates, MatRef::col_major(wx, 4 * hd), MatRef::col_major(x, self.input), 0.0);
+        cache.wh.pack(MatRef::col_major(wh, 4 * hd));
         add_bias(cache.gates.as_mut_slice(), &p[self.b.range()]);
         let blk = b * hd;
         for t in 0..tb / b {
@@ -159,7 +210,7 @@ impl Lstm {
             }
             // ---- recurrent contribution, then the cell
             let gates_t = &mut cache.gates.as_mut_slice()[t * 4 * blk..][..4 * blk];
-            gemm(gates_t, wh, 4 * hd, &cache.h_prev.as_slice()[t * blk..][..blk], 1.0);
+            cache.wh.gemm(gates_t, &cache.h_prev.as_slice()[t * blk..][..blk], 1.0);
             let c_t = &mut cache.c.as_mut_slice()[t * blk..][..blk];
             c_t.copy_from_slice(&cache.c_prev.as_slice()[t * blk..][..blk]);
             cell(
@@ -195,6 +246,7 @@ impl Lstm {
         cache.dh_next.fill(0.0);
         cache.dc_next.fill(0.0);
         let (wx, wh) = p[self.w.range()].split_at(4 * hd * self.input);
+        cache.wh_t.pack(MatRef::col_major(wh, 4 * hd).t());
         for t in (0..tb / b).rev() {
             // ---- gate gradients of step t
             let gates = &cache.gates.as_slice()[t * 4 * blk..][..4 * blk];
@@ -203,26 +255,11 @@ impl Lstm {
             let dh_in = &dh[t * blk..][..blk];
             let dgates = &mut cache.dgates.as_mut_slice()[t * 4 * blk..][..4 * blk];
             let (dh_next, dc_next) = (cache.dh_next.as_slice(), cache.dc_next.as_mut_slice());
-            for j in 0..b {
-                let gc = &gates[j * 4 * hd..][..4 * hd];
-                let dg = &mut dgates[j * 4 * hd..][..4 * hd];
-                for u in 0..hd {
-                    let x = j * hd + u;
-                    let (i, f, gg, o) = (gc[u], gc[hd + u], gc[2 * hd + u], gc[3 * hd + u]);
-                    let tc = tanh_c[x];
-                    let dh_t = dh_in[x] + dh_next[x];
-                    let dc = dc_next[x] + dh_t * o * tanh_grad_from_output(tc);
-                    dg[u] = dc * gg * sigmoid_grad_from_output(i);
-                    dg[hd + u] = dc * c_prev[x] * sigmoid_grad_from_output(f);
-                    dg[2 * hd + u] = dc * i * tanh_grad_from_output(gg);
-                    dg[3 * hd + u] = dh_t * tc * sigmoid_grad_from_output(o);
-                    dc_next[x] = dc * f;
-                }
-            }
+            gate_grads(hd, gates, tanh_c, c_prev, dh_in, dh_next, dc_next, dgates);
             // ---- state gradients carried to step t − 1, through the keep mask
             if t > 0 {
                 let dg_t = &cache.dgates.as_slice()[t * 4 * blk..][..4 * blk];
-                gemm_tn(cache.dh_next.as_mut_slice(), wh, 4 * hd, dg_t, 0.0);
+                cache.wh_t.gemm(cache.dh_next.as_mut_slice(), dg_t, 0.0);
                 let (dhn, dcn) = (cache.dh_next.as_mut_slice(), cache.dc_next.as_mut_slice());
                 for j in 0..b {
                     let k = keep[t * b + j];
@@ -234,13 +271,13 @@ impl Lstm {
             }
         }
         // ---- weight gradients of all steps in two products
-        let dg = v(cache.dgates.as_slice(), 4 * hd);
-        let mut gw = self.w.view_mut(g);
-        mm(&mut gw.columns_mut(0, self.input), &dg, &vt(x, self.input), 1.0);
-        mm(&mut gw.columns_mut(self.input, hd), &dg, &vt(cache.h_prev.as_slice(), hd), 1.0);
+        let dg = MatRef::col_major(cache.dgates.as_slice(), 4 * hd);
+        let (gwx, gwh) = g[self.w.range()].split_at_mut(4 * hd * self.input);
+        gemm(MatMut::col_major(gwx, 4 * hd), dg, MatRef::col_major(x, self.input).t(), 1.0);
+        gemm(MatMut::col_major(gwh, 4 * hd), dg, MatRef::col_major(cache.h_prev.as_slice(), hd).t(), 1.0);
         add_row_sums(&mut g[self.b.range()], cache.dgates.as_slice(), 4 * hd);
         if let Some(dx) = dx {
-            gemm_tn(dx, wx, 4 * hd, cache.dgates.as_slice(), 0.0);
+            gemm(MatMut::col_major(dx, self.input), MatRef::col_major(wx, 4 * hd).t(), dg, 0.0);
         }
     }
 }

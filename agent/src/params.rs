@@ -5,7 +5,6 @@
 //! Matrices are stored column-major (nalgebra's order): a `rows × cols` weight occupies
 //! `rows·cols` consecutive floats, column after column.
 
-use nalgebra::{DMatrixView, DMatrixViewMut};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -26,15 +25,6 @@ impl Slot {
     }
     pub fn range(&self) -> std::ops::Range<usize> {
         self.offset..self.offset + self.len()
-    }
-    /// The tensor as a `rows × cols` matrix view.
-    #[inline]
-    pub fn view<'a>(&self, p: &'a [f32]) -> DMatrixView<'a, f32> {
-        DMatrixView::from_slice(&p[self.range()], self.rows, self.cols)
-    }
-    #[inline]
-    pub fn view_mut<'a>(&self, p: &'a mut [f32]) -> DMatrixViewMut<'a, f32> {
-        DMatrixViewMut::from_slice(&mut p[self.range()], self.rows, self.cols)
     }
 }
 
