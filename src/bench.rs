@@ -16,7 +16,7 @@ pub fn run(suite: &str, json: bool, scale: f64, only: Option<&str>) -> Result<()
         "envs" => envs(scale)?,
         "nn" => nn(scale, only),
         "ipc" => crate::ipcbench::run(scale)?,
-        "system" => crate::sysbench::run(scale)?,
+        "system" => crate::sysbench::run(scale, only)?,
         other => bail!("unknown bench suite {other:?}; valid: envs, nn, ipc, system"),
     };
     for row in rows {

@@ -142,14 +142,14 @@ pub enum Command {
     },
     /// Measures speed; one JSON object per line with --json.
     Bench {
-        /// envs or nn
+        /// envs, nn, ipc or system
         suite: String,
         #[arg(long)]
         json: bool,
         /// Scale the measuring time (1.0 = the default budget).
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
-        /// nn: run only the cases whose name contains this (e.g. `update.h128`, `gemm`).
+        /// nn, system: run only the cases whose name contains this (`update.h128`, `gemm`, `ant`).
         #[arg(long)]
         only: Option<String>,
     },

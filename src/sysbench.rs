@@ -2,12 +2,17 @@
 //! same work done in one process without IPC, measured in the same invocation.
 //!
 //! `cpu_us_per_step` is the CPU time of every process of the run (read from this process's
-//! waited-for children in /proc/self/stat) per environment step; `overhead` is that over the
-//! single-process cost of the same steps, forwards and updates, minus one.
+//! waited-for children in /proc/self/stat) per environment step trained on (`env_steps`
+//! counts only admitted fragments; `dropped_stale` and `dropped_mismatch` are reported beside
+//! it); `overhead` is that over the single-process cost of the same steps, forwards and
+//! updates, minus one. `bare_cpu_us_per_step` is the body's physics alone (ctrl write +
+//! FRAME_SKIP × mj_step, or the point mass's step), measured in the same invocation, and
+//! `limit_ratio` = bare ÷ system CPU per step: 1 would mean networks and IPC cost nothing.
 
 use crate::config::Config;
 use crate::run;
 use anyhow::{Context, Result};
+use goalrl_actor::env::BodyKind;
 use goalrl_actor::rollout::Sink;
 use goalrl_protocol::{FragmentHeader, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION};
 use serde_json::json;
@@ -20,6 +25,89 @@ fn children_cpu_s() -> Result<f64> {
     // After the command name: field 14/15 of stat are cutime/cstime (0-based 13, 14 here).
     let ticks: f64 = fields[13].parse::<f64>()? + fields[14].parse::<f64>()?;
     Ok(ticks / 100.0)
+}
+
+/// CPU seconds of the calling thread.
+fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec into the valid `ts`.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+/// CPU µs per env step of the body's physics alone, random actions in [−1, 1], a reset every
+/// 1000 steps (and whenever the Ant falls, as an episode would).
+fn bare_physics_cpu_us(body: BodyKind, seconds: f64) -> Result<f64> {
+    use goalrl_actor::env::{Ant, Env, FRAME_SKIP, HalfCheetah, MujocoBody, PointMass, assets_dir};
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+    let mut run = |step: &mut dyn FnMut(&[f32], u64), act: usize| {
+        let actions: Vec<Vec<f32>> =
+            (0..1024).map(|_| (0..act).map(|_| rng.random_range(-1.0..1.0)).collect()).collect();
+        let (cpu0, t0) = (thread_cpu_s(), Instant::now());
+        let mut n = 0u64;
+        while t0.elapsed().as_secs_f64() < seconds {
+            for _ in 0..1000 {
+                step(&actions[n as usize % 1024], n);
+                n += 1;
+            }
+        }
+        (thread_cpu_s() - cpu0) * 1e6 / n as f64
+    };
+    let physics = |sim: &mut MujocoBody, a: &[f32]| {
+        let data = sim.data_mut();
+        for (c, &v) in data.ctrl_mut().iter_mut().zip(a) {
+            *c = v as f64;
+        }
+        for _ in 0..FRAME_SKIP {
+            data.step();
+        }
+    };
+    Ok(match body {
+        BodyKind::PointMass => {
+            let mut pm = PointMass::new();
+            pm.reset(0);
+            run(
+                &mut |a, n| {
+                    let _ = std::hint::black_box(pm.step(&[a[0] * 0.1, a[1] * 0.1]));
+                    if n % 1000 == 999 {
+                        pm.reset(n);
+                    }
+                },
+                2,
+            )
+        }
+        BodyKind::HalfCheetah => {
+            let mut env = HalfCheetah::new(&assets_dir().join("half_cheetah.xml"))?;
+            env.reset(0);
+            let act = env.act_dim();
+            run(
+                &mut |a, n| {
+                    physics(env.sim_mut(), a);
+                    if n % 1000 == 999 {
+                        env.reset(n);
+                    }
+                },
+                act,
+            )
+        }
+        BodyKind::Ant => {
+            let mut env = Ant::new(&assets_dir().join("ant.xml"), true)?;
+            env.reset(0);
+            let act = env.act_dim();
+            run(
+                &mut |a, n| {
+                    physics(env.sim_mut(), a);
+                    // The torso's height (qpos[2]) outside Gymnasium's healthy range ends an episode.
+                    let z = env.sim_mut().data().qpos()[2];
+                    if n % 1000 == 999 || !(0.2..=1.0).contains(&z) {
+                        env.reset(n);
+                    }
+                },
+                act,
+            )
+        }
+    })
 }
 
 /// CPU seconds of this process itself.
@@ -119,24 +207,40 @@ fn system(cfg_path: &std::path::Path, name: &str, actors: usize, seconds: f64) -
         "cpu_us_per_step": cpu * 1e6 / c.env_steps as f64,
         "wall_s": ck.wall_s,
         "env_steps": c.env_steps,
+        "fragments_trained": c.fragments_trained,
+        "dropped_stale": c.dropped_stale,
+        "dropped_mismatch": c.dropped_mismatch,
     }))
 }
 
-pub fn run(scale: f64) -> Result<Vec<serde_json::Value>> {
+/// Every row, or those whose name contains `only` (e.g. `ant`, `pointmass_gather.2`).
+pub fn run(scale: f64, only: Option<&str>) -> Result<Vec<serde_json::Value>> {
     let seconds = 60.0 * scale;
     let mut rows = Vec::new();
     for (name, path) in [
         ("pointmass_gather", "configs/pointmass_gather_gated.toml"),
         ("halfcheetah_random_goals", "configs/halfcheetah_random_goals.toml"),
+        ("ant_random_goals", "configs/ant_random_goals.toml"),
     ] {
+        let wanted: Vec<usize> = [1, 2]
+            .into_iter()
+            .filter(|a| only.is_none_or(|o| format!("system.{name}.{a}").contains(o)))
+            .collect();
+        if wanted.is_empty() {
+            continue;
+        }
         let path = std::path::Path::new(path);
         let cfg = Config::load(path, &[])?;
         let single = single_process(&cfg, (seconds / 6.0).max(2.0))?;
-        for actors in [1, 2] {
+        for actors in wanted {
             let mut row = system(path, name, actors, seconds)?;
+            // Measured right after the run, so both see the same machine.
+            let bare = bare_physics_cpu_us(cfg.env.body, (seconds / 6.0).max(2.0))?;
             let cpu = row["cpu_us_per_step"].as_f64().unwrap_or(f64::NAN);
             row["single_process_cpu_us_per_step"] = json!(single);
             row["overhead"] = json!(cpu / single - 1.0);
+            row["bare_cpu_us_per_step"] = json!(bare);
+            row["limit_ratio"] = json!(bare / cpu);
             rows.push(row);
         }
     }

@@ -219,6 +219,13 @@ pub fn gemm_with(kern: &Kernel, c: MatMut, a: MatRef, b: MatRef, beta: f32) {
             for pc in (0..k).step_by(KC) {
                 let kc = KC.min(k - pc);
                 let beta = if pc == 0 { beta } else { 1.0 };
+                // A row-major B (a transposed activation, in dW = dY·Xᵀ) is copied into panels:
+                // read in place, a panel's k rows sit a power-of-two stride apart and fight
+                // over a few L1 sets. A column-major B is read in place.
+                let packed_b = b.cs == 1 && b.rs != 1;
+                if packed_b {
+                    pack(&mut bufs.b, kern.nr, &b, pc, kc, jc, nc);
+                }
                 for ic in (0..m).step_by(MC) {
                     let mc = MC.min(m - ic);
                     let src = if in_place {
@@ -228,7 +235,11 @@ pub fn gemm_with(kern: &Kernel, c: MatMut, a: MatRef, b: MatRef, beta: f32) {
                         ASource::Packed(bufs.a.as_slice())
                     };
                     let blk = Block { kc, mc, nc, ic, jc };
-                    let bsrc = BSource { data: &b.data[pc * b.rs + jc * b.cs..], rs: b.rs, cs: b.cs };
+                    let bsrc = if packed_b {
+                        BSource { data: bufs.b.as_slice(), rs: kern.nr, cs: 1, packed: true }
+                    } else {
+                        BSource { data: &b.data[pc * b.rs + jc * b.cs..], rs: b.rs, cs: b.cs, packed: false }
+                    };
                     macro_block(kern, src, bsrc, blk, &mut *c.data, c.rs, c.cs, beta);
                 }
             }
@@ -260,17 +271,17 @@ impl PackedA {
         pack_a(&mut self.buf, kern.mr, &a, 0, a.rows, 0, a.cols);
     }
 
-    /// C = A·B + β·C with this A; B is `k × n` column-major and contiguous.
-    pub fn gemm(&self, c: &mut [f32], b: &[f32], beta: f32) {
+    /// C = A·B + β·C with this A; C is contiguous column-major.
+    pub fn gemm(&self, c: &mut [f32], b: MatRef, beta: f32) {
         self.gemm_with(kernel(), c, b, beta);
     }
 
-    pub fn gemm_with(&self, kern: &Kernel, c: &mut [f32], b: &[f32], beta: f32) {
+    pub fn gemm_with(&self, kern: &Kernel, c: &mut [f32], b: MatRef, beta: f32) {
         assert_eq!(kern.mr, self.mr, "gemm: A was packed for another kernel");
-        let (m, k) = (self.rows, self.depth);
-        let b = MatRef::col_major(b, k);
-        let n = b.cols;
+        let (m, k, n) = (self.rows, self.depth, b.cols);
+        assert_eq!(b.rows, k, "gemm: A is {m}×{k}, B has {} rows", b.rows);
         assert_eq!(c.len(), m * n, "gemm: C has {} values, A·B has {m}×{n}", c.len());
+        b.check("B");
         if m == 0 || n == 0 {
             return;
         }
@@ -279,7 +290,7 @@ impl PackedA {
             return;
         }
         let blk = Block { kc: k, mc: m, nc: n, ic: 0, jc: 0 };
-        let bsrc = BSource { data: b.data, rs: 1, cs: k };
+        let bsrc = BSource { data: b.data, rs: b.rs, cs: b.cs, packed: false };
         macro_block(kern, ASource::Packed(self.buf.as_slice()), bsrc, blk, c, 1, m, beta);
     }
 }
@@ -302,13 +313,15 @@ enum ASource<'a> {
     InPlace { data: &'a [f32], cs: usize },
 }
 
-/// B read in place: the block's first element and its strides (the kernel reads a panel's
-/// W ≤ NR columns straight from the operand, so B is never copied).
+/// Where the micro-kernel reads B from: the block's first element and its strides, read in
+/// place (a panel's W ≤ NR columns straight from the operand), or panels packed k-major
+/// (`packed`: rs = NR, cs = 1, panel q at q·kc·NR).
 #[derive(Clone, Copy)]
 struct BSource<'a> {
     data: &'a [f32],
     rs: usize,
     cs: usize,
+    packed: bool,
 }
 
 /// One block of the product: A rows ic..ic+mc, depth kc, C columns jc..jc+nc.
@@ -340,7 +353,8 @@ fn macro_block(
     for j0 in (0..nc).step_by(nr) {
         let w = nr.min(nc - j0);
         let f = kern.by_width[w - 1];
-        let bp = &b.data[j0 * b.cs..][..(kc - 1) * b.rs + (w - 1) * b.cs + 1];
+        let start = if b.packed { j0 * kc } else { j0 * b.cs };
+        let bp = &b.data[start..][..(kc - 1) * b.rs + (w - 1) * b.cs + 1];
         for (p, i0) in (0..mc).step_by(mr).enumerate() {
             let h = mr.min(mc - i0);
             let (ap, astep) = match a {
@@ -378,8 +392,8 @@ fn pack_a(buf: &mut Aligned, mr: usize, a: &MatRef, ic: usize, mc: usize, pc: us
 }
 
 /// Packs `src[p0..p0+kc, j0..j0+w]` into panels of `width` columns, k-major (A's panels are
-/// this of its transpose). The panel width is a constant per kernel, so each copy of `width`
-/// values compiles to a few vector moves.
+/// this of its transpose, B's of itself). The panel width is a constant per kernel, so each
+/// copy of `width` values compiles to a few vector moves.
 fn pack(buf: &mut Aligned, width: usize, src: &MatRef, p0: usize, kc: usize, j0: usize, w: usize) {
     let dst = buf.resize(w.div_ceil(width) * kc * width);
     match width {
@@ -427,6 +441,7 @@ fn pack_panels<const R: usize>(dst: &mut [f32], src: &MatRef, p0: usize, kc: usi
 #[derive(Default)]
 struct Buffers {
     a: Aligned,
+    b: Aligned,
 }
 
 thread_local! {
@@ -691,7 +706,7 @@ mod tests {
                     for beta in [0.0, 1.0] {
                         let want = reference(&a, &b, &c0, 1, m, beta);
                         let mut c = c0.clone();
-                        packed.gemm_with(kern, &mut c, &bd, beta);
+                        packed.gemm_with(kern, &mut c, b, beta);
                         close(&c, &want, k, &format!("packed {} {m}×{n}×{k} β={beta}", kern.name));
                     }
                 }

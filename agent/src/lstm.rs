@@ -210,7 +210,7 @@ impl Lstm {
             }
             // ---- recurrent contribution, then the cell
             let gates_t = &mut cache.gates.as_mut_slice()[t * 4 * blk..][..4 * blk];
-            cache.wh.gemm(gates_t, &cache.h_prev.as_slice()[t * blk..][..blk], 1.0);
+            cache.wh.gemm(gates_t, MatRef::col_major(&cache.h_prev.as_slice()[t * blk..][..blk], hd), 1.0);
             let c_t = &mut cache.c.as_mut_slice()[t * blk..][..blk];
             c_t.copy_from_slice(&cache.c_prev.as_slice()[t * blk..][..blk]);
             cell(
@@ -259,7 +259,7 @@ impl Lstm {
             // ---- state gradients carried to step t − 1, through the keep mask
             if t > 0 {
                 let dg_t = &cache.dgates.as_slice()[t * 4 * blk..][..4 * blk];
-                cache.wh_t.gemm(cache.dh_next.as_mut_slice(), dg_t, 0.0);
+                cache.wh_t.gemm(cache.dh_next.as_mut_slice(), MatRef::col_major(dg_t, 4 * hd), 0.0);
                 let (dhn, dcn) = (cache.dh_next.as_mut_slice(), cache.dc_next.as_mut_slice());
                 for j in 0..b {
                     let k = keep[t * b + j];
