@@ -96,6 +96,10 @@ pub struct RunSection {
     pub setter_batch_fragments: usize,
     /// Fragments made more than this many versions ago are dropped (and counted).
     pub max_policy_lag: u64,
+    /// πR fragments an actor may have sent that the learner has not taken yet (flow control):
+    /// a round of `envs_per_actor` fragments starts only when it fits, so actors beyond what
+    /// the learner can train wait instead of making stale work. At least `envs_per_actor`.
+    pub max_in_flight: usize,
     /// Global gradient-norm clip (thesis: 40).
     pub grad_clip: f32,
     pub seed: u64,
@@ -116,6 +120,7 @@ impl Default for RunSection {
             batch_fragments: 16,
             setter_batch_fragments: 16,
             max_policy_lag: 100,
+            max_in_flight: 16,
             grad_clip: 40.0,
             seed: 0,
             max_env_steps: None,
@@ -207,6 +212,13 @@ impl Config {
             if v == 0 {
                 bail!("{key} must be at least 1");
             }
+        }
+        if r.max_in_flight < r.envs_per_actor {
+            bail!(
+                "run.max_in_flight ({}) must be at least run.envs_per_actor ({}): a round of fragments could never start",
+                r.max_in_flight,
+                r.envs_per_actor
+            );
         }
         if !positive(self.reacher.max_var) {
             bail!("reacher.max_var must be positive");

@@ -152,6 +152,7 @@ fn actor_args(config: &Config, s: &Setup, run_id: &str, actor_id: u32, determini
         expected: s.spec.clone(),
         connect_timeout: Duration::from_secs_f64(config.run.connect_timeout_s),
         deterministic,
+        max_in_flight: config.run.max_in_flight,
     }
 }
 

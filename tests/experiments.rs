@@ -107,7 +107,7 @@ fn png_size(path: &Path) -> (u32, u32) {
 #[test]
 fn plot_draws_learning_curves_of_several_runs() {
     let tmp = tempfile::tempdir().unwrap();
-    let header = "wall_s,env_steps,steps_per_s,updates,reacher_updates,setter_updates,lag_mean,episodes,return_mean,goals_set_mean,goals_reached_mean,goals_reached_pct,apples_mean,bombs_mean,policy_loss,value_loss,entropy,setter_policy_loss,setter_value_loss,dropped,skipped";
+    let header = goalrl_learner::metrics::HEADER;
     let mut dirs = Vec::new();
     for run in 0..2 {
         let d = tmp.path().join(format!("run{run}"));
@@ -117,7 +117,7 @@ fn plot_draws_learning_curves_of_several_runs() {
             .map(|i| {
                 let pct = if run == 0 { "50" } else { "" };
                 format!(
-                    "{},{},0,0,0,0,1,10,{},20,{},{pct},1,0,0,0,0,0,0,0,0",
+                    "{},{},0,0,0,0,1,10,{},20,{},{pct},1,0,0,0,0,0,0,0,0,0,0",
                     i,
                     i * 1000,
                     i as f64 * 0.1 + run as f64,

@@ -283,3 +283,37 @@ fn bad_configs_are_refused_naming_the_key() {
     let out = goalrl().args(["train", "--actors", "0"]).output().unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("--actors"));
 }
+
+/// Flow control: six actors on a two-core machine outpace the learner (without flow control
+/// this run's policy lag climbs to ~50 and thousands of fragments are dropped stale). Each may
+/// have one round (`run.max_in_flight` = its 4 environments) untaken, so the lag stays within
+/// about twice the fragments in flight over the batch, 2 × 6 × 4 / 4, and nothing is dropped.
+#[test]
+fn oversubscribed_actors_wait_instead_of_making_stale_fragments() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("oversubscribed");
+    let out = train(&dir, &["--actors", "6", "--max-env-steps", "60000", "--set", "run.max_in_flight=4"]);
+    assert!(out.status.success());
+    let c = newest(&dir).counters;
+    assert!(c.fragments_trained >= 60000 / 20, "{c:?}");
+    assert_eq!(c.dropped_stale, 0, "{c:?}");
+    assert_eq!(c.dropped_mismatch, 0, "{c:?}");
+    let header = goalrl_learner::metrics::HEADER.split(',').collect::<Vec<_>>();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows = metrics_rows(&dir);
+    assert!(rows.iter().all(|r| r[col("dropped_stale")] == "0"));
+    let lags: Vec<f64> =
+        rows.iter().filter_map(|r| r[col("lag_mean")].parse().ok()).filter(|l: &f64| l.is_finite()).collect();
+    assert!(!lags.is_empty() && lags.iter().all(|&l| l <= 12.0), "policy lag per report: {lags:?}");
+}
+
+#[test]
+fn max_in_flight_below_one_round_is_refused_naming_the_key() {
+    let out = goalrl()
+        .args(["check-config", "configs/pointmass_gather_gated.toml", "--set", "run.max_in_flight=3"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("run.max_in_flight") && err.contains("run.envs_per_actor"), "{err}");
+}

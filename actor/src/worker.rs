@@ -25,6 +25,9 @@ pub struct ActorArgs {
     pub connect_timeout: Duration,
     /// Wait after every fragment until the learner has consumed it (bit-reproducible runs).
     pub deterministic: bool,
+    /// πR fragments this actor may have sent that the learner has not taken yet; a new round
+    /// of `envs` fragments starts only when it fits (`run.max_in_flight`).
+    pub max_in_flight: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -118,6 +121,7 @@ pub fn run<S: iceoryx2::service::Service>(
     let spec_sub = services.spec.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
     let params_sub = services.params.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
     let control_sub = services.control.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
+    let acks_sub = services.acks.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
     let listener = services.to_actors.listener_builder().create().map_err(|e| t(format!("{e:?}")))?;
     let notifier = services.to_learner.notifier_builder().create().map_err(|e| t(format!("{e:?}")))?;
     let envs = rollout.envs();
@@ -194,16 +198,45 @@ pub fn run<S: iceoryx2::service::Service>(
     };
     rollout.start(&snap.params, &mut sink);
     let mut reacher_sent = 0u64;
+    let mut credits = Credits::default();
+    credits.update(newest_ack(&acks_sub, args.actor_id)?, 0);
+    let shutdown = || {
+        let told = matches!(control_sub.receive(), Ok(Some(c)) if c.payload().command == CONTROL_SHUTDOWN);
+        if told {
+            tracing::info!(actor = args.actor_id, "learner asked to stop");
+        }
+        told || stop.load(Ordering::Relaxed)
+    };
     loop {
         // ---- stop when told
-        if stop.load(Ordering::Relaxed) {
+        if shutdown() {
             return Ok(ActorExit::Shutdown);
         }
-        if let Ok(Some(c)) = control_sub.receive()
-            && c.payload().command == CONTROL_SHUTDOWN
-        {
-            tracing::info!(actor = args.actor_id, "learner asked to stop");
-            return Ok(ActorExit::Shutdown);
+        // ---- flow control: a new round only while it fits beside what the learner has not taken
+        if !args.deterministic {
+            let start = Instant::now();
+            let mut waited = false;
+            loop {
+                credits.update(newest_ack(&acks_sub, args.actor_id)?, reacher_sent);
+                if credits.in_flight(reacher_sent) + envs as u64 <= args.max_in_flight as u64 {
+                    break;
+                }
+                if shutdown() {
+                    return Ok(ActorExit::Shutdown);
+                }
+                if start.elapsed() > args.connect_timeout {
+                    return Err(ActorError::Lost(format!(
+                        "the learner took none of this actor's {} untaken fragments within {} s",
+                        credits.in_flight(reacher_sent),
+                        args.connect_timeout.as_secs()
+                    )));
+                }
+                waited = true;
+                let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));
+            }
+            if waited {
+                take_params(&params_sub, hash, &mut snap, None)?;
+            }
         }
         // ---- one fragment per environment, written in place into loaned samples
         let mut samples = Vec::with_capacity(envs);
@@ -245,6 +278,60 @@ pub fn run<S: iceoryx2::service::Service>(
             take_params(&params_sub, hash, &mut snap, None)?;
         }
     }
+}
+
+/// What this actor knows of the learner's acknowledgements: πR fragments taken from it.
+#[derive(Clone, Copy, Debug, Default)]
+struct Credits {
+    /// The count at connect time (a restarted actor keeps its id and its predecessor's count)
+    /// and the newest; the fragments sent by then.
+    base_acked: Option<u64>,
+    acked: u64,
+    base_sent: u64,
+    /// The learner's table has no entry for this actor's id: nothing to wait for.
+    untracked: bool,
+}
+
+impl Credits {
+    fn update(&mut self, ack: Option<u64>, sent: u64) {
+        let Some(a) = ack else { return };
+        if a == UNTRACKED {
+            self.untracked = true;
+            return;
+        }
+        match self.base_acked {
+            // A learner restarted from a checkpoint counts from zero again: what was in flight
+            // is gone, so start over from here.
+            Some(b) if a >= b => self.acked = a,
+            _ => {
+                self.base_acked = Some(a);
+                self.acked = a;
+                self.base_sent = sent;
+            }
+        }
+    }
+    /// Fragments sent and not yet taken.
+    fn in_flight(&self, sent: u64) -> u64 {
+        if self.untracked {
+            return 0;
+        }
+        (sent - self.base_sent).saturating_sub(self.acked - self.base_acked.unwrap_or(0))
+    }
+}
+
+const UNTRACKED: u64 = u64::MAX;
+
+/// The newest acknowledgement for `actor`, if one arrived since the last call. An id past the
+/// learner's table is never held back (it cannot be acknowledged): [`UNTRACKED`].
+fn newest_ack<S: iceoryx2::service::Service>(
+    sub: &Subscriber<S, [u64], ()>,
+    actor: u32,
+) -> Result<Option<u64>, ActorError> {
+    let mut newest = None;
+    while let Some(s) = sub.receive().map_err(|e| ActorError::Lost(format!("acks: {e:?}")))? {
+        newest = Some(s.payload().get(actor as usize).copied().unwrap_or(UNTRACKED));
+    }
+    Ok(newest)
 }
 
 /// The newest parameters this actor has.

@@ -4,7 +4,9 @@ use goalrl_protocol::EpisodeStats;
 use std::io::Write;
 use std::path::Path;
 
-pub const HEADER: &str = "wall_s,env_steps,steps_per_s,updates,reacher_updates,setter_updates,lag_mean,episodes,return_mean,goals_set_mean,goals_reached_mean,goals_reached_pct,apples_mean,bombs_mean,policy_loss,value_loss,entropy,setter_policy_loss,setter_value_loss,dropped,skipped";
+/// `env_steps` and `steps_per_s` count only fragments trained on (admitted into a batch);
+/// `fragments_trained`, `dropped_stale` and `dropped_mismatch` are totals since the run began.
+pub const HEADER: &str = "wall_s,env_steps,steps_per_s,updates,reacher_updates,setter_updates,lag_mean,episodes,return_mean,goals_set_mean,goals_reached_mean,goals_reached_pct,apples_mean,bombs_mean,policy_loss,value_loss,entropy,setter_policy_loss,setter_value_loss,fragments_trained,dropped_stale,dropped_mismatch,skipped";
 
 /// Episode statistics of one report interval.
 #[derive(Clone, Debug, Default)]

@@ -85,6 +85,15 @@ pub fn run<S: iceoryx2::service::Service>(
         services.to_learner.listener_builder().create().map_err(|e| t("wake/learner")(format!("{e:?}")))?;
     let notifier =
         services.to_actors.notifier_builder().create().map_err(|e| t("wake/actors")(format!("{e:?}")))?;
+    // πR fragments taken per actor id, published after every drain that took any: an actor
+    // produces a new round only while few enough of its fragments are untaken (flow control).
+    let mut acked = vec![0u64; args.sizes.actors.max(1)];
+    let acks_pub = services
+        .acks
+        .publisher_builder()
+        .initial_max_slice_len(acked.len())
+        .create()
+        .map_err(|e| t("acks")(format!("{e:?}")))?;
 
     let encoded = args.spec.encode();
     let mut s = spec_pub.loan_slice(encoded.len()).map_err(|e| t("spec")(format!("{e:?}")))?;
@@ -135,8 +144,13 @@ pub fn run<S: iceoryx2::service::Service>(
         let mut consumed = false;
         let mut updated = false;
         // ---- drain both fragment streams
+        let mut took_reacher = false;
         while let Some(s) = reacher_sub.receive().map_err(|e| t("fragments/reacher")(format!("{e:?}")))? {
             consumed = true;
+            took_reacher = true;
+            if let Some(a) = acked.get_mut(s.user_header().actor as usize) {
+                *a += 1;
+            }
             match learner.push_reacher(s.user_header(), s.payload()) {
                 Ok(Some(u)) => {
                     updated = true;
@@ -168,8 +182,15 @@ pub fn run<S: iceoryx2::service::Service>(
             window.episode(s.payload());
             learner.counters.episodes += 1;
         }
+        if took_reacher {
+            let mut s = acks_pub.loan_slice(acked.len()).map_err(|e| t("acks")(format!("{e:?}")))?;
+            s.payload_mut().copy_from_slice(&acked);
+            s.send().map_err(|e| t("acks")(format!("{e:?}")))?;
+        }
         if updated || (args.deterministic && consumed) {
             publish(&learner)?;
+        } else if took_reacher {
+            let _ = notifier.notify();
         }
         let c = learner.counters;
         let dropped = c.dropped_mismatch + c.dropped_stale;
@@ -186,6 +207,7 @@ pub fn run<S: iceoryx2::service::Service>(
             let _ = spec_pub.update_connections();
             let _ = params_pub.update_connections();
             let _ = control_pub.update_connections();
+            let _ = acks_pub.update_connections();
             last_refresh = Instant::now();
         }
         // ---- report
@@ -218,12 +240,19 @@ pub fn run<S: iceoryx2::service::Service>(
                     mean(2, window.loss_n[0]),
                     mean(3, window.loss_n[1]),
                     mean(4, window.loss_n[1]),
-                    dropped as f64,
+                    c.fragments_trained as f64,
+                    c.dropped_stale as f64,
+                    c.dropped_mismatch as f64,
                     c.skipped_updates as f64,
                 ])
                 .map_err(|e| LearnerError::Io(format!("metrics.csv: {e}")))?;
+            let drops = if dropped > 0 {
+                format!(" | dropped {} stale, {} mismatched", c.dropped_stale, c.dropped_mismatch)
+            } else {
+                String::new()
+            };
             tracing::info!(
-                "steps {} ({:.0}/s) | updates {} ({:.1}/s) | lag {:.2} | episodes {} | return {:.3} | goals reached {:.2} ({:.0}%) | apples {:.2} bombs {:.2}",
+                "steps {} ({:.0}/s trained) | updates {} ({:.1}/s) | lag {:.2} | episodes {} | return {:.3} | goals reached {:.2} ({:.0}%) | apples {:.2} bombs {:.2}{drops}",
                 c.env_steps,
                 sps,
                 c.version,

@@ -4,7 +4,9 @@
 //!
 //! Sizing: fragments are never overwritten (safe overflow off, the publisher blocks while the
 //! learner's buffer is full), so every fragment is either trained on or dropped by the learner
-//! for a reason it counts. Parameters keep only the newest snapshot (history 1, buffer 1).
+//! for a reason it counts. Parameters keep only the newest snapshot (history 1, buffer 1), and
+//! so do the acknowledgements: one u64 per actor id, the πR fragments the learner has taken
+//! from that actor so far, which bound what an actor may have in flight (flow control).
 
 use crate::messages::{Control, EpisodeStats, FragmentHeader, ParamHeader, service_name};
 use iceoryx2::node::Node;
@@ -47,6 +49,8 @@ pub struct Services<S: iceoryx2::service::Service> {
     pub setter: FragmentFactory<S>,
     pub stats: ps::PortFactory<S, EpisodeStats, ()>,
     pub control: ps::PortFactory<S, Control, ()>,
+    /// Learner → actors: πR fragments consumed per actor id (index = id; `Sizes::actors` long).
+    pub acks: ps::PortFactory<S, [u64], ()>,
     /// Actors → learner: "something was sent".
     pub to_learner: ev::PortFactory<S>,
     /// Learner → actors: "new parameters".
@@ -134,6 +138,18 @@ impl<S: iceoryx2::service::Service> Services<S> {
             .subscriber_max_buffer_size(1)
             .create()
             .map_err(|e| err(&n, e))?;
+        let n = name("acks");
+        let acks = node
+            .service_builder(&sn(&n)?)
+            .publish_subscribe::<[u64]>()
+            .max_publishers(1)
+            .max_subscribers(pubs + 2)
+            .max_nodes(nodes)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .create()
+            .map_err(|e| err(&n, e))?;
         let event = |what: &str| {
             let n = name(what);
             node.service_builder(&sn(&n)?)
@@ -151,6 +167,7 @@ impl<S: iceoryx2::service::Service> Services<S> {
             setter: fragments("fragments/setter")?,
             stats,
             control,
+            acks,
             to_learner: event("wake/learner")?,
             to_actors: event("wake/actors")?,
         })
@@ -187,6 +204,9 @@ impl<S: iceoryx2::service::Service> Services<S> {
         let n = name("control");
         let control =
             node.service_builder(&sn(&n)?).publish_subscribe::<Control>().open().map_err(|e| err(&n, e))?;
+        let n = name("acks");
+        let acks =
+            node.service_builder(&sn(&n)?).publish_subscribe::<[u64]>().open().map_err(|e| err(&n, e))?;
         let event = |what: &str| {
             let n = name(what);
             node.service_builder(&sn(&n)?).event().open().map_err(|e| err(&n, e))
@@ -198,6 +218,7 @@ impl<S: iceoryx2::service::Service> Services<S> {
             setter: fragments("fragments/setter")?,
             stats,
             control,
+            acks,
             to_learner: event("wake/learner")?,
             to_actors: event("wake/actors")?,
         })
