@@ -174,6 +174,9 @@ pub fn learner_process(
     let config = Config::load(&run_dir.join("config.toml"), &[])?;
     let s = setup(&config, run_id)?;
     let (learner, wall) = learner(&config, &s, run_dir, resume)?;
+    // For whoever needs to signal the learner itself (a user, a job system, the tests).
+    std::fs::write(run_dir.join("learner.pid"), format!("{}\n", std::process::id()))
+        .with_context(|| format!("writing {}/learner.pid", run_dir.display()))?;
     let stop = stop_on_signals();
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
     let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall);
@@ -297,22 +300,24 @@ async fn supervise_async(
             .with_context(|| format!("opening {name}"))
     };
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-    let mut lcmd = Command::new(&exe);
-    lcmd.args(["learner", "--run-dir"]).arg(run_dir).args([
-        "--run-id",
-        run_id,
-        "--actors",
-        &actors.to_string(),
-    ]);
-    lcmd.arg("--log-file").arg(run_dir.join("learner.log"));
-    if resume {
-        lcmd.arg("--resume");
-    }
-    if deterministic {
-        lcmd.arg("--deterministic");
-    }
-    let mut learner = lcmd.kill_on_drop(true).spawn().context("starting the learner")?;
-    let spawn_actor = |i: usize| -> Result<Child> {
+    let spawn_learner = |run_id: &str, resume: bool| -> Result<Child> {
+        let mut c = Command::new(&exe);
+        c.args(["learner", "--run-dir"]).arg(run_dir).args([
+            "--run-id",
+            run_id,
+            "--actors",
+            &actors.to_string(),
+        ]);
+        c.arg("--log-file").arg(run_dir.join("learner.log"));
+        if resume {
+            c.arg("--resume");
+        }
+        if deterministic {
+            c.arg("--deterministic");
+        }
+        c.kill_on_drop(true).spawn().context("starting the learner")
+    };
+    let spawn_actor = |i: usize, run_id: &str| -> Result<Child> {
         let mut c = Command::new(&exe);
         c.args(["actor", "--run-dir"]).arg(run_dir).args(["--run-id", run_id, "--actor-id", &i.to_string()]);
         if deterministic {
@@ -321,13 +326,26 @@ async fn supervise_async(
         c.stdout(log(&format!("actor-{i}.log"))?).stderr(log(&format!("actor-{i}.log"))?);
         Ok(c.kill_on_drop(true).spawn()?)
     };
+    // Each learner incarnation gets its own run id, so nothing of a dead one's shared memory
+    // can be mistaken for the new one's.
+    let mut current_id = run_id.to_string();
+    let mut learner = spawn_learner(&current_id, resume)?;
     let mut children: Vec<Option<Child>> =
-        (0..actors).map(|i| spawn_actor(i).map(Some)).collect::<Result<_>>()?;
+        (0..actors).map(|i| spawn_actor(i, &current_id).map(Some)).collect::<Result<_>>()?;
     let mut restarts = vec![0u32; actors];
+    // Why an actor is gone for good (refused the run, or died too often).
+    let mut gone: Vec<Option<String>> = vec![None; actors];
+    let mut learner_restarts = 0u32;
     const MAX_RESTARTS: u32 = 5;
     let mut interrupted = false;
     let signal = |kind| tokio::signal::unix::signal(kind).context("installing a signal handler");
     let (mut sigint, mut sigterm) = (signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?);
+    let interrupt = |learner: &Child| {
+        if let Some(pid) = learner.id() {
+            // SAFETY: kill(2) with a child's pid and a valid signal number.
+            unsafe { libc::kill(pid as libc::pid_t, libc::SIGINT) };
+        }
+    };
     loop {
         // Wait for the learner, a signal, or any actor to exit.
         let actor_exit = async {
@@ -344,13 +362,44 @@ async fn supervise_async(
         };
         tokio::select! {
             status = learner.wait() => {
-                let code = status?.code().unwrap_or(exit::FAILED);
+                let status = status?;
+                let code = status.code().unwrap_or(exit::FAILED);
+                let crashed = code != exit::OK && code != exit::INTERRUPTED && !interrupted;
+                if crashed && learner_restarts < MAX_RESTARTS {
+                    // ---- restart the learner from its newest checkpoint, with fresh actors
+                    learner_restarts += 1;
+                    for c in children.iter_mut().flatten() {
+                        let _ = c.start_kill();
+                        let _ = c.wait().await;
+                    }
+                    goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+                    let backoff = Duration::from_millis(200 << learner_restarts.min(5));
+                    let resume = checkpoint::latest(&run_dir.join("checkpoints")).is_ok();
+                    tracing::warn!(
+                        ?status, restart = learner_restarts, resume, "the learner died; restarting it in {backoff:?}{}",
+                        if resume { " from its newest checkpoint" } else { " (no checkpoint yet: from the start)" }
+                    );
+                    tokio::time::sleep(backoff).await;
+                    current_id = format!("{run_id}-r{learner_restarts}");
+                    learner = spawn_learner(&current_id, resume)?;
+                    for (i, c) in children.iter_mut().enumerate() {
+                        *c = if gone[i].is_none() { Some(spawn_actor(i, &current_id)?) } else { None };
+                    }
+                    continue;
+                }
                 // The learner told the actors to stop; give them a moment, then end them.
                 for c in children.iter_mut().flatten() {
                     let _ = tokio::time::timeout(Duration::from_secs(5), c.wait()).await;
                     let _ = c.start_kill();
                 }
                 goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+                if crashed {
+                    bail!(
+                        "the learner died {} times (last: {status}); see {}",
+                        learner_restarts + 1,
+                        run_dir.join("learner.log").display()
+                    );
+                }
                 if code != exit::OK && code != exit::INTERRUPTED {
                     bail!("the learner exited with code {code}; see {}", run_dir.join("learner.log").display());
                 }
@@ -360,10 +409,7 @@ async fn supervise_async(
                 // A terminal's Ctrl-C reaches the whole process group, but `kill` or a job
                 // system signals this process alone: pass it on. The learner writes its final
                 // checkpoint and stops the actors; wait for it.
-                if let Some(pid) = learner.id() {
-                    // SAFETY: kill(2) with a child's pid and a valid signal number.
-                    unsafe { libc::kill(pid as libc::pid_t, libc::SIGINT) };
-                }
+                interrupt(&learner);
                 tracing::info!("interrupted; waiting for the learner's final checkpoint");
                 interrupted = true;
             }
@@ -373,24 +419,66 @@ async fn supervise_async(
                     continue;
                 }
                 let code = status.code();
-                if code == Some(exit::REFUSED) {
-                    tracing::error!(actor = i, "actor refused the run; see {}", run_dir.join(format!("actor-{i}.log")).display());
-                    continue;
-                }
+                let log_path = run_dir.join(format!("actor-{i}.log"));
                 if code == Some(exit::OK) {
                     continue;
                 }
-                goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-                if restarts[i] >= MAX_RESTARTS {
+                if code == Some(exit::REFUSED) {
+                    tracing::error!(actor = i, "actor refused the run; see {}", log_path.display());
+                    gone[i] = Some(format!("refused the run: {}", last_error(&log_path)));
+                } else if restarts[i] >= MAX_RESTARTS {
                     tracing::error!(actor = i, "actor died {MAX_RESTARTS} times; not restarting it");
+                    gone[i] = Some(format!("died {} times (last: {status}): {}", MAX_RESTARTS + 1, last_error(&log_path)));
+                } else {
+                    goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+                    restarts[i] += 1;
+                    let backoff = Duration::from_millis(200 << restarts[i].min(5));
+                    tracing::warn!(actor = i, ?status, restart = restarts[i], "actor died; restarting in {backoff:?}");
+                    tokio::time::sleep(backoff).await;
+                    children[i] = Some(spawn_actor(i, &current_id)?);
                     continue;
                 }
-                restarts[i] += 1;
-                let backoff = Duration::from_millis(200 << restarts[i].min(5));
-                tracing::warn!(actor = i, ?status, restart = restarts[i], "actor died; restarting in {backoff:?}");
-                tokio::time::sleep(backoff).await;
-                children[i] = Some(spawn_actor(i)?);
+                if gone.iter().all(Option::is_some) {
+                    // ---- nobody left to make fragments: stop the learner (final checkpoint) and say why
+                    interrupt(&learner);
+                    let _ = tokio::time::timeout(Duration::from_secs(30), learner.wait()).await;
+                    let _ = learner.start_kill();
+                    goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+                    let why: Vec<String> =
+                        gone.iter().enumerate().map(|(i, g)| format!("actor {i} {}", g.as_deref().unwrap_or(""))).collect();
+                    bail!("every actor has stopped, so the run cannot go on:\n  {}", why.join("\n  "));
+                }
             }
         }
+    }
+}
+
+/// The last line of an actor's log that reports an error or a panic (else its last line).
+fn last_error(log: &Path) -> String {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let plain = |l: &str| -> String {
+        // Drop ANSI colour codes a terminal-less log may still carry.
+        let mut out = String::new();
+        let mut esc = false;
+        for ch in l.chars() {
+            match (esc, ch) {
+                (false, '\u{1b}') => esc = true,
+                (true, 'm') => esc = false,
+                (true, _) => {}
+                (false, c) => out.push(c),
+            }
+        }
+        out.trim().to_string()
+    };
+    let lines: Vec<String> = text.lines().map(plain).filter(|l| !l.is_empty()).collect();
+    let found =
+        lines.iter().rposition(|l| l.contains("panicked") || l.contains("ERROR") || l.starts_with("Error"));
+    match found {
+        // A panic's message is on the line after its location.
+        Some(i) if lines[i].contains("panicked") && i + 1 < lines.len() => {
+            format!("{} {}", lines[i], lines[i + 1])
+        }
+        Some(i) => lines[i].clone(),
+        None => lines.last().cloned().unwrap_or_else(|| format!("nothing in {}", log.display())),
     }
 }

@@ -317,3 +317,52 @@ fn max_in_flight_below_one_round_is_refused_naming_the_key() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("run.max_in_flight") && err.contains("run.envs_per_actor"), "{err}");
 }
+
+/// kill -9 of the learner mid-run: the supervisor restarts it from its newest checkpoint with
+/// fresh actors, the counters go on from there, and the run ends normally at its budget.
+#[test]
+fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("learner-kill");
+    let mut run = spawn_train(&dir, &["--max-env-steps", "300000", "--set", "run.checkpoint_every_s=0.5"]);
+    wait_for("a checkpoint", Duration::from_secs(120), || {
+        checkpoint::latest(&dir.join("checkpoints")).is_ok()
+    });
+    let before = newest(&dir).counters;
+    let pid = read(dir.join("learner.pid")).trim().to_string();
+    assert!(!pid.is_empty(), "learner.pid");
+    let killed = Command::new("kill").args(["-9", &pid]).status().unwrap();
+    assert!(killed.success());
+    let status =
+        run.exit_within(Duration::from_secs(180), "the run did not finish after the learner was killed");
+    assert!(status.success(), "{status}");
+    let after = newest(&dir).counters;
+    assert!(
+        after.env_steps >= 300000 && after.version > before.version,
+        "before {before:?}, after {after:?}"
+    );
+    assert_ne!(read(dir.join("learner.pid")).trim(), pid, "a new learner process");
+    let log = read(dir.join("learner.log"));
+    assert!(log.contains("resumed"), "the new learner resumed from a checkpoint");
+}
+
+/// An actor that dies at start-up every time (hard attention over 30 + 30 objects, which its
+/// input layout cannot hold) uses up its restarts; the run then ends with a non-zero exit and
+/// the actor's last error instead of waiting forever.
+#[test]
+fn a_run_whose_actors_all_gave_up_fails_with_their_last_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("all-gone");
+    let out = goalrl()
+        .args(["train", "--config", "configs/pointmass_gather_hard_attention.toml", "--actors", "1"])
+        .args(["--set", "task.apples=30", "--set", "task.bombs=30", "--max-minutes", "5", "--run-dir"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    // When φ learns to size itself from the task (issue 9), this config runs or is refused up
+    // front; this test then needs another actor that cannot start.
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("every actor has stopped") && err.contains("actor 0 died 6 times"), "{err}");
+    assert!(err.contains("panicked"), "the actor's own error is shown: {err}");
+}
