@@ -148,6 +148,56 @@ pub struct Config {
     pub run: RunSection,
 }
 
+/// The interval a numeric setting must lie in; every one excludes NaN and ±inf.
+#[derive(Clone, Copy, Debug)]
+enum Range {
+    Finite,
+    Positive,
+    NonNegative,
+    /// [0, 1]: discounts, λ.
+    ZeroToOne,
+    /// [0, 1): RMSprop's decay.
+    ZeroToBelowOne,
+    /// (0, 1]: a multiplicative decay.
+    PositiveUpToOne,
+    /// (0, 10⁹] seconds: beyond that a duration overflows what the runtime can wait for.
+    Seconds,
+    /// (0, 10⁷] minutes, likewise.
+    Minutes,
+    /// (0, 10⁶] world units: beyond that positions lose all precision in f32.
+    Distance,
+}
+
+impl Range {
+    fn contains(self, v: f64) -> bool {
+        v.is_finite()
+            && match self {
+                Range::Finite => true,
+                Range::Positive => v > 0.0,
+                Range::NonNegative => v >= 0.0,
+                Range::ZeroToOne => (0.0..=1.0).contains(&v),
+                Range::ZeroToBelowOne => (0.0..1.0).contains(&v),
+                Range::PositiveUpToOne => v > 0.0 && v <= 1.0,
+                Range::Seconds => v > 0.0 && v <= 1e9,
+                Range::Minutes => v > 0.0 && v <= 1e7,
+                Range::Distance => v > 0.0 && v <= 1e6,
+            }
+    }
+    fn describe(self) -> &'static str {
+        match self {
+            Range::Finite => "a finite number",
+            Range::Positive => "positive and finite",
+            Range::NonNegative => "zero or positive, finite",
+            Range::ZeroToOne => "in [0, 1]",
+            Range::ZeroToBelowOne => "in [0, 1)",
+            Range::PositiveUpToOne => "in (0, 1]",
+            Range::Seconds => "a positive number of seconds, at most 1e9",
+            Range::Minutes => "a positive number of minutes, at most 1e7",
+            Range::Distance => "a positive distance, at most 1e6",
+        }
+    }
+}
+
 fn positive(x: f32) -> bool {
     x > 0.0 && x.is_finite()
 }
@@ -198,6 +248,7 @@ impl Config {
 
     /// Checks what spans sections, naming the key.
     pub fn validate(&self) -> Result<()> {
+        self.check_ranges()?;
         self.task.validate()?;
         let r = &self.run;
         for (key, v) in [
@@ -212,6 +263,9 @@ impl Config {
             if v == 0 {
                 bail!("{key} must be at least 1");
             }
+        }
+        if self.attention.is_some_and(|a| a.hidden == 0) {
+            bail!("attention.hidden must be at least 1");
         }
         if r.max_in_flight < r.envs_per_actor {
             bail!(
@@ -255,6 +309,59 @@ impl Config {
             }
             if (self.agent.embedding == Embedding::Attention) != self.attention.is_some() {
                 bail!("agent.embedding = \"attention\" and an [attention] section go together");
+            }
+        }
+        Ok(())
+    }
+
+    /// Every numeric setting against its documented range (NaN and ±inf are in none), naming
+    /// the key; whatever the rest of the config says, so that no value can reach a panic.
+    fn check_ranges(&self) -> Result<()> {
+        use Range::*;
+        let (t, a, r) = (&self.task, &self.agent, &self.run);
+        let (ra, sa, o) = (&self.reacher_a3c, &self.setter_a3c, &self.optimizer);
+        let mut checks: Vec<(&str, f64, Range)> = vec![
+            ("task.goal_distance", t.goal_distance, Distance),
+            ("task.goal_threshold", t.goal_threshold, Distance),
+            ("task.placement_range", t.placement_range, Distance),
+            ("task.min_initial_distance", t.min_initial_distance, NonNegative),
+            ("task.pickup_radius", t.pickup_radius, Distance),
+            ("agent.goal_threshold", a.goal_threshold as f64, Positive),
+            ("agent.reward_scale", a.reward_scale as f64, Finite),
+            ("agent.setter_reward_scale", a.setter_reward_scale as f64, Finite),
+            ("reacher.max_var", self.reacher.max_var as f64, Positive),
+            ("setter.init_var", self.setter.init_var as f64, Positive),
+            ("setter.min_var", self.setter.min_var as f64, Positive),
+            ("setter.var_decay", self.setter.var_decay as f64, PositiveUpToOne),
+            ("reacher_a3c.gamma", ra.gamma as f64, ZeroToOne),
+            ("reacher_a3c.entropy_beta", ra.entropy_beta as f64, Finite),
+            ("reacher_a3c.value_coef", ra.value_coef as f64, NonNegative),
+            ("setter_a3c.gamma", sa.gamma as f64, ZeroToOne),
+            ("setter_a3c.entropy_beta", sa.entropy_beta as f64, Finite),
+            ("setter_a3c.value_coef", sa.value_coef as f64, NonNegative),
+            ("optimizer.learning_rate", o.learning_rate as f64, Positive),
+            ("optimizer.decay", o.decay as f64, ZeroToBelowOne),
+            ("optimizer.epsilon", o.epsilon as f64, Positive),
+            ("run.grad_clip", r.grad_clip as f64, Positive),
+            ("run.report_every_s", r.report_every_s, Seconds),
+            ("run.checkpoint_every_s", r.checkpoint_every_s, Seconds),
+            ("run.connect_timeout_s", r.connect_timeout_s, Seconds),
+        ];
+        if let Some(l) = ra.gae_lambda {
+            checks.push(("reacher_a3c.gae_lambda", l as f64, ZeroToOne));
+        }
+        if let Some(l) = sa.gae_lambda {
+            checks.push(("setter_a3c.gae_lambda", l as f64, ZeroToOne));
+        }
+        if let Some(m) = r.max_minutes {
+            checks.push(("run.max_minutes", m, Minutes));
+        }
+        if let Some(att) = &self.attention {
+            checks.push(("attention.entropy_beta", att.entropy_beta as f64, Finite));
+        }
+        for (key, v, range) in checks {
+            if !range.contains(v) {
+                bail!("{key} = {v} is out of range: it must be {}", range.describe());
             }
         }
         Ok(())

@@ -366,3 +366,80 @@ fn a_run_whose_actors_all_gave_up_fails_with_their_last_error() {
     assert!(err.contains("every actor has stopped") && err.contains("actor 0 died 6 times"), "{err}");
     assert!(err.contains("panicked"), "the actor's own error is shown: {err}");
 }
+
+/// Drops ANSI colour codes from a log line.
+fn plain(s: &str) -> String {
+    let mut out = String::new();
+    let mut esc = false;
+    for c in s.chars() {
+        match (esc, c) {
+            (false, '\u{1b}') => esc = true,
+            (true, 'm') => esc = false,
+            (true, _) => {}
+            (false, c) => out.push(c),
+        }
+    }
+    out
+}
+
+/// A rogue process on the machine publishes garbage fragments into a running learner's
+/// service: a wrong layout hash, a wrong length, and a well-formed one with NaN rewards. Each
+/// is counted and dropped, and the learner trains on to its budget.
+#[test]
+fn garbage_fragments_from_a_rogue_process_are_counted_and_dropped() {
+    use goalrl_protocol::ipc::{Services, node};
+    use goalrl_protocol::{FragmentHeader, KIND_REACHER, PROTOCOL_VERSION, RunSpec};
+    use iceoryx2::service::ipc::Service;
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("rogue");
+    let mut run = spawn_train(&dir, &["--max-env-steps", "150000"]);
+    let mut run_id = String::new();
+    wait_for("the learner", Duration::from_secs(120), || {
+        let log = plain(&read(dir.join("learner.log")));
+        if let Some(line) = log.lines().find(|l| l.contains("learner up"))
+            && let Some(rest) = line.split("run=").nth(1)
+        {
+            run_id = rest.split_whitespace().next().unwrap_or("").to_string();
+        }
+        !run_id.is_empty()
+    });
+    let node = node::<Service>("goalrl-test-rogue").unwrap();
+    let services = Services::open(&node, &run_id).unwrap();
+    let spec_sub = services.spec.subscriber_builder().create().unwrap();
+    let mut spec = None;
+    wait_for("the run spec", Duration::from_secs(30), || {
+        if let Ok(Some(s)) = spec_sub.receive() {
+            spec = Some(RunSpec::decode(s.payload()).unwrap());
+        }
+        spec.is_some()
+    });
+    let spec = spec.unwrap();
+    let publisher =
+        services.reacher.publisher_builder().initial_max_slice_len(spec.reacher_len + 8).create().unwrap();
+    let notifier = services.to_learner.notifier_builder().create().unwrap();
+    let good = FragmentHeader {
+        protocol: PROTOCOL_VERSION,
+        kind: KIND_REACHER,
+        layout_hash: spec.layout_hash,
+        actor: 99,
+        len: spec.reacher_len as u32,
+        ..Default::default()
+    };
+    let rogue = [
+        (FragmentHeader { layout_hash: spec.layout_hash ^ 1, ..good }, spec.reacher_len, 0.0),
+        (FragmentHeader { len: (spec.reacher_len + 8) as u32, ..good }, spec.reacher_len + 8, 0.0),
+        (good, spec.reacher_len, f32::NAN),
+    ];
+    for (header, len, fill) in rogue {
+        let mut s = publisher.loan_slice(len).unwrap();
+        *s.user_header_mut() = header;
+        s.payload_mut().fill(fill);
+        s.send().unwrap();
+        let _ = notifier.notify();
+    }
+    let status = run.exit_within(Duration::from_secs(180), "the run did not finish");
+    assert!(status.success(), "{status}");
+    let c = newest(&dir).counters;
+    assert!(c.dropped_mismatch >= 3, "{c:?}");
+    assert!(c.env_steps >= 150000 && c.skipped_updates == 0, "{c:?}");
+}

@@ -185,10 +185,18 @@ impl Learner {
         }
     }
 
-    fn admit(&mut self, h: &FragmentHeader, kind: u32, len: usize, payload: usize) -> Result<(), Dropped> {
-        if let Err(e) = h.check(kind, self.layout_hash, len, payload) {
+    fn admit(&mut self, h: &FragmentHeader, kind: u32, len: usize, body: &[f32]) -> Result<(), Dropped> {
+        if let Err(e) = h.check(kind, self.layout_hash, len, body.len()) {
             self.counters.dropped_mismatch += 1;
             return Err(Dropped::Mismatch(e.to_string()));
+        }
+        // One bad fragment would poison the whole batch's update: refuse it alone.
+        if let Some(i) = body.iter().position(|v| !v.is_finite()) {
+            self.counters.dropped_mismatch += 1;
+            return Err(Dropped::Mismatch(format!(
+                "fragment from actor {} env {}: value {} at body index {i} is not finite",
+                h.actor, h.env, body[i]
+            )));
         }
         let lag = self.counters.version.saturating_sub(h.policy_version);
         if lag > self.cfg.max_policy_lag {
@@ -206,7 +214,7 @@ impl Learner {
     pub fn push_reacher(&mut self, h: &FragmentHeader, body: &[f32]) -> Result<Option<UpdateStats>, Dropped> {
         self.counters.consumed_reacher += 1;
         let l = self.reacher_layout;
-        self.admit(h, KIND_REACHER, l.len(), body.len())?;
+        self.admit(h, KIND_REACHER, l.len(), body)?;
         let f = l.fields(body);
         let rb = &mut self.rb;
         let (b, bb, hd) = (rb.filled, rb.b, l.hidden);
@@ -260,8 +268,18 @@ impl Learner {
             self.counters.dropped_mismatch += 1;
             return Err(Dropped::Mismatch("πS fragment for an agent without a learned πS".into()));
         }
-        self.admit(h, KIND_SETTER, l.len(), body.len())?;
+        self.admit(h, KIND_SETTER, l.len(), body)?;
         let f = l.fields(body);
+        let parts = self.agent.setter.as_ref().and_then(|s| s.attention.as_ref()).map_or(0, |a| a.parts);
+        if parts > 0
+            && let Some(c) = f.choice.iter().find(|&&c| c < 0.0 || c.fract() != 0.0 || c as usize >= parts)
+        {
+            self.counters.dropped_mismatch += 1;
+            return Err(Dropped::Mismatch(format!(
+                "πS fragment from actor {} env {}: attended part {c} is not one of 0..{parts}",
+                h.actor, h.env
+            )));
+        }
         let sb = &mut self.sb;
         let (b, bb) = (sb.filled, sb.b);
         scatter(&mut sb.z, f.z, l.k, b, bb);
