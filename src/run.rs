@@ -300,8 +300,21 @@ async fn supervise_async(
             .with_context(|| format!("opening {name}"))
     };
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-    let spawn_learner = |run_id: &str, resume: bool| -> Result<Child> {
+    // Children end with the supervisor even when it is killed outright (kill -9, a crash):
+    // the kernel sends them SIGTERM, on which the learner writes its final checkpoint.
+    let new_command = || {
         let mut c = Command::new(&exe);
+        // SAFETY: prctl(2) is async-signal-safe; this runs in the child between fork and exec.
+        unsafe {
+            c.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+        c
+    };
+    let spawn_learner = |run_id: &str, resume: bool| -> Result<Child> {
+        let mut c = new_command();
         c.args(["learner", "--run-dir"]).arg(run_dir).args([
             "--run-id",
             run_id,
@@ -318,7 +331,7 @@ async fn supervise_async(
         c.kill_on_drop(true).spawn().context("starting the learner")
     };
     let spawn_actor = |i: usize, run_id: &str| -> Result<Child> {
-        let mut c = Command::new(&exe);
+        let mut c = new_command();
         c.args(["actor", "--run-dir"]).arg(run_dir).args(["--run-id", run_id, "--actor-id", &i.to_string()]);
         if deterministic {
             c.arg("--deterministic");

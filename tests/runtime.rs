@@ -443,3 +443,34 @@ fn garbage_fragments_from_a_rogue_process_are_counted_and_dropped() {
     assert!(c.dropped_mismatch >= 3, "{c:?}");
     assert!(c.env_steps >= 150000 && c.skipped_updates == 0, "{c:?}");
 }
+
+/// Processes whose command line mentions `needle`.
+fn processes_mentioning(needle: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let cmd = std::fs::read(e.path().join("cmdline")).unwrap_or_default();
+        if String::from_utf8_lossy(&cmd).contains(needle) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// kill -9 of `goalrl train` itself: its learner and actors must not run on without it; the
+/// learner gets SIGTERM from the kernel and stops with a final checkpoint.
+#[test]
+fn killing_the_supervisor_ends_its_learner_and_actors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("orphans");
+    let mut run = spawn_train(&dir, &["--max-minutes", "5"]);
+    wait_for("the learner", Duration::from_secs(60), || read(dir.join("learner.log")).contains("learner up"));
+    let needle = dir.to_string_lossy().to_string();
+    assert!(processes_mentioning(&needle).len() >= 3, "supervisor, learner and actor");
+    run.0.kill().unwrap();
+    let _ = run.0.wait();
+    wait_for("the learner and actor to end", Duration::from_secs(60), || {
+        processes_mentioning(&needle).is_empty()
+    });
+    assert!(read(dir.join("learner.log")).contains("learner done"), "the learner stopped cleanly");
+}
