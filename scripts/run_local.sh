@@ -11,6 +11,11 @@ shift $(( $# > 2 ? 2 : $# ))
 bash scripts/setup.sh
 cargo build --release --locked -q
 run_dir="runs/$(date +%Y%m%d-%H%M%S)-local"
-./target/release/goalrl train --config "$config" --actors "$n" --run-dir "$run_dir" "$@"
-./target/release/goalrl plot "$run_dir"
+# Ctrl-C stops training with a final checkpoint (exit 130); the curve is still worth drawing.
+status=0
+./target/release/goalrl train --config "$config" --actors "$n" --run-dir "$run_dir" "$@" || status=$?
+if [[ -s "$run_dir/metrics.csv" ]]; then
+  ./target/release/goalrl plot "$run_dir"
+fi
 echo "run directory: $run_dir"
+exit "$status"

@@ -37,22 +37,30 @@ pub enum Command {
     },
     /// Trains an experiment: one learner and N actor processes (or --serial threads).
     Train {
+        /// The experiment's TOML (see configs/); default: point-mass gather with thesis defaults.
         #[arg(long)]
         config: Option<PathBuf>,
         /// Actor processes (default: the number of cores).
         #[arg(long)]
         actors: Option<usize>,
+        /// Environments each actor steps in lock-step (sets run.envs_per_actor; default 8).
         #[arg(long)]
         envs_per_actor: Option<usize>,
+        /// Where the run's files go (default: runs/<time>-<pid>).
         #[arg(long)]
         run_dir: Option<PathBuf>,
+        /// Stop after this many trained env steps in all (sets run.max_env_steps; default: none).
         #[arg(long)]
         max_env_steps: Option<u64>,
+        /// Stop after this many minutes of training in all, counting earlier sessions of a
+        /// resumed run (sets run.max_minutes; default 10).
         #[arg(long)]
         max_minutes: Option<f64>,
+        /// Seed of parameters, environments and sampling (sets run.seed; default 0).
         #[arg(long)]
         seed: Option<u64>,
-        /// Continue the run in this directory from its newest checkpoint.
+        /// Continue the run in this directory from its newest checkpoint; budgets are totals,
+        /// so give a larger --max-minutes / --max-env-steps than it has already used.
         #[arg(long)]
         resume: Option<PathBuf>,
         /// Learner and one actor as threads of this process (iceoryx2 `local` service).
@@ -153,6 +161,34 @@ pub enum Command {
         #[arg(long)]
         only: Option<String>,
     },
+}
+
+/// A resumed run whose budget (a total over all its sessions) is already spent would stop at
+/// once: say so instead, with what it has used.
+fn check_budget_left(cfg: &Config, dir: &std::path::Path) -> Result<()> {
+    use goalrl_learner::checkpoint::{Checkpoint, latest};
+    let Ok(path) = latest(&dir.join("checkpoints")) else { return Ok(()) };
+    let ck = Checkpoint::load(&path)?;
+    let used_min = ck.wall_s / 60.0;
+    if let Some(m) = cfg.run.max_minutes
+        && m <= used_min
+    {
+        bail!(
+            "{} has trained {used_min:.2} minutes already and run.max_minutes = {m} is a total: give a larger --max-minutes (e.g. {:.1} for {m} more)",
+            dir.display(),
+            used_min + m
+        );
+    }
+    if let Some(s) = cfg.run.max_env_steps
+        && s <= ck.counters.env_steps
+    {
+        bail!(
+            "{} has trained {} env steps already and run.max_env_steps = {s} is a total: give a larger --max-env-steps",
+            dir.display(),
+            ck.counters.env_steps
+        );
+    }
+    Ok(())
 }
 
 /// Parses a config enum name the way the TOML configs spell it, so errors list valid names.
@@ -264,6 +300,7 @@ pub fn run(cli: Cli) -> Result<i32> {
             let (cfg, dir, resuming) = match resume {
                 Some(dir) => {
                     let c = Config::load(&dir.join("config.toml"), &sets)?;
+                    check_budget_left(&c, &dir)?;
                     std::fs::write(dir.join("config.toml"), c.to_toml())?;
                     (c, dir, true)
                 }

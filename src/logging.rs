@@ -13,7 +13,11 @@ fn filter() -> EnvFilter {
 /// Logs to stderr, filtered by `RUST_LOG` (default: info, minus MuJoCo's compile-time chatter
 /// and iceoryx2's own notes), and to `file` as well when given.
 pub fn init(file: Option<&std::path::Path>) {
-    let stderr = tracing_subscriber::fmt::layer().with_writer(std::io::stderr);
+    // Colour only on a terminal: an actor's stderr is its log file, `train > log` a pipe.
+    use std::io::IsTerminal;
+    let stderr = tracing_subscriber::fmt::layer()
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr);
     let file_layer = file
         .and_then(|p| std::fs::OpenOptions::new().create(true).append(true).open(p).ok())
         .map(|f| tracing_subscriber::fmt::layer().with_ansi(false).with_writer(std::sync::Mutex::new(f)));

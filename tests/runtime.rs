@@ -140,6 +140,13 @@ fn processes_train_and_resume_continues_the_counters() {
     assert!(second.counters.env_steps >= 32000, "{:?}", second.counters);
     assert!(second.counters.version > first.counters.version);
     assert!(second.wall_s > first.wall_s);
+    // Budgets are totals: one already spent is refused with what the run has used.
+    let out =
+        goalrl().arg("train").arg("--resume").arg(&dir).args(["--max-env-steps", "20000"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("is a total") && err.contains("--max-env-steps"), "{err}");
+    // A log file (actor-0.log is the actor's stderr) carries no colour codes.
+    assert!(!read(dir.join("actor-0.log")).contains('\u{1b}'));
 }
 
 #[test]

@@ -27,8 +27,8 @@ pub struct Checkpoint {
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {error}")]
+    Io { path: PathBuf, error: std::io::Error },
     #[error("{path} is not a goalrl checkpoint (bad magic bytes)")]
     NotACheckpoint { path: PathBuf },
     #[error("{path} is corrupt: {reason}")]
@@ -46,7 +46,7 @@ impl Checkpoint {
     pub fn save(&self, dir: &Path) -> Result<PathBuf, CheckpointError> {
         let io = |path: &Path| {
             let path = path.to_path_buf();
-            move |source| CheckpointError::Io { path, source }
+            move |error| CheckpointError::Io { path, error }
         };
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         let path = dir.join(format!("ckpt-{:012}.bin", self.counters.version));
@@ -74,8 +74,7 @@ impl Checkpoint {
 
     /// Reads and verifies a checkpoint file.
     pub fn load(path: &Path) -> Result<Self, CheckpointError> {
-        let bytes =
-            std::fs::read(path).map_err(|source| CheckpointError::Io { path: path.into(), source })?;
+        let bytes = std::fs::read(path).map_err(|error| CheckpointError::Io { path: path.into(), error })?;
         if bytes.len() < 16 || &bytes[..8] != MAGIC {
             return Err(CheckpointError::NotACheckpoint { path: path.into() });
         }
@@ -132,7 +131,7 @@ impl Checkpoint {
 
 /// Checkpoint files of `dir`, oldest first.
 pub fn list(dir: &Path) -> Result<Vec<PathBuf>, CheckpointError> {
-    let rd = std::fs::read_dir(dir).map_err(|source| CheckpointError::Io { path: dir.into(), source })?;
+    let rd = std::fs::read_dir(dir).map_err(|error| CheckpointError::Io { path: dir.into(), error })?;
     let mut v: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {

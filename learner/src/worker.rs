@@ -251,19 +251,21 @@ pub fn run<S: iceoryx2::service::Service>(
             } else {
                 String::new()
             };
+            // Before the first episode (or update) of a window there is nothing to average.
+            let f = |v: f64, prec: usize| if v.is_finite() { format!("{v:.prec$}") } else { "—".into() };
             tracing::info!(
-                "steps {} ({:.0}/s trained) | updates {} ({:.1}/s) | lag {:.2} | episodes {} | return {:.3} | goals reached {:.2} ({:.0}%) | apples {:.2} bombs {:.2}{drops}",
+                "steps {} ({:.0}/s trained) | updates {} ({:.1}/s) | lag {} | episodes {} | return {} | goals reached {} ({}%) | apples {} bombs {}{drops}",
                 c.env_steps,
                 sps,
                 c.version,
                 ups,
-                window.lag_mean(),
+                f(window.lag_mean(), 2),
                 window.episodes,
-                window.return_mean(),
-                window.goals_reached_mean(),
-                window.goals_reached_pct(),
-                window.apples_mean(),
-                window.bombs_mean()
+                f(window.return_mean(), 3),
+                f(window.goals_reached_mean(), 2),
+                f(window.goals_reached_pct(), 0),
+                f(window.apples_mean(), 2),
+                f(window.bombs_mean(), 2)
             );
             window = Window::default();
             steps_at_report = c.env_steps;
