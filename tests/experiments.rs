@@ -107,7 +107,7 @@ fn png_size(path: &Path) -> (u32, u32) {
 #[test]
 fn plot_draws_learning_curves_of_several_runs() {
     let tmp = tempfile::tempdir().unwrap();
-    let header = goalrl_learner::metrics::HEADER;
+    let header = goalrl_learner::metrics::header();
     let mut dirs = Vec::new();
     for run in 0..2 {
         let d = tmp.path().join(format!("run{run}"));

@@ -116,7 +116,9 @@ fn serial_run_trains_and_writes_metrics_and_a_checkpoint() {
     assert!(ck.counters.reacher_updates > 0 && ck.counters.setter_updates > 0, "{:?}", ck.counters);
     assert_eq!(ck.counters.dropped_mismatch, 0);
     assert!(!metrics_rows(&dir).is_empty());
-    assert!(String::from_utf8_lossy(&out.stdout).contains("serial"));
+    // Threads of one process: no actor or learner process wrote its own files.
+    assert!(!dir.join("actor-0.log").exists() && !dir.join("learner.pid").exists());
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), dir.display().to_string());
 }
 
 #[test]
@@ -305,7 +307,8 @@ fn oversubscribed_actors_wait_instead_of_making_stale_fragments() {
     assert!(c.fragments_trained >= 60000 / 20, "{c:?}");
     assert_eq!(c.dropped_stale, 0, "{c:?}");
     assert_eq!(c.dropped_mismatch, 0, "{c:?}");
-    let header = goalrl_learner::metrics::HEADER.split(',').collect::<Vec<_>>();
+    let header_line = goalrl_learner::metrics::header();
+    let header = header_line.split(',').collect::<Vec<_>>();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
     let rows = metrics_rows(&dir);
     assert!(rows.iter().all(|r| r[col("dropped_stale")] == "0"));

@@ -1,14 +1,11 @@
 //! `metrics.csv`: one row per report interval, and the running episode statistics behind it.
 
+use crate::learner::{Counters, UpdateStats};
 use goalrl_protocol::EpisodeStats;
 use std::io::Write;
 use std::path::Path;
 
-/// `env_steps` and `steps_per_s` count only fragments trained on (admitted into a batch);
-/// `fragments_trained`, `dropped_stale` and `dropped_mismatch` are totals since the run began.
-pub const HEADER: &str = "wall_s,env_steps,steps_per_s,updates,reacher_updates,setter_updates,lag_mean,episodes,return_mean,goals_set_mean,goals_reached_mean,goals_reached_pct,apples_mean,bombs_mean,policy_loss,value_loss,entropy,setter_policy_loss,setter_value_loss,fragments_trained,dropped_stale,dropped_mismatch,skipped";
-
-/// Episode statistics of one report interval.
+/// Episode and update statistics of one report interval.
 #[derive(Clone, Debug, Default)]
 pub struct Window {
     pub episodes: u64,
@@ -17,13 +14,39 @@ pub struct Window {
     goals_reached: f64,
     apples: f64,
     bombs: f64,
-    pub lag_sum: f64,
-    pub lag_n: u64,
-    pub loss: [f64; 5],
-    pub loss_n: [u64; 2],
+    /// Sums over πR updates (lag, losses, entropy) and their count.
+    lag: f64,
+    policy_loss: f64,
+    value_loss: f64,
+    entropy: f64,
+    reacher_updates: u64,
+    /// Sums over πS updates and their count.
+    setter_policy_loss: f64,
+    setter_value_loss: f64,
+    setter_updates: u64,
+}
+
+/// Sum ÷ count, NaN (an empty cell) when nothing was counted.
+fn per(sum: f64, n: u64) -> f64 {
+    if n == 0 { f64::NAN } else { sum / n as f64 }
 }
 
 impl Window {
+    pub fn update(&mut self, u: &UpdateStats) {
+        let l = &u.loss;
+        if u.setter {
+            self.setter_policy_loss += l.policy_loss as f64;
+            self.setter_value_loss += l.value_loss as f64;
+            self.setter_updates += 1;
+        } else {
+            self.lag += u.lag_mean as f64;
+            self.policy_loss += l.policy_loss as f64;
+            self.value_loss += l.value_loss as f64;
+            self.entropy += l.entropy as f64;
+            self.reacher_updates += 1;
+        }
+    }
+
     pub fn episode(&mut self, s: &EpisodeStats) {
         self.episodes += 1;
         self.ret += s.ret;
@@ -34,7 +57,7 @@ impl Window {
     }
 
     fn mean(&self, x: f64) -> f64 {
-        if self.episodes == 0 { f64::NAN } else { x / self.episodes as f64 }
+        per(x, self.episodes)
     }
 
     pub fn return_mean(&self) -> f64 {
@@ -56,7 +79,80 @@ impl Window {
         self.mean(self.bombs)
     }
     pub fn lag_mean(&self) -> f64 {
-        if self.lag_n == 0 { f64::NAN } else { self.lag_sum / self.lag_n as f64 }
+        per(self.lag, self.reacher_updates)
+    }
+}
+
+/// What one row of `metrics.csv` is made of.
+pub struct Report<'a> {
+    pub wall_s: f64,
+    /// Trained env steps and updates per second over the interval.
+    pub steps_per_s: f64,
+    pub updates_per_s: f64,
+    pub counters: &'a Counters,
+    pub window: &'a Window,
+}
+
+type Column = (&'static str, fn(&Report) -> f64);
+
+/// Every column, name and value together so the header and the rows cannot drift apart.
+/// `env_steps` and `steps_per_s` count only fragments trained on; `fragments_trained`,
+/// `dropped_stale`, `dropped_mismatch` and `skipped` (non-finite updates) are run totals.
+const COLUMNS: &[Column] = &[
+    ("wall_s", |r| r.wall_s),
+    ("env_steps", |r| r.counters.env_steps as f64),
+    ("steps_per_s", |r| r.steps_per_s),
+    ("updates", |r| r.counters.version as f64),
+    ("reacher_updates", |r| r.counters.reacher_updates as f64),
+    ("setter_updates", |r| r.counters.setter_updates as f64),
+    ("lag_mean", |r| r.window.lag_mean()),
+    ("episodes", |r| r.window.episodes as f64),
+    ("return_mean", |r| r.window.return_mean()),
+    ("goals_set_mean", |r| r.window.goals_set_mean()),
+    ("goals_reached_mean", |r| r.window.goals_reached_mean()),
+    ("goals_reached_pct", |r| r.window.goals_reached_pct()),
+    ("apples_mean", |r| r.window.apples_mean()),
+    ("bombs_mean", |r| r.window.bombs_mean()),
+    ("policy_loss", |r| per(r.window.policy_loss, r.window.reacher_updates)),
+    ("value_loss", |r| per(r.window.value_loss, r.window.reacher_updates)),
+    ("entropy", |r| per(r.window.entropy, r.window.reacher_updates)),
+    ("setter_policy_loss", |r| per(r.window.setter_policy_loss, r.window.setter_updates)),
+    ("setter_value_loss", |r| per(r.window.setter_value_loss, r.window.setter_updates)),
+    ("fragments_trained", |r| r.counters.fragments_trained as f64),
+    ("dropped_stale", |r| r.counters.dropped_stale as f64),
+    ("dropped_mismatch", |r| r.counters.dropped_mismatch as f64),
+    ("skipped", |r| r.counters.skipped_updates as f64),
+];
+
+/// The header line of `metrics.csv`.
+pub fn header() -> String {
+    COLUMNS.iter().map(|c| c.0).collect::<Vec<_>>().join(",")
+}
+
+impl Report<'_> {
+    /// The terminal's progress line; "—" where the interval had nothing to average.
+    pub fn progress_line(&self) -> String {
+        let (c, w) = (self.counters, self.window);
+        let f = |v: f64, prec: usize| if v.is_finite() { format!("{v:.prec$}") } else { "—".into() };
+        let drops = if c.dropped_stale + c.dropped_mismatch > 0 {
+            format!(" | dropped {} stale, {} mismatched", c.dropped_stale, c.dropped_mismatch)
+        } else {
+            String::new()
+        };
+        format!(
+            "steps {} ({:.0}/s trained) | updates {} ({:.1}/s) | lag {} | episodes {} | return {} | goals reached {} ({}%) | apples {} bombs {}{drops}",
+            c.env_steps,
+            self.steps_per_s,
+            c.version,
+            self.updates_per_s,
+            f(w.lag_mean(), 2),
+            w.episodes,
+            f(w.return_mean(), 3),
+            f(w.goals_reached_mean(), 2),
+            f(w.goals_reached_pct(), 0),
+            f(w.apples_mean(), 2),
+            f(w.bombs_mean(), 2)
+        )
     }
 }
 
@@ -70,15 +166,53 @@ impl MetricsWriter {
         let new = !path.exists();
         let mut file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
         if new {
-            writeln!(file, "{HEADER}")?;
+            writeln!(file, "{}", header())?;
         }
         Ok(Self { file })
     }
 
-    pub fn row(&mut self, values: &[f64]) -> std::io::Result<()> {
-        let line: Vec<String> =
-            values.iter().map(|v| if v.is_nan() { String::new() } else { format!("{v}") }).collect();
+    /// Appends one row (NaN as an empty cell) and flushes it.
+    pub fn write(&mut self, r: &Report) -> std::io::Result<()> {
+        let line: Vec<String> = COLUMNS
+            .iter()
+            .map(|(_, value)| {
+                let v = value(r);
+                if v.is_nan() { String::new() } else { format!("{v}") }
+            })
+            .collect();
         writeln!(self.file, "{}", line.join(","))?;
         self.file.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_row_has_one_cell_per_header_column_and_empty_cells_for_nothing_to_average() {
+        let dir = std::env::temp_dir().join(format!("goalrl-metrics-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("metrics.csv");
+        let counters = Counters { env_steps: 1000, dropped_stale: 3, ..Default::default() };
+        let window = Window::default();
+        let report = Report {
+            wall_s: 1.5,
+            steps_per_s: 10.0,
+            updates_per_s: 0.0,
+            counters: &counters,
+            window: &window,
+        };
+        MetricsWriter::open(&path).unwrap().write(&report).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        let (head, row): (Vec<&str>, Vec<&str>) =
+            (lines[0].split(',').collect(), lines[1].split(',').collect());
+        assert_eq!(head.len(), row.len());
+        let cell = |name: &str| row[head.iter().position(|h| *h == name).unwrap()];
+        assert_eq!((cell("env_steps"), cell("dropped_stale"), cell("return_mean")), ("1000", "3", ""));
+        assert!(report.progress_line().contains("return —"), "{}", report.progress_line());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -4,10 +4,10 @@
 //! the iceoryx2 service type (see the actor worker).
 
 use crate::checkpoint::Checkpoint;
-use crate::learner::{Counters, Learner};
-use crate::metrics::{MetricsWriter, Window};
-use goalrl_protocol::ipc::{Services, Sizes, TransportError, node};
-use goalrl_protocol::{CONTROL_SHUTDOWN, Control, PROTOCOL_VERSION, ParamHeader, RunSpec};
+use crate::learner::{Counters, Dropped, Learner, UpdateStats};
+use crate::metrics::{MetricsWriter, Report, Window};
+use goalrl_protocol::ipc::{FragmentSubscriber, Services, Sizes, TransportError, node};
+use goalrl_protocol::{CONTROL_SHUTDOWN, Control, FragmentHeader, PROTOCOL_VERSION, ParamHeader, RunSpec};
 use iceoryx2::port::update_connections::UpdateConnections;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -47,8 +47,43 @@ pub enum LearnerExit {
     Interrupted,
 }
 
-fn t(service: &str) -> impl Fn(String) -> TransportError + '_ {
-    move |reason| TransportError { service: service.into(), reason }
+/// Maps an iceoryx2 error on `service` to a [`TransportError`] naming it.
+fn t<E: std::fmt::Debug>(service: &str) -> impl Fn(E) -> TransportError + '_ {
+    move |e| TransportError { service: service.into(), reason: format!("{e:?}") }
+}
+
+/// What draining one fragment stream did.
+#[derive(Clone, Copy, Default)]
+struct Drained {
+    took: bool,
+    updated: bool,
+}
+
+/// Takes every waiting fragment of one level into `push` (an update runs when a batch fills),
+/// its updates' statistics into `window`, and counts each fragment for its actor in `acked`.
+fn drain<S: iceoryx2::service::Service>(
+    sub: &FragmentSubscriber<S>,
+    service: &str,
+    mut push: impl FnMut(&FragmentHeader, &[f32]) -> Result<Option<UpdateStats>, Dropped>,
+    window: &mut Window,
+    mut acked: Option<&mut [u64]>,
+) -> Result<Drained, TransportError> {
+    let mut d = Drained::default();
+    while let Some(s) = sub.receive().map_err(t(service))? {
+        d.took = true;
+        if let Some(a) = acked.as_deref_mut().and_then(|a| a.get_mut(s.user_header().actor as usize)) {
+            *a += 1;
+        }
+        match push(s.user_header(), s.payload()) {
+            Ok(Some(u)) => {
+                d.updated = true;
+                window.update(&u);
+            }
+            Ok(None) => {}
+            Err(e) => tracing::debug!("dropped a fragment of {service}: {e}"),
+        }
+    }
+    Ok(d)
 }
 
 /// Runs the learner until the budget is spent or `stop` is set; writes a final checkpoint.
@@ -59,48 +94,32 @@ pub fn run<S: iceoryx2::service::Service>(
 ) -> Result<(LearnerExit, Counters), LearnerError> {
     let node = node::<S>("goalrl-learner")?;
     let services = Services::create(&node, &args.run_id, args.sizes)?;
-    let spec_pub = services
-        .spec
-        .publisher_builder()
-        .initial_max_slice_len(64 * 1024)
-        .create()
-        .map_err(|e| t("spec")(format!("{e:?}")))?;
+    let spec_pub =
+        services.spec.publisher_builder().initial_max_slice_len(64 * 1024).create().map_err(t("spec"))?;
     let params_pub = services
         .params
         .publisher_builder()
         .initial_max_slice_len(learner.params.len())
         .create()
-        .map_err(|e| t("params")(format!("{e:?}")))?;
-    let control_pub =
-        services.control.publisher_builder().create().map_err(|e| t("control")(format!("{e:?}")))?;
-    let reacher_sub = services
-        .reacher
-        .subscriber_builder()
-        .create()
-        .map_err(|e| t("fragments/reacher")(format!("{e:?}")))?;
-    let setter_sub =
-        services.setter.subscriber_builder().create().map_err(|e| t("fragments/setter")(format!("{e:?}")))?;
-    let stats_sub = services.stats.subscriber_builder().create().map_err(|e| t("stats")(format!("{e:?}")))?;
-    let listener =
-        services.to_learner.listener_builder().create().map_err(|e| t("wake/learner")(format!("{e:?}")))?;
-    let notifier =
-        services.to_actors.notifier_builder().create().map_err(|e| t("wake/actors")(format!("{e:?}")))?;
+        .map_err(t("params"))?;
+    let control_pub = services.control.publisher_builder().create().map_err(t("control"))?;
+    let reacher_sub = services.reacher.subscriber_builder().create().map_err(t("fragments/reacher"))?;
+    let setter_sub = services.setter.subscriber_builder().create().map_err(t("fragments/setter"))?;
+    let stats_sub = services.stats.subscriber_builder().create().map_err(t("stats"))?;
+    let listener = services.to_learner.listener_builder().create().map_err(t("wake/learner"))?;
+    let notifier = services.to_actors.notifier_builder().create().map_err(t("wake/actors"))?;
     // πR fragments taken per actor id, published after every drain that took any: an actor
     // produces a new round only while few enough of its fragments are untaken (flow control).
     let mut acked = vec![0u64; args.sizes.actors.max(1)];
-    let acks_pub = services
-        .acks
-        .publisher_builder()
-        .initial_max_slice_len(acked.len())
-        .create()
-        .map_err(|e| t("acks")(format!("{e:?}")))?;
+    let acks_pub =
+        services.acks.publisher_builder().initial_max_slice_len(acked.len()).create().map_err(t("acks"))?;
 
     let encoded = args.spec.encode();
-    let mut s = spec_pub.loan_slice(encoded.len()).map_err(|e| t("spec")(format!("{e:?}")))?;
+    let mut s = spec_pub.loan_slice(encoded.len()).map_err(t("spec"))?;
     s.payload_mut().copy_from_slice(&encoded);
-    s.send().map_err(|e| t("spec")(format!("{e:?}")))?;
+    s.send().map_err(t("spec"))?;
     let publish = |learner: &Learner| -> Result<(), TransportError> {
-        let mut s = params_pub.loan_slice(learner.params.len()).map_err(|e| t("params")(format!("{e:?}")))?;
+        let mut s = params_pub.loan_slice(learner.params.len()).map_err(t("params"))?;
         *s.user_header_mut() = ParamHeader {
             protocol: PROTOCOL_VERSION,
             len: learner.params.len() as u32,
@@ -110,7 +129,7 @@ pub fn run<S: iceoryx2::service::Service>(
             consumed_setter: learner.counters.consumed_setter,
         };
         s.payload_mut().copy_from_slice(&learner.params);
-        s.send().map_err(|e| t("params")(format!("{e:?}")))?;
+        s.send().map_err(t("params"))?;
         let _ = notifier.notify();
         Ok(())
     };
@@ -125,7 +144,7 @@ pub fn run<S: iceoryx2::service::Service>(
     let mut window = Window::default();
     let mut steps_at_report = learner.counters.env_steps;
     let mut updates_at_report = learner.counters.version;
-    let mut dropped_logged = 0u64;
+    let mut mismatches_logged = 0u64;
     let checkpoint = |learner: &Learner, wall_s: f64| -> Result<PathBuf, LearnerError> {
         let ck = Checkpoint {
             format_version: crate::checkpoint::FORMAT_VERSION,
@@ -141,66 +160,38 @@ pub fn run<S: iceoryx2::service::Service>(
     let exit = loop {
         // ---- sleep until an actor says something (or a short timeout, for timers)
         let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
-        let mut consumed = false;
-        let mut updated = false;
-        // ---- drain both fragment streams
-        let mut took_reacher = false;
-        while let Some(s) = reacher_sub.receive().map_err(|e| t("fragments/reacher")(format!("{e:?}")))? {
-            consumed = true;
-            took_reacher = true;
-            if let Some(a) = acked.get_mut(s.user_header().actor as usize) {
-                *a += 1;
-            }
-            match learner.push_reacher(s.user_header(), s.payload()) {
-                Ok(Some(u)) => {
-                    updated = true;
-                    window.lag_sum += u.lag_mean as f64;
-                    window.lag_n += 1;
-                    window.loss[0] += u.loss.policy_loss as f64;
-                    window.loss[1] += u.loss.value_loss as f64;
-                    window.loss[2] += u.loss.entropy as f64;
-                    window.loss_n[0] += 1;
-                }
-                Ok(None) => {}
-                Err(e) => tracing::debug!("dropped a πR fragment: {e}"),
-            }
-        }
-        while let Some(s) = setter_sub.receive().map_err(|e| t("fragments/setter")(format!("{e:?}")))? {
-            consumed = true;
-            match learner.push_setter(s.user_header(), s.payload()) {
-                Ok(Some(u)) => {
-                    updated = true;
-                    window.loss[3] += u.loss.policy_loss as f64;
-                    window.loss[4] += u.loss.value_loss as f64;
-                    window.loss_n[1] += 1;
-                }
-                Ok(None) => {}
-                Err(e) => tracing::debug!("dropped a πS fragment: {e}"),
-            }
-        }
-        while let Some(s) = stats_sub.receive().map_err(|e| t("stats")(format!("{e:?}")))? {
+        // ---- drain both fragment streams, then the episode statistics
+        let r = drain(
+            &reacher_sub,
+            "fragments/reacher",
+            |h, b| learner.push_reacher(h, b),
+            &mut window,
+            Some(&mut acked),
+        )?;
+        let st = drain(&setter_sub, "fragments/setter", |h, b| learner.push_setter(h, b), &mut window, None)?;
+        while let Some(s) = stats_sub.receive().map_err(t("stats"))? {
             window.episode(s.payload());
             learner.counters.episodes += 1;
         }
-        if took_reacher {
-            let mut s = acks_pub.loan_slice(acked.len()).map_err(|e| t("acks")(format!("{e:?}")))?;
+        // ---- tell the actors what was taken (flow control) and what changed
+        if r.took {
+            let mut s = acks_pub.loan_slice(acked.len()).map_err(t("acks"))?;
             s.payload_mut().copy_from_slice(&acked);
-            s.send().map_err(|e| t("acks")(format!("{e:?}")))?;
+            s.send().map_err(t("acks"))?;
         }
-        if updated || (args.deterministic && consumed) {
+        if r.updated || st.updated || (args.deterministic && (r.took || st.took)) {
             publish(&learner)?;
-        } else if took_reacher {
+        } else if r.took {
             let _ = notifier.notify();
         }
         let c = learner.counters;
-        let dropped = c.dropped_mismatch + c.dropped_stale;
-        if dropped > dropped_logged {
+        if c.dropped_mismatch > mismatches_logged {
+            // Stale drops show in the progress line; a mismatch means something is wrong.
             tracing::warn!(
                 mismatched = c.dropped_mismatch,
-                stale = c.dropped_stale,
-                "fragments dropped so far"
+                "fragments that do not match the run dropped so far"
             );
-            dropped_logged = dropped;
+            mismatches_logged = c.dropped_mismatch;
         }
         // ---- late subscribers get the spec and the newest snapshot only on a refresh
         if last_refresh.elapsed() > Duration::from_millis(100) {
@@ -218,55 +209,15 @@ pub fn run<S: iceoryx2::service::Service>(
             let dt = last_report.elapsed().as_secs_f64().max(1e-9);
             let sps = (c.env_steps - steps_at_report) as f64 / dt;
             let ups = (c.version - updates_at_report) as f64 / dt;
-            let mean = |i: usize, n: u64| if n == 0 { f64::NAN } else { window.loss[i] / n as f64 };
-            metrics
-                .row(&[
-                    wall(&start),
-                    c.env_steps as f64,
-                    sps,
-                    c.version as f64,
-                    c.reacher_updates as f64,
-                    c.setter_updates as f64,
-                    window.lag_mean(),
-                    window.episodes as f64,
-                    window.return_mean(),
-                    window.goals_set_mean(),
-                    window.goals_reached_mean(),
-                    window.goals_reached_pct(),
-                    window.apples_mean(),
-                    window.bombs_mean(),
-                    mean(0, window.loss_n[0]),
-                    mean(1, window.loss_n[0]),
-                    mean(2, window.loss_n[0]),
-                    mean(3, window.loss_n[1]),
-                    mean(4, window.loss_n[1]),
-                    c.fragments_trained as f64,
-                    c.dropped_stale as f64,
-                    c.dropped_mismatch as f64,
-                    c.skipped_updates as f64,
-                ])
-                .map_err(|e| LearnerError::Io(format!("metrics.csv: {e}")))?;
-            let drops = if dropped > 0 {
-                format!(" | dropped {} stale, {} mismatched", c.dropped_stale, c.dropped_mismatch)
-            } else {
-                String::new()
+            let report = Report {
+                wall_s: wall(&start),
+                steps_per_s: sps,
+                updates_per_s: ups,
+                counters: &c,
+                window: &window,
             };
-            // Before the first episode (or update) of a window there is nothing to average.
-            let f = |v: f64, prec: usize| if v.is_finite() { format!("{v:.prec$}") } else { "—".into() };
-            tracing::info!(
-                "steps {} ({:.0}/s trained) | updates {} ({:.1}/s) | lag {} | episodes {} | return {} | goals reached {} ({}%) | apples {} bombs {}{drops}",
-                c.env_steps,
-                sps,
-                c.version,
-                ups,
-                f(window.lag_mean(), 2),
-                window.episodes,
-                f(window.return_mean(), 3),
-                f(window.goals_reached_mean(), 2),
-                f(window.goals_reached_pct(), 0),
-                f(window.apples_mean(), 2),
-                f(window.bombs_mean(), 2)
-            );
+            metrics.write(&report).map_err(|e| LearnerError::Io(format!("metrics.csv: {e}")))?;
+            tracing::info!("{}", report.progress_line());
             window = Window::default();
             steps_at_report = c.env_steps;
             updates_at_report = c.version;
