@@ -211,7 +211,7 @@ pub fn run(cli: Cli) -> Result<i32> {
             }
             crate::bench::run(&suite, json, scale, only.as_deref())?;
         }
-        Command::BenchPeer { id, peers } => crate::ipcbench::peer(&id, peers)?,
+        Command::BenchPeer { id, peers } => crate::bench::ipc::peer(&id, peers)?,
         Command::Eval { checkpoint, oracle, config, episodes, json, trace } => {
             if episodes == 0 {
                 bail!("--episodes must be at least 1");

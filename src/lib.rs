@@ -2,18 +2,20 @@
 //!
 //! # Layout
 //! - `protocol/` (crate `goalrl-protocol`): everything that crosses a process boundary.
-//! - `agent/` (crate `goalrl-agent`): networks with forward + backward, the agent, A3C math.
+//! - `agent/` (crate `goalrl-agent`): networks with forward + backward on its own GEMM, the
+//!   agent, A3C math, RMSprop.
 //! - `actor/` (crate `goalrl-actor`): environments, tasks, rollout, actor worker.
-//! - `learner/` (crate `goalrl-learner`): optimiser, updates, learner worker, checkpoints.
+//! - `learner/` (crate `goalrl-learner`): update steps (pure), the learner worker loop,
+//!   checkpoints, `metrics.csv`.
 //! - this crate: the CLI ([`cli`]), configs ([`config`]), processes and supervision ([`run`]),
-//!   benchmarks ([`bench`]) and figures ([`plot`]).
+//!   evaluation and the gather oracle ([`eval`]), logging ([`logging`]), figures ([`plot`]),
+//!   and `goalrl bench` ([`bench`]: `envs` and `nn` in `bench/mod.rs`, [`bench::ipc`],
+//!   [`bench::system`]).
 
 pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod eval;
-pub mod ipcbench;
 pub mod logging;
 pub mod plot;
 pub mod run;
-pub mod sysbench;

@@ -5,6 +5,8 @@
 //! - [`task`]: tasks that wrap a body (random goals, gather) behind [`task::Task`].
 //! - [`rollout`]: stepping environments with the agent and writing fragments (pure).
 //! - [`trace`]: a recorded evaluation episode.
+//! - [`worker`]: the actor process's loop over iceoryx2 (connect, check the spec, produce
+//!   fragments within the learner's flow control, pick up parameters).
 
 pub mod env;
 pub mod rollout;

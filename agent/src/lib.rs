@@ -3,6 +3,7 @@
 //!
 //! # Layout
 //! - [`params`]: the flat parameter vector, its named [`params::Layout`] and hash.
+//! - [`gemm`]: the matrix products, packed, with micro-kernels picked at run time.
 //! - [`mat`], [`activation`], [`linear`], [`lstm`]: layers (forward + backward).
 //! - [`gaussian`], [`categorical`]: policy heads (log-probability, entropy, gradients).
 //! - [`recurrent`]: Linear + ELU → LSTM → Linear, the shape of πR's actor and critic.

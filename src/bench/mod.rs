@@ -1,6 +1,9 @@
 //! `goalrl bench <suite>`: speed measured on real work, printed as JSON lines. Ratios come from
 //! measurements taken side by side in one run, because these machines are noisy.
 
+pub mod ipc;
+pub mod system;
+
 use anyhow::{Result, bail};
 use goalrl_actor::env::{Ant, Env, HalfCheetah, MujocoBody, PointMass, assets_dir};
 use goalrl_actor::env::{BodyConfig, BodyKind};
@@ -15,8 +18,8 @@ pub fn run(suite: &str, json: bool, scale: f64, only: Option<&str>) -> Result<()
     let rows = match suite {
         "envs" => envs(scale)?,
         "nn" => nn(scale, only),
-        "ipc" => crate::ipcbench::run(scale)?,
-        "system" => crate::sysbench::run(scale, only)?,
+        "ipc" => ipc::run(scale)?,
+        "system" => system::run(scale, only)?,
         other => bail!("unknown bench suite {other:?}; valid: envs, nn, ipc, system"),
     };
     for row in rows {
