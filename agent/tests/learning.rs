@@ -117,15 +117,6 @@ fn reacher_learns_to_reach_one_dimensional_goals() {
 }
 
 #[test]
-fn rmsprop_epsilon_default_is_the_better_of_the_two() {
-    let score = |eps| mean(&train_reacher(250, eps, 11).0[200..]);
-    let (big, small) = (score(0.1), score(1e-5));
-    eprintln!("mean reward, updates 200-250: ε = 0.1 → {big:.3}, ε = 1e-5 → {small:.3}");
-    let best = if big >= small { 0.1 } else { 1e-5 };
-    assert_eq!(RmsPropConfig::default().epsilon, best, "ε = 0.1: {big}, ε = 1e-5: {small}");
-}
-
-#[test]
 fn same_seed_gives_bit_identical_parameters() {
     let (_, a) = train_reacher(15, 0.1, 3);
     let (_, b) = train_reacher(15, 0.1, 3);

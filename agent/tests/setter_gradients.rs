@@ -152,6 +152,17 @@ fn logn(mean: &[f64], var: f64, x: &[f32]) -> f64 {
 }
 
 fn check(cfg: SetterConfig, att: Option<AttentionConfig>, a3c: A3cConfig, label: &str) {
+    let (g, num, trainable) = gradients(cfg, att, a3c);
+    assert_grads(label, &g, &num, &trainable, 2e-3, 2e-5);
+}
+
+/// πS's analytic gradient, the central differences of the loss written like its formula (f64),
+/// and the trainable indices they are compared at.
+fn gradients(
+    cfg: SetterConfig,
+    att: Option<AttentionConfig>,
+    a3c: A3cConfig,
+) -> (Vec<f32>, Vec<f64>, Vec<usize>) {
     let c = case(cfg, att);
     let mut g = vec![0.0f32; c.layout.len];
     c.setter.loss_and_grad(&c.p, &batch(&c), &a3c, &mut g, &mut Default::default()).unwrap();
@@ -203,7 +214,18 @@ fn check(cfg: SetterConfig, att: Option<AttentionConfig>, a3c: A3cConfig, label:
     let trainable: Vec<usize> =
         c.layout.entries.iter().filter(|e| e.trainable).flat_map(|e| e.slot.range()).collect();
     let num = finite_diff(&q0, &trainable, 1e-6, loss);
-    assert_grads(label, &g, &num, &trainable, 2e-3, 2e-5);
+    (g, num, trainable)
+}
+
+#[test]
+fn a_wrong_setter_gradient_is_caught() {
+    let a3c = A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() };
+    let (mut g, num, trainable) = gradients(cfg(SetterKind::Gated, UpdateRule::Goals), None, a3c);
+    // The largest entry off by 1% must fail the same comparison the checks above pass.
+    let &i = trainable.iter().max_by(|&&a, &&b| g[a].abs().total_cmp(&g[b].abs())).unwrap();
+    g[i] *= 1.01;
+    let caught = std::panic::catch_unwind(|| assert_grads("perturbed πS", &g, &num, &trainable, 2e-3, 2e-5));
+    assert!(caught.is_err());
 }
 
 fn cfg(kind: SetterKind, rule: UpdateRule) -> SetterConfig {
