@@ -93,54 +93,20 @@ pub fn run<S: iceoryx2::service::Service>(
     stop: &AtomicBool,
 ) -> Result<ActorExit, ActorError> {
     let node = node::<S>(&format!("goalrl-actor-{}", args.actor_id))?;
-    // ---- wait for the learner's services, then its spec
-    let start = Instant::now();
-    let mut said = false;
-    let services = loop {
-        match Services::open(&node, &args.run_id) {
-            Ok(s) => break s,
-            Err(e) => {
-                if !said {
-                    tracing::info!(run = %args.run_id, "waiting for the learner ({})", e.reason);
-                    said = true;
-                }
-                if start.elapsed() > args.connect_timeout {
-                    return Err(ActorError::NoLearner {
-                        run_id: args.run_id.clone(),
-                        secs: args.connect_timeout.as_secs(),
-                    });
-                }
-                if stop.load(Ordering::Relaxed) {
-                    return Ok(ActorExit::Shutdown);
-                }
-                std::thread::sleep(Duration::from_millis(50));
-            }
-        }
-    };
-    let t = |e| TransportError { service: "actor ports".into(), reason: format!("{e:?}") };
-    let spec_sub = services.spec.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
-    let params_sub = services.params.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
-    let control_sub = services.control.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
-    let acks_sub = services.acks.subscriber_builder().create().map_err(|e| t(format!("{e:?}")))?;
-    let listener = services.to_actors.listener_builder().create().map_err(|e| t(format!("{e:?}")))?;
-    let notifier = services.to_learner.notifier_builder().create().map_err(|e| t(format!("{e:?}")))?;
+    let Some(services) = open_services(&node, args, stop)? else { return Ok(ActorExit::Shutdown) };
     let envs = rollout.envs();
     let (rl, sl) = (rollout.reacher_layout, rollout.setter_layout);
-    let reacher_pub = services
-        .reacher
-        .publisher_builder()
-        .initial_max_slice_len(rl.len())
-        .max_loaned_samples(envs)
-        .create()
-        .map_err(|e| t(format!("{e:?}")))?;
-    let setter_pub = services
-        .setter
-        .publisher_builder()
-        .initial_max_slice_len(sl.len().max(1))
-        .max_loaned_samples(envs + 1)
-        .create()
-        .map_err(|e| t(format!("{e:?}")))?;
-    let stats_pub = services.stats.publisher_builder().create().map_err(|e| t(format!("{e:?}")))?;
+    let Ports {
+        spec_sub,
+        params_sub,
+        control_sub,
+        acks_sub,
+        listener,
+        notifier,
+        reacher_pub,
+        setter_pub,
+        stats_pub,
+    } = Ports::open(&services, envs, rl.len(), sl.len())?;
 
     let wait_for = |what: &str, f: &mut dyn FnMut() -> Result<bool, ActorError>| -> Result<(), ActorError> {
         let start = Instant::now();
@@ -332,6 +298,87 @@ fn newest_ack<S: iceoryx2::service::Service>(
         newest = Some(s.payload().get(actor as usize).copied().unwrap_or(UNTRACKED));
     }
     Ok(newest)
+}
+
+/// Waits for the learner's services; `None` when told to stop first.
+fn open_services<S: iceoryx2::service::Service>(
+    node: &iceoryx2::node::Node<S>,
+    args: &ActorArgs,
+    stop: &AtomicBool,
+) -> Result<Option<Services<S>>, ActorError> {
+    let start = Instant::now();
+    let mut said = false;
+    loop {
+        match Services::open(node, &args.run_id) {
+            Ok(s) => return Ok(Some(s)),
+            Err(e) => {
+                if !said {
+                    tracing::info!(run = %args.run_id, "waiting for the learner ({})", e.reason);
+                    said = true;
+                }
+                if start.elapsed() > args.connect_timeout {
+                    return Err(ActorError::NoLearner {
+                        run_id: args.run_id.clone(),
+                        secs: args.connect_timeout.as_secs(),
+                    });
+                }
+                if stop.load(Ordering::Relaxed) {
+                    return Ok(None);
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+}
+
+/// An actor's ports on the run's services.
+struct Ports<S: iceoryx2::service::Service> {
+    spec_sub: Subscriber<S, [u8], ()>,
+    params_sub: Subscriber<S, [f32], ParamHeader>,
+    control_sub: Subscriber<S, goalrl_protocol::Control, ()>,
+    acks_sub: Subscriber<S, [u64], ()>,
+    listener: iceoryx2::port::listener::Listener<S>,
+    notifier: iceoryx2::port::notifier::Notifier<S>,
+    reacher_pub: FragmentPublisher<S>,
+    setter_pub: FragmentPublisher<S>,
+    stats_pub: iceoryx2::port::publisher::Publisher<S, EpisodeStats, ()>,
+}
+
+impl<S: iceoryx2::service::Service> Ports<S> {
+    /// Publishers sized for `envs` environments' fragments of the given lengths.
+    fn open(
+        services: &Services<S>,
+        envs: usize,
+        reacher_len: usize,
+        setter_len: usize,
+    ) -> Result<Self, TransportError> {
+        fn port<E: std::fmt::Debug>(service: &'static str) -> impl Fn(E) -> TransportError {
+            move |e| TransportError { service: service.into(), reason: format!("actor port: {e:?}") }
+        }
+        Ok(Self {
+            spec_sub: services.spec.subscriber_builder().create().map_err(port("spec"))?,
+            params_sub: services.params.subscriber_builder().create().map_err(port("params"))?,
+            control_sub: services.control.subscriber_builder().create().map_err(port("control"))?,
+            acks_sub: services.acks.subscriber_builder().create().map_err(port("acks"))?,
+            listener: services.to_actors.listener_builder().create().map_err(port("wake/actors"))?,
+            notifier: services.to_learner.notifier_builder().create().map_err(port("wake/learner"))?,
+            reacher_pub: services
+                .reacher
+                .publisher_builder()
+                .initial_max_slice_len(reacher_len)
+                .max_loaned_samples(envs)
+                .create()
+                .map_err(port("fragments/reacher"))?,
+            setter_pub: services
+                .setter
+                .publisher_builder()
+                .initial_max_slice_len(setter_len.max(1))
+                .max_loaned_samples(envs + 1)
+                .create()
+                .map_err(port("fragments/setter"))?,
+            stats_pub: services.stats.publisher_builder().create().map_err(port("stats"))?,
+        })
+    }
 }
 
 /// The newest parameters this actor has.
