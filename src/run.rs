@@ -345,10 +345,16 @@ async fn supervise_async(
     let mut learner = spawn_learner(&current_id, resume)?;
     let mut children: Vec<Option<Child>> =
         (0..actors).map(|i| spawn_actor(i, &current_id).map(Some)).collect::<Result<_>>()?;
+    // Restarts are counted per process and forgiven after STABLE of running: a run of hours
+    // may lose many actors to outside causes, one that cannot start must still give up.
     let mut restarts = vec![0u32; actors];
+    let mut started = vec![std::time::Instant::now(); actors];
+    let mut learner_started = std::time::Instant::now();
+    const STABLE: Duration = Duration::from_secs(60);
     // Why an actor is gone for good (refused the run, or died too often).
     let mut gone: Vec<Option<String>> = vec![None; actors];
     let mut learner_restarts = 0u32;
+    let mut incarnation = 0u32;
     const MAX_RESTARTS: u32 = 5;
     let mut interrupted = false;
     let signal = |kind| tokio::signal::unix::signal(kind).context("installing a signal handler");
@@ -378,6 +384,9 @@ async fn supervise_async(
                 let status = status?;
                 let code = status.code().unwrap_or(exit::FAILED);
                 let crashed = code != exit::OK && code != exit::INTERRUPTED && !interrupted;
+                if learner_started.elapsed() >= STABLE {
+                    learner_restarts = 0;
+                }
                 if crashed && learner_restarts < MAX_RESTARTS {
                     // ---- restart the learner from its newest checkpoint, with fresh actors
                     learner_restarts += 1;
@@ -393,10 +402,13 @@ async fn supervise_async(
                         if resume { " from its newest checkpoint" } else { " (no checkpoint yet: from the start)" }
                     );
                     tokio::time::sleep(backoff).await;
-                    current_id = format!("{run_id}-r{learner_restarts}");
+                    incarnation += 1;
+                    current_id = format!("{run_id}-r{incarnation}");
                     learner = spawn_learner(&current_id, resume)?;
+                    learner_started = std::time::Instant::now();
                     for (i, c) in children.iter_mut().enumerate() {
                         *c = if gone[i].is_none() { Some(spawn_actor(i, &current_id)?) } else { None };
+                        started[i] = std::time::Instant::now();
                     }
                     continue;
                 }
@@ -436,6 +448,9 @@ async fn supervise_async(
                 if code == Some(exit::OK) {
                     continue;
                 }
+                if started[i].elapsed() >= STABLE {
+                    restarts[i] = 0;
+                }
                 if code == Some(exit::REFUSED) {
                     tracing::error!(actor = i, "actor refused the run; see {}", log_path.display());
                     gone[i] = Some(format!("refused the run: {}", last_error(&log_path)));
@@ -449,6 +464,7 @@ async fn supervise_async(
                     tracing::warn!(actor = i, ?status, restart = restarts[i], "actor died; restarting in {backoff:?}");
                     tokio::time::sleep(backoff).await;
                     children[i] = Some(spawn_actor(i, &current_id)?);
+                    started[i] = std::time::Instant::now();
                     continue;
                 }
                 if gone.iter().all(Option::is_some) {
