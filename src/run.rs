@@ -485,21 +485,8 @@ async fn supervise_async(
 /// The last line of an actor's log that reports an error or a panic (else its last line).
 fn last_error(log: &Path) -> String {
     let text = std::fs::read_to_string(log).unwrap_or_default();
-    let plain = |l: &str| -> String {
-        // Drop ANSI colour codes a terminal-less log may still carry.
-        let mut out = String::new();
-        let mut esc = false;
-        for ch in l.chars() {
-            match (esc, ch) {
-                (false, '\u{1b}') => esc = true,
-                (true, 'm') => esc = false,
-                (true, _) => {}
-                (false, c) => out.push(c),
-            }
-        }
-        out.trim().to_string()
-    };
-    let lines: Vec<String> = text.lines().map(plain).filter(|l| !l.is_empty()).collect();
+    let lines: Vec<String> =
+        text.lines().map(str::trim).filter(|l| !l.is_empty()).map(String::from).collect();
     let found =
         lines.iter().rposition(|l| l.contains("panicked") || l.contains("ERROR") || l.starts_with("Error"));
     match found {

@@ -377,21 +377,6 @@ fn a_run_whose_actors_all_gave_up_fails_with_their_last_error() {
     assert!(err.contains("panicked"), "the actor's own error is shown: {err}");
 }
 
-/// Drops ANSI colour codes from a log line.
-fn plain(s: &str) -> String {
-    let mut out = String::new();
-    let mut esc = false;
-    for c in s.chars() {
-        match (esc, c) {
-            (false, '\u{1b}') => esc = true,
-            (true, 'm') => esc = false,
-            (true, _) => {}
-            (false, c) => out.push(c),
-        }
-    }
-    out
-}
-
 /// A rogue process on the machine publishes garbage fragments into a running learner's
 /// service: a wrong layout hash, a wrong length, and a well-formed one with NaN rewards. Each
 /// is counted and dropped, and the learner trains on to its budget.
@@ -405,7 +390,7 @@ fn garbage_fragments_from_a_rogue_process_are_counted_and_dropped() {
     let mut run = spawn_train(&dir, &["--max-env-steps", "150000"]);
     let mut run_id = String::new();
     wait_for("the learner", Duration::from_secs(120), || {
-        let log = plain(&read(dir.join("learner.log")));
+        let log = read(dir.join("learner.log"));
         if let Some(line) = log.lines().find(|l| l.contains("learner up"))
             && let Some(rest) = line.split("run=").nth(1)
         {
