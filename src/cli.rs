@@ -163,34 +163,6 @@ pub enum Command {
     },
 }
 
-/// A resumed run whose budget (a total over all its sessions) is already spent would stop at
-/// once: say so instead, with what it has used.
-fn check_budget_left(cfg: &Config, dir: &std::path::Path) -> Result<()> {
-    use goalrl_learner::checkpoint::{Checkpoint, latest};
-    let Ok(path) = latest(&dir.join("checkpoints")) else { return Ok(()) };
-    let ck = Checkpoint::load(&path)?;
-    let used_min = ck.wall_s / 60.0;
-    if let Some(m) = cfg.run.max_minutes
-        && m <= used_min
-    {
-        bail!(
-            "{} has trained {used_min:.2} minutes already and run.max_minutes = {m} is a total: give a larger --max-minutes (e.g. {:.1} for {m} more)",
-            dir.display(),
-            used_min + m
-        );
-    }
-    if let Some(s) = cfg.run.max_env_steps
-        && s <= ck.counters.env_steps
-    {
-        bail!(
-            "{} has trained {} env steps already and run.max_env_steps = {s} is a total: give a larger --max-env-steps",
-            dir.display(),
-            ck.counters.env_steps
-        );
-    }
-    Ok(())
-}
-
 /// Parses a config enum name the way the TOML configs spell it, so errors list valid names.
 fn parse_name<T: serde::de::DeserializeOwned>(what: &str, name: &str) -> Result<T> {
     T::deserialize(serde::de::value::StrDeserializer::<serde::de::value::Error>::new(name))
@@ -264,7 +236,7 @@ pub fn run(cli: Cli) -> Result<i32> {
             }
         }
         Command::Learner { run_dir, run_id, actors, resume, deterministic } => {
-            return run::learner_process(&run_dir, &run_id, actors, resume, deterministic);
+            return run::learner_process(&run::RunArgs { run_dir, run_id, actors, resume, deterministic });
         }
         Command::Actor { run_dir, run_id, actor_id, config, deterministic } => {
             return run::actor_process(&run_dir, &run_id, actor_id, config.as_deref(), deterministic);
@@ -297,34 +269,8 @@ pub fn run(cli: Cli) -> Result<i32> {
             if let Some(s) = seed {
                 sets.push(format!("run.seed={s}"));
             }
-            let (cfg, dir, resuming) = match resume {
-                Some(dir) => {
-                    let c = Config::load(&dir.join("config.toml"), &sets)?;
-                    check_budget_left(&c, &dir)?;
-                    std::fs::write(dir.join("config.toml"), c.to_toml())?;
-                    (c, dir, true)
-                }
-                None => {
-                    let c = match &config {
-                        Some(p) => Config::load(p, &sets)?,
-                        None => Config::parse("", &sets)?,
-                    };
-                    let d = run::prepare_run_dir(&c, run_dir)?;
-                    (c, d, false)
-                }
-            };
-            let run_id = run::new_run_id(&dir);
-            let n = if serial || deterministic {
-                1
-            } else {
-                actors.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
-            };
-            tracing::info!(run_dir = %dir.display(), actors = n, serial, deterministic, "training");
-            let code = if serial {
-                run::serial(&cfg, &dir, &run_id, resuming, deterministic)?
-            } else {
-                run::supervise(&dir, &run_id, n, resuming, deterministic)?
-            };
+            let (code, dir) =
+                run::train(config.as_deref(), resume, run_dir, &sets, actors, serial, deterministic)?;
             println!("{}", dir.display());
             return Ok(code);
         }

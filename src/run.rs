@@ -163,14 +163,25 @@ fn exit_code(e: LearnerExit) -> i32 {
     }
 }
 
+/// Which run, and how its processes run: what `goalrl train` hands to the learner process,
+/// the serial mode and the supervisor.
+#[derive(Clone, Debug)]
+pub struct RunArgs {
+    pub run_dir: PathBuf,
+    /// Names the run's iceoryx2 services (see [`new_run_id`]).
+    pub run_id: String,
+    /// Actor processes (1 in serial and deterministic runs).
+    pub actors: usize,
+    /// Continue from the newest checkpoint in `run_dir`.
+    pub resume: bool,
+    /// One actor that waits for every update: the run is a function of config and seed.
+    pub deterministic: bool,
+}
+
 /// `goalrl learner`: returns the process exit code.
-pub fn learner_process(
-    run_dir: &Path,
-    run_id: &str,
-    actors: usize,
-    resume: bool,
-    deterministic: bool,
-) -> Result<i32> {
+pub fn learner_process(a: &RunArgs) -> Result<i32> {
+    let RunArgs { run_dir, run_id, actors, resume, deterministic } = a;
+    let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
     let config = Config::load(&run_dir.join("config.toml"), &[])?;
     let s = setup(&config, run_id)?;
     let (learner, wall) = learner(&config, &s, run_dir, resume)?;
@@ -209,13 +220,9 @@ pub fn actor_process(
 }
 
 /// `goalrl train --serial`: learner and one actor as threads over iceoryx2's `local` service.
-pub fn serial(
-    config: &Config,
-    run_dir: &Path,
-    run_id: &str,
-    resume: bool,
-    deterministic: bool,
-) -> Result<i32> {
+pub fn serial(config: &Config, a: &RunArgs) -> Result<i32> {
+    let RunArgs { run_dir, run_id, resume, deterministic, .. } = a;
+    let (run_dir, resume, deterministic) = (run_dir.as_path(), *resume, *deterministic);
     use iceoryx2::service::local::Service as Local;
     let s = setup(config, run_id)?;
     let (learner, wall) = learner(config, &s, run_dir, resume)?;
@@ -239,6 +246,73 @@ pub fn serial(
         Err(_) => bail!("the actor thread panicked"),
     }
     Ok(exit_code(exit))
+}
+
+/// `goalrl train`: resolves the config (a fresh run directory, or the one to resume), then runs
+/// the learner and actors serially or as supervised processes. Returns the exit code and the
+/// run directory.
+pub fn train(
+    config: Option<&Path>,
+    resume: Option<PathBuf>,
+    run_dir: Option<PathBuf>,
+    sets: &[String],
+    actors: Option<usize>,
+    serial: bool,
+    deterministic: bool,
+) -> Result<(i32, PathBuf)> {
+    let (cfg, dir, resuming) = match resume {
+        Some(dir) => {
+            let c = Config::load(&dir.join("config.toml"), sets)?;
+            check_budget_left(&c, &dir)?;
+            std::fs::write(dir.join("config.toml"), c.to_toml())?;
+            (c, dir, true)
+        }
+        None => {
+            let c = match config {
+                Some(p) => Config::load(p, sets)?,
+                None => Config::parse("", sets)?,
+            };
+            let d = prepare_run_dir(&c, run_dir)?;
+            (c, d, false)
+        }
+    };
+    let run_id = new_run_id(&dir);
+    let n = if serial || deterministic {
+        1
+    } else {
+        actors.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
+    };
+    tracing::info!(run_dir = %dir.display(), actors = n, serial, deterministic, "training");
+    let args = RunArgs { run_dir: dir.clone(), run_id, actors: n, resume: resuming, deterministic };
+    let code = if serial { self::serial(&cfg, &args)? } else { supervise(&args)? };
+    Ok((code, dir))
+}
+
+/// A resumed run whose budget (a total over all its sessions) is already spent would stop at
+/// once: say so instead, with what it has used.
+fn check_budget_left(cfg: &Config, dir: &Path) -> Result<()> {
+    let Ok(path) = checkpoint::latest(&dir.join("checkpoints")) else { return Ok(()) };
+    let ck = Checkpoint::load(&path)?;
+    let used_min = ck.wall_s / 60.0;
+    if let Some(m) = cfg.run.max_minutes
+        && m <= used_min
+    {
+        bail!(
+            "{} has trained {used_min:.2} minutes already and run.max_minutes = {m} is a total: give a larger --max-minutes (e.g. {:.1} for {m} more)",
+            dir.display(),
+            used_min + m
+        );
+    }
+    if let Some(s) = cfg.run.max_env_steps
+        && s <= ck.counters.env_steps
+    {
+        bail!(
+            "{} has trained {} env steps already and run.max_env_steps = {s} is a total: give a larger --max-env-steps",
+            dir.display(),
+            ck.counters.env_steps
+        );
+    }
+    Ok(())
 }
 
 /// A fresh run directory under `runs/` (or the one asked for), with the resolved config.
@@ -272,24 +346,14 @@ pub fn new_run_id(run_dir: &Path) -> String {
 }
 
 /// Supervises a learner and `actors` actor processes until the learner exits.
-pub fn supervise(
-    run_dir: &Path,
-    run_id: &str,
-    actors: usize,
-    resume: bool,
-    deterministic: bool,
-) -> Result<i32> {
+pub fn supervise(a: &RunArgs) -> Result<i32> {
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    rt.block_on(supervise_async(run_dir, run_id, actors, resume, deterministic))
+    rt.block_on(supervise_async(a))
 }
 
-async fn supervise_async(
-    run_dir: &Path,
-    run_id: &str,
-    actors: usize,
-    resume: bool,
-    deterministic: bool,
-) -> Result<i32> {
+async fn supervise_async(a: &RunArgs) -> Result<i32> {
+    let RunArgs { run_dir, run_id, actors, resume, deterministic } = a;
+    let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
     use tokio::process::{Child, Command};
     let exe = std::env::current_exe().context("locating the goalrl executable")?;
     let log = |name: &str| -> Result<std::fs::File> {
