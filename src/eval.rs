@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use goalrl_actor::env::BodyKind;
 use goalrl_actor::env::point_mass::{A_MAX, V_MAX};
 use goalrl_actor::rollout::{Embedding, Sink};
-use goalrl_actor::task::{ObjectKind, TaskKind, make_task};
+use goalrl_actor::task::{TaskKind, make_task};
 use goalrl_actor::trace::{Trace, gather_part_names};
 use goalrl_learner::checkpoint::Checkpoint;
 use goalrl_protocol::EpisodeStats;
@@ -109,17 +109,8 @@ pub fn oracle(cfg: &Config, episodes: usize) -> Result<serde_json::Value> {
         loop {
             let o = task.observation().to_vec();
             let (pos, vel) = ([o[0], o[1]], [o[2], o[3]]);
-            let target = task
-                .objects()
-                .iter()
-                .filter(|x| x.kind == ObjectKind::Apple && !x.collected)
-                .min_by(|a, b| {
-                    let d = |x: &goalrl_actor::task::Object| {
-                        (x.pos[0] - pos[0]).powi(2) + (x.pos[1] - pos[1]).powi(2)
-                    };
-                    d(a).total_cmp(&d(b))
-                })
-                .map(|x| x.pos);
+            let target =
+                goalrl_actor::task::closest_apple(task.objects(), &pos).map(|i| task.objects()[i].pos);
             let mut a = [0.0f32; 2];
             if let Some(t) = target {
                 let d = [t[0] - pos[0], t[1] - pos[1]];

@@ -237,17 +237,7 @@ impl Rollout {
         let task = self.tasks[env].as_ref();
         if self.cfg.embedding == Embedding::ClosestApple {
             let pos = task.body().position();
-            self.goals[env].apple = task
-                .objects()
-                .iter()
-                .enumerate()
-                .filter(|(_, o)| o.kind == ObjectKind::Apple && !o.collected)
-                .min_by(|a, b| {
-                    let d =
-                        |o: &crate::task::Object| (o.pos[0] - pos[0]).powi(2) + (o.pos[1] - pos[1]).powi(2);
-                    d(a.1).total_cmp(&d(b.1))
-                })
-                .map(|(i, _)| i);
+            self.goals[env].apple = crate::task::closest_apple(task.objects(), pos);
         }
         let mut z = vec![0.0; k];
         let mut parts = std::mem::take(&mut self.goals[env].parts);

@@ -179,6 +179,18 @@ pub struct Object {
     pub collected: bool,
 }
 
+/// The index of the uncollected apple nearest to `pos` (the closest-apple embedding's, and the
+/// gather oracle's, target).
+pub fn closest_apple(objects: &[Object], pos: &[f64]) -> Option<usize> {
+    let d = |o: &Object| (o.pos[0] - pos[0]).powi(2) + (o.pos[1] - pos[1]).powi(2);
+    objects
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.kind == ObjectKind::Apple && !o.collected)
+        .min_by(|a, b| d(a.1).total_cmp(&d(b.1)))
+        .map(|(i, _)| i)
+}
+
 /// A task: a body plus what it is asked to do.
 pub trait Task: Send {
     fn spec(&self) -> &TaskSpec;
