@@ -195,7 +195,12 @@ fn system(cfg_path: &std::path::Path, name: &str, actors: usize, seconds: f64) -
     let text = std::fs::read_to_string(tmp.join("metrics.csv"))?;
     let rows: Vec<Vec<f64>> =
         text.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect()).collect();
-    let lags: Vec<f64> = rows.iter().map(|r| r[6]).filter(|v| v.is_finite()).collect();
+    let lag_col = text.lines().next().and_then(|h| h.split(',').position(|c| c == "lag_mean"));
+    let lags: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| lag_col.and_then(|i| r.get(i).copied()))
+        .filter(|v| v.is_finite())
+        .collect();
     let lag_mean = lags.iter().sum::<f64>() / lags.len().max(1) as f64;
     let c = ck.counters;
     let _ = std::fs::remove_dir_all(&tmp);
