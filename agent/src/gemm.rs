@@ -112,7 +112,10 @@ pub fn kernel() -> &'static Kernel {
                 Some(k) => k,
                 None => {
                     let names: Vec<_> = available.iter().map(|k| k.name).collect();
-                    eprintln!("GOALRL_GEMM_KERNEL={name:?} is not available on this CPU (available: {names:?}); using {}", available[0].name);
+                    tracing::warn!(
+                        "GOALRL_GEMM_KERNEL={name:?} is not available on this CPU (available: {names:?}); using {}",
+                        available[0].name
+                    );
                     available[0]
                 }
             },

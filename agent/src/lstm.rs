@@ -110,7 +110,8 @@ fn gate_grads(
 ) {
     for (j, (gc, dg)) in gates.chunks_exact(4 * hd).zip(dgates.chunks_exact_mut(4 * hd)).enumerate() {
         let r = j * hd..(j + 1) * hd;
-        let (tanh_c, c_prev, dh_in, dh_next) = (&tanh_c[r.clone()], &c_prev[r.clone()], &dh_in[r.clone()], &dh_next[r.clone()]);
+        let (tanh_c, c_prev) = (&tanh_c[r.clone()], &c_prev[r.clone()]);
+        let (dh_in, dh_next) = (&dh_in[r.clone()], &dh_next[r.clone()]);
         let dc_next = &mut dc_next[r];
         let (gi, rest) = gc.split_at(hd);
         let (gf, rest) = rest.split_at(hd);
