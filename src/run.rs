@@ -354,72 +354,27 @@ pub fn supervise(a: &RunArgs) -> Result<i32> {
 async fn supervise_async(a: &RunArgs) -> Result<i32> {
     let RunArgs { run_dir, run_id, actors, resume, deterministic } = a;
     let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
-    use tokio::process::{Child, Command};
-    let exe = std::env::current_exe().context("locating the goalrl executable")?;
-    let log = |name: &str| -> Result<std::fs::File> {
-        std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(run_dir.join(name))
-            .with_context(|| format!("opening {name}"))
-    };
+    use tokio::process::Child;
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-    // Children end with the supervisor even when it is killed outright (kill -9, a crash):
-    // the kernel sends them SIGTERM, on which the learner writes its final checkpoint.
-    let new_command = || {
-        let mut c = Command::new(&exe);
-        // SAFETY: prctl(2) is async-signal-safe; this runs in the child between fork and exec.
-        unsafe {
-            c.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                Ok(())
-            });
-        }
-        c
+    let spawner = Spawner {
+        exe: std::env::current_exe().context("locating the goalrl executable")?,
+        run_dir,
+        actors,
+        deterministic,
     };
-    let spawn_learner = |run_id: &str, resume: bool| -> Result<Child> {
-        let mut c = new_command();
-        c.args(["learner", "--run-dir"]).arg(run_dir).args([
-            "--run-id",
-            run_id,
-            "--actors",
-            &actors.to_string(),
-        ]);
-        c.arg("--log-file").arg(run_dir.join("learner.log"));
-        if resume {
-            c.arg("--resume");
-        }
-        if deterministic {
-            c.arg("--deterministic");
-        }
-        c.kill_on_drop(true).spawn().context("starting the learner")
-    };
-    let spawn_actor = |i: usize, run_id: &str| -> Result<Child> {
-        let mut c = new_command();
-        c.args(["actor", "--run-dir"]).arg(run_dir).args(["--run-id", run_id, "--actor-id", &i.to_string()]);
-        if deterministic {
-            c.arg("--deterministic");
-        }
-        c.stdout(log(&format!("actor-{i}.log"))?).stderr(log(&format!("actor-{i}.log"))?);
-        Ok(c.kill_on_drop(true).spawn()?)
-    };
+    let spawn_learner = |run_id: &str, resume: bool| spawner.learner(run_id, resume);
+    let spawn_actor = |i: usize, run_id: &str| spawner.actor(i, run_id);
     // Each learner incarnation gets its own run id, so nothing of a dead one's shared memory
     // can be mistaken for the new one's.
     let mut current_id = run_id.to_string();
     let mut learner = spawn_learner(&current_id, resume)?;
     let mut children: Vec<Option<Child>> =
         (0..actors).map(|i| spawn_actor(i, &current_id).map(Some)).collect::<Result<_>>()?;
-    // Restarts are counted per process and forgiven after STABLE of running: a run of hours
-    // may lose many actors to outside causes, one that cannot start must still give up.
-    let mut restarts = vec![0u32; actors];
-    let mut started = vec![std::time::Instant::now(); actors];
-    let mut learner_started = std::time::Instant::now();
-    const STABLE: Duration = Duration::from_secs(60);
+    let mut restarts = vec![Restarts::new(); actors];
+    let mut learner_restarts = Restarts::new();
     // Why an actor is gone for good (refused the run, or died too often).
     let mut gone: Vec<Option<String>> = vec![None; actors];
-    let mut learner_restarts = 0u32;
     let mut incarnation = 0u32;
-    const MAX_RESTARTS: u32 = 5;
     let mut interrupted = false;
     let signal = |kind| tokio::signal::unix::signal(kind).context("installing a signal handler");
     let (mut sigint, mut sigterm) = (signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?);
@@ -448,31 +403,27 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 let status = status?;
                 let code = status.code().unwrap_or(exit::FAILED);
                 let crashed = code != exit::OK && code != exit::INTERRUPTED && !interrupted;
-                if learner_started.elapsed() >= STABLE {
-                    learner_restarts = 0;
-                }
-                if crashed && learner_restarts < MAX_RESTARTS {
+                let backoff = if crashed { learner_restarts.died() } else { None };
+                if let Some(backoff) = backoff {
                     // ---- restart the learner from its newest checkpoint, with fresh actors
-                    learner_restarts += 1;
                     for c in children.iter_mut().flatten() {
                         let _ = c.start_kill();
                         let _ = c.wait().await;
                     }
                     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-                    let backoff = Duration::from_millis(200 << learner_restarts.min(5));
                     let resume = checkpoint::latest(&run_dir.join("checkpoints")).is_ok();
                     tracing::warn!(
-                        ?status, restart = learner_restarts, resume, "the learner died; restarting it in {backoff:?}{}",
+                        ?status, restart = learner_restarts.count, resume, "the learner died; restarting it in {backoff:?}{}",
                         if resume { " from its newest checkpoint" } else { " (no checkpoint yet: from the start)" }
                     );
                     tokio::time::sleep(backoff).await;
                     incarnation += 1;
                     current_id = format!("{run_id}-r{incarnation}");
                     learner = spawn_learner(&current_id, resume)?;
-                    learner_started = std::time::Instant::now();
+                    learner_restarts.started();
                     for (i, c) in children.iter_mut().enumerate() {
                         *c = if gone[i].is_none() { Some(spawn_actor(i, &current_id)?) } else { None };
-                        started[i] = std::time::Instant::now();
+                        restarts[i].started();
                     }
                     continue;
                 }
@@ -485,7 +436,7 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 if crashed {
                     bail!(
                         "the learner died {} times (last: {status}); see {}",
-                        learner_restarts + 1,
+                        learner_restarts.count + 1,
                         run_dir.join("learner.log").display()
                     );
                 }
@@ -512,24 +463,19 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 if code == Some(exit::OK) {
                     continue;
                 }
-                if started[i].elapsed() >= STABLE {
-                    restarts[i] = 0;
-                }
                 if code == Some(exit::REFUSED) {
                     tracing::error!(actor = i, "actor refused the run; see {}", log_path.display());
                     gone[i] = Some(format!("refused the run: {}", last_error(&log_path)));
-                } else if restarts[i] >= MAX_RESTARTS {
-                    tracing::error!(actor = i, "actor died {MAX_RESTARTS} times; not restarting it");
-                    gone[i] = Some(format!("died {} times (last: {status}): {}", MAX_RESTARTS + 1, last_error(&log_path)));
-                } else {
+                } else if let Some(backoff) = restarts[i].died() {
                     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-                    restarts[i] += 1;
-                    let backoff = Duration::from_millis(200 << restarts[i].min(5));
-                    tracing::warn!(actor = i, ?status, restart = restarts[i], "actor died; restarting in {backoff:?}");
+                    tracing::warn!(actor = i, ?status, restart = restarts[i].count, "actor died; restarting in {backoff:?}");
                     tokio::time::sleep(backoff).await;
                     children[i] = Some(spawn_actor(i, &current_id)?);
-                    started[i] = std::time::Instant::now();
+                    restarts[i].started();
                     continue;
+                } else {
+                    tracing::error!(actor = i, "actor died {} times; not restarting it", Restarts::MAX + 1);
+                    gone[i] = Some(format!("died {} times (last: {status}): {}", Restarts::MAX + 1, last_error(&log_path)));
                 }
                 if gone.iter().all(Option::is_some) {
                     // ---- nobody left to make fragments: stop the learner (final checkpoint) and say why
@@ -537,13 +483,104 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                     let _ = tokio::time::timeout(Duration::from_secs(30), learner.wait()).await;
                     let _ = learner.start_kill();
                     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-                    let why: Vec<String> =
-                        gone.iter().enumerate().map(|(i, g)| format!("actor {i} {}", g.as_deref().unwrap_or(""))).collect();
-                    bail!("every actor has stopped, so the run cannot go on:\n  {}", why.join("\n  "));
+                    bail!("every actor has stopped, so the run cannot go on:{}", gone_report(&gone));
                 }
             }
         }
     }
+}
+
+/// Starts the run's learner and actor processes (the same executable).
+struct Spawner<'a> {
+    exe: PathBuf,
+    run_dir: &'a Path,
+    actors: usize,
+    deterministic: bool,
+}
+
+impl Spawner<'_> {
+    /// Children end with the supervisor even when it is killed outright (kill -9, a crash):
+    /// the kernel sends them SIGTERM, on which the learner writes its final checkpoint.
+    fn command(&self, what: &str, run_id: &str) -> tokio::process::Command {
+        let mut c = tokio::process::Command::new(&self.exe);
+        // SAFETY: prctl(2) is async-signal-safe; this runs in the child between fork and exec.
+        unsafe {
+            c.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+        c.arg(what).arg("--run-dir").arg(self.run_dir).args(["--run-id", run_id]);
+        if self.deterministic {
+            c.arg("--deterministic");
+        }
+        c.kill_on_drop(true);
+        c
+    }
+
+    fn learner(&self, run_id: &str, resume: bool) -> Result<tokio::process::Child> {
+        let mut c = self.command("learner", run_id);
+        c.args(["--actors", &self.actors.to_string()])
+            .arg("--log-file")
+            .arg(self.run_dir.join("learner.log"));
+        if resume {
+            c.arg("--resume");
+        }
+        c.spawn().context("starting the learner")
+    }
+
+    /// Actor `i`, its stdout and stderr appended to `actor-<i>.log`.
+    fn actor(&self, i: usize, run_id: &str) -> Result<tokio::process::Child> {
+        let name = format!("actor-{i}.log");
+        let log = || {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(self.run_dir.join(&name))
+                .with_context(|| format!("opening {name}"))
+        };
+        let mut c = self.command("actor", run_id);
+        c.args(["--actor-id", &i.to_string()]).stdout(log()?).stderr(log()?);
+        c.spawn().with_context(|| format!("starting actor {i}"))
+    }
+}
+
+/// A process's restart budget. Restarts are forgiven after [`Restarts::STABLE`] of running: a
+/// run of hours may lose many actors to outside causes; one that cannot start still gives up
+/// after [`Restarts::MAX`] restarts in a row.
+#[derive(Clone, Copy, Debug)]
+struct Restarts {
+    count: u32,
+    since: std::time::Instant,
+}
+
+impl Restarts {
+    const MAX: u32 = 5;
+    const STABLE: Duration = Duration::from_secs(60);
+
+    fn new() -> Self {
+        Self { count: 0, since: std::time::Instant::now() }
+    }
+    /// The process was (re)started now.
+    fn started(&mut self) {
+        self.since = std::time::Instant::now();
+    }
+    /// The process died: the backoff before its restart, or `None` to give it up.
+    fn died(&mut self) -> Option<Duration> {
+        if self.since.elapsed() >= Self::STABLE {
+            self.count = 0;
+        }
+        if self.count >= Self::MAX {
+            return None;
+        }
+        self.count += 1;
+        Some(Duration::from_millis(200 << self.count.min(5)))
+    }
+}
+
+/// One line per actor that is gone for good, and why.
+fn gone_report(gone: &[Option<String>]) -> String {
+    gone.iter().enumerate().map(|(i, g)| format!("\n  actor {i} {}", g.as_deref().unwrap_or(""))).collect()
 }
 
 /// The last line of an actor's log that reports an error or a panic (else its last line).

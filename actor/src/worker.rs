@@ -180,28 +180,12 @@ pub fn run<S: iceoryx2::service::Service>(
         }
         // ---- flow control: a new round only while it fits beside what the learner has not taken
         if !args.deterministic {
-            let start = Instant::now();
-            let mut waited = false;
-            loop {
-                credits.update(newest_ack(&acks_sub, args.actor_id)?, reacher_sent);
-                if credits.in_flight(reacher_sent) + envs as u64 <= args.max_in_flight as u64 {
-                    break;
+            match wait_for_room(&mut credits, &acks_sub, &listener, args, reacher_sent, envs, &shutdown)? {
+                Room::Shutdown => return Ok(ActorExit::Shutdown),
+                Room::AfterWaiting => {
+                    take_params(&params_sub, hash, &mut snap, None)?;
                 }
-                if shutdown() {
-                    return Ok(ActorExit::Shutdown);
-                }
-                if start.elapsed() > args.connect_timeout {
-                    return Err(ActorError::Lost(format!(
-                        "the learner took none of this actor's {} untaken fragments within {} s",
-                        credits.in_flight(reacher_sent),
-                        args.connect_timeout.as_secs()
-                    )));
-                }
-                waited = true;
-                let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));
-            }
-            if waited {
-                take_params(&params_sub, hash, &mut snap, None)?;
+                Room::AtOnce => {}
             }
         }
         // ---- one fragment per environment, written in place into loaned samples
@@ -243,6 +227,46 @@ pub fn run<S: iceoryx2::service::Service>(
         } else {
             take_params(&params_sub, hash, &mut snap, None)?;
         }
+    }
+}
+
+/// How a round got room under flow control.
+enum Room {
+    AtOnce,
+    /// After waiting for the learner (newer parameters are likely waiting too).
+    AfterWaiting,
+    Shutdown,
+}
+
+/// Waits until a round of `envs` fragments fits beside what the learner has not taken yet.
+fn wait_for_room<S: iceoryx2::service::Service>(
+    credits: &mut Credits,
+    acks_sub: &Subscriber<S, [u64], ()>,
+    listener: &iceoryx2::port::listener::Listener<S>,
+    args: &ActorArgs,
+    sent: u64,
+    envs: usize,
+    shutdown: &dyn Fn() -> bool,
+) -> Result<Room, ActorError> {
+    let start = Instant::now();
+    let mut room = Room::AtOnce;
+    loop {
+        credits.update(newest_ack(acks_sub, args.actor_id)?, sent);
+        if credits.in_flight(sent) + envs as u64 <= args.max_in_flight as u64 {
+            return Ok(room);
+        }
+        if shutdown() {
+            return Ok(Room::Shutdown);
+        }
+        if start.elapsed() > args.connect_timeout {
+            return Err(ActorError::Lost(format!(
+                "the learner took none of this actor's {} untaken fragments within {} s",
+                credits.in_flight(sent),
+                args.connect_timeout.as_secs()
+            )));
+        }
+        room = Room::AfterWaiting;
+        let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));
     }
 }
 

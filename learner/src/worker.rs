@@ -7,7 +7,11 @@ use crate::checkpoint::Checkpoint;
 use crate::learner::{Counters, Dropped, Learner, UpdateStats};
 use crate::metrics::{MetricsWriter, Report, Window};
 use goalrl_protocol::ipc::{FragmentSubscriber, Services, Sizes, TransportError, node};
-use goalrl_protocol::{CONTROL_SHUTDOWN, Control, FragmentHeader, PROTOCOL_VERSION, ParamHeader, RunSpec};
+use goalrl_protocol::{
+    CONTROL_SHUTDOWN, Control, EpisodeStats, FragmentHeader, PROTOCOL_VERSION, ParamHeader, RunSpec,
+};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -86,6 +90,68 @@ fn drain<S: iceoryx2::service::Service>(
     Ok(d)
 }
 
+/// The learner's ports on the run's services.
+struct LearnerPorts<S: iceoryx2::service::Service> {
+    spec_pub: Publisher<S, [u8], ()>,
+    params_pub: Publisher<S, [f32], ParamHeader>,
+    control_pub: Publisher<S, Control, ()>,
+    acks_pub: Publisher<S, [u64], ()>,
+    reacher_sub: FragmentSubscriber<S>,
+    setter_sub: FragmentSubscriber<S>,
+    stats_sub: Subscriber<S, EpisodeStats, ()>,
+    listener: iceoryx2::port::listener::Listener<S>,
+    notifier: iceoryx2::port::notifier::Notifier<S>,
+}
+
+impl<S: iceoryx2::service::Service> LearnerPorts<S> {
+    fn open(services: &Services<S>, param_len: usize, actors: usize) -> Result<Self, TransportError> {
+        Ok(Self {
+            spec_pub: services
+                .spec
+                .publisher_builder()
+                .initial_max_slice_len(64 * 1024)
+                .create()
+                .map_err(t("spec"))?,
+            params_pub: services
+                .params
+                .publisher_builder()
+                .initial_max_slice_len(param_len)
+                .create()
+                .map_err(t("params"))?,
+            control_pub: services.control.publisher_builder().create().map_err(t("control"))?,
+            acks_pub: services
+                .acks
+                .publisher_builder()
+                .initial_max_slice_len(actors)
+                .create()
+                .map_err(t("acks"))?,
+            reacher_sub: services.reacher.subscriber_builder().create().map_err(t("fragments/reacher"))?,
+            setter_sub: services.setter.subscriber_builder().create().map_err(t("fragments/setter"))?,
+            stats_sub: services.stats.subscriber_builder().create().map_err(t("stats"))?,
+            listener: services.to_learner.listener_builder().create().map_err(t("wake/learner"))?,
+            notifier: services.to_actors.notifier_builder().create().map_err(t("wake/actors"))?,
+        })
+    }
+}
+
+/// Keeps the shutdown sample alive briefly so every actor can see it, draining the fragment
+/// streams so that actors blocked on a full buffer reach their control check.
+fn linger<S: iceoryx2::service::Service>(
+    control_pub: &Publisher<S, Control, ()>,
+    reacher_sub: &FragmentSubscriber<S>,
+    setter_sub: &FragmentSubscriber<S>,
+    stats_sub: &Subscriber<S, EpisodeStats, ()>,
+) {
+    let until = Instant::now() + Duration::from_millis(300);
+    while Instant::now() < until {
+        let _ = control_pub.update_connections();
+        while let Ok(Some(_)) = reacher_sub.receive() {}
+        while let Ok(Some(_)) = setter_sub.receive() {}
+        while let Ok(Some(_)) = stats_sub.receive() {}
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// Runs the learner until the budget is spent or `stop` is set; writes a final checkpoint.
 pub fn run<S: iceoryx2::service::Service>(
     mut learner: Learner,
@@ -94,25 +160,20 @@ pub fn run<S: iceoryx2::service::Service>(
 ) -> Result<(LearnerExit, Counters), LearnerError> {
     let node = node::<S>("goalrl-learner")?;
     let services = Services::create(&node, &args.run_id, args.sizes)?;
-    let spec_pub =
-        services.spec.publisher_builder().initial_max_slice_len(64 * 1024).create().map_err(t("spec"))?;
-    let params_pub = services
-        .params
-        .publisher_builder()
-        .initial_max_slice_len(learner.params.len())
-        .create()
-        .map_err(t("params"))?;
-    let control_pub = services.control.publisher_builder().create().map_err(t("control"))?;
-    let reacher_sub = services.reacher.subscriber_builder().create().map_err(t("fragments/reacher"))?;
-    let setter_sub = services.setter.subscriber_builder().create().map_err(t("fragments/setter"))?;
-    let stats_sub = services.stats.subscriber_builder().create().map_err(t("stats"))?;
-    let listener = services.to_learner.listener_builder().create().map_err(t("wake/learner"))?;
-    let notifier = services.to_actors.notifier_builder().create().map_err(t("wake/actors"))?;
+    let LearnerPorts {
+        spec_pub,
+        params_pub,
+        control_pub,
+        acks_pub,
+        reacher_sub,
+        setter_sub,
+        stats_sub,
+        listener,
+        notifier,
+    } = LearnerPorts::open(&services, learner.params.len(), args.sizes.actors.max(1))?;
     // πR fragments taken per actor id, published after every drain that took any: an actor
     // produces a new round only while few enough of its fragments are untaken (flow control).
     let mut acked = vec![0u64; args.sizes.actors.max(1)];
-    let acks_pub =
-        services.acks.publisher_builder().initial_max_slice_len(acked.len()).create().map_err(t("acks"))?;
 
     let encoded = args.spec.encode();
     let mut s = spec_pub.loan_slice(encoded.len()).map_err(t("spec"))?;
@@ -237,15 +298,6 @@ pub fn run<S: iceoryx2::service::Service>(
     let _ = notifier.notify();
     let p = checkpoint(&learner, wall(&start))?;
     tracing::info!(path = %p.display(), ?exit, steps = learner.counters.env_steps, updates = learner.counters.version, "learner done");
-    // Keep the control sample alive briefly so every actor can see it.
-    let until = Instant::now() + Duration::from_millis(300);
-    while Instant::now() < until {
-        let _ = control_pub.update_connections();
-        // Drain so actors blocked on a full buffer can reach their control check.
-        while let Ok(Some(_)) = reacher_sub.receive() {}
-        while let Ok(Some(_)) = setter_sub.receive() {}
-        while let Ok(Some(_)) = stats_sub.receive() {}
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    linger(&control_pub, &reacher_sub, &setter_sub, &stats_sub);
     Ok((exit, learner.counters))
 }
