@@ -152,6 +152,20 @@ fn linger<S: iceoryx2::service::Service>(
     }
 }
 
+/// Writes the learner's state into the run's `checkpoints/` (temporary file, then renamed).
+fn save_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result<PathBuf, LearnerError> {
+    let ck = Checkpoint {
+        format_version: crate::checkpoint::FORMAT_VERSION,
+        config_toml: args.spec.config_toml.clone(),
+        layout: learner.agent.layout.clone(),
+        params: learner.params.clone(),
+        optimizer: learner.optimizer.clone(),
+        counters: learner.counters,
+        wall_s,
+    };
+    Ok(ck.save(&args.run_dir.join("checkpoints"))?)
+}
+
 /// Runs the learner until the budget is spent or `stop` is set; writes a final checkpoint.
 pub fn run<S: iceoryx2::service::Service>(
     mut learner: Learner,
@@ -206,18 +220,6 @@ pub fn run<S: iceoryx2::service::Service>(
     let mut steps_at_report = learner.counters.env_steps;
     let mut updates_at_report = learner.counters.version;
     let mut mismatches_logged = 0u64;
-    let checkpoint = |learner: &Learner, wall_s: f64| -> Result<PathBuf, LearnerError> {
-        let ck = Checkpoint {
-            format_version: crate::checkpoint::FORMAT_VERSION,
-            config_toml: args.spec.config_toml.clone(),
-            layout: learner.agent.layout.clone(),
-            params: learner.params.clone(),
-            optimizer: learner.optimizer.clone(),
-            counters: learner.counters,
-            wall_s,
-        };
-        Ok(ck.save(&args.run_dir.join("checkpoints"))?)
-    };
     let exit = loop {
         // ---- sleep until an actor says something (or a short timeout, for timers)
         let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
@@ -285,7 +287,7 @@ pub fn run<S: iceoryx2::service::Service>(
             last_report = Instant::now();
         }
         if last_ckpt.elapsed() >= args.checkpoint_every && !stopping {
-            let p = checkpoint(&learner, wall(&start))?;
+            let p = save_checkpoint(&learner, args, wall(&start))?;
             tracing::debug!(path = %p.display(), "checkpoint");
             last_ckpt = Instant::now();
         }
@@ -296,7 +298,7 @@ pub fn run<S: iceoryx2::service::Service>(
     // ---- stop the actors, write the final checkpoint
     let _ = control_pub.send_copy(Control { command: CONTROL_SHUTDOWN });
     let _ = notifier.notify();
-    let p = checkpoint(&learner, wall(&start))?;
+    let p = save_checkpoint(&learner, args, wall(&start))?;
     tracing::info!(path = %p.display(), ?exit, steps = learner.counters.env_steps, updates = learner.counters.version, "learner done");
     linger(&control_pub, &reacher_sub, &setter_sub, &stats_sub);
     Ok((exit, learner.counters))
