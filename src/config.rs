@@ -5,14 +5,16 @@
 //! (hierarchical point-mass gather, gated πS, closest-apple embedding).
 
 use anyhow::{Context, Result, bail};
+use goalrl_actor::embedding::{Embedding, Phi};
 use goalrl_actor::env::{BodyConfig, BodyKind};
-use goalrl_actor::rollout::{Embedding, RolloutConfig};
+use goalrl_actor::rollout::RolloutConfig;
 use goalrl_actor::task::{TaskKind, TaskSpec};
 use goalrl_agent::a3c::{A3cConfig, Correction};
 use goalrl_agent::agent::{AgentKind, AgentSpec};
+use goalrl_agent::attention::AttentionConfig;
 use goalrl_agent::reacher::ReacherConfig;
 use goalrl_agent::rmsprop::RmsPropConfig;
-use goalrl_agent::setter::{AttentionConfig, AttentionDims, SetterConfig, SetterKind};
+use goalrl_agent::setter::{SetterConfig, SetterKind};
 use goalrl_learner::learner::LearnerConfig;
 use serde::{Deserialize, Serialize};
 
@@ -299,17 +301,12 @@ impl Config {
                 Embedding::Position if !random_task => {
                     bail!("agent.embedding = \"position\" is for random goals")
                 }
-                Embedding::ClosestApple | Embedding::Attention if self.task.kind != TaskKind::Gather => {
-                    bail!("agent.embedding = {:?} needs task.kind = \"gather\"", self.agent.embedding)
-                }
-                Embedding::Attention if self.env.body != BodyKind::PointMass => {
-                    bail!("agent.embedding = \"attention\" is defined for the point mass only")
+                Embedding::ClosestApple if self.task.kind != TaskKind::Gather => {
+                    bail!("agent.embedding = \"closest_apple\" needs task.kind = \"gather\"")
                 }
                 _ => {}
             }
-            if (self.agent.embedding == Embedding::Attention) != self.attention.is_some() {
-                bail!("agent.embedding = \"attention\" and an [attention] section go together");
-            }
+            self.phi()?;
         }
         Ok(())
     }
@@ -367,17 +364,23 @@ impl Config {
         Ok(())
     }
 
+    /// φ of the hierarchical agent (the flat one has none).
+    pub fn phi(&self) -> Result<Phi> {
+        if self.agent.kind == AgentKind::Flat {
+            return Ok(Phi::fixed(Embedding::Position));
+        }
+        Ok(Phi::new(self.agent.embedding, self.env.body, &self.task, self.attention.as_ref())?)
+    }
+
     /// The agent this config describes, for a task of the given sizes.
-    pub fn agent_spec(&self, task: &TaskSpec) -> AgentSpec {
+    pub fn agent_spec(&self, task: &TaskSpec) -> Result<AgentSpec> {
         let goal_dim = match self.agent.embedding {
             Embedding::Position => task.pos_dim,
             _ => 2,
         };
-        let attention = self
-            .attention
-            .filter(|_| self.agent.kind == AgentKind::Hierarchical)
-            .map(|a| (a, AttentionDims { parts: 2 + task.apples + task.bombs, indicator: task.apples }));
-        AgentSpec {
+        let phi = self.phi()?;
+        let attention = self.attention.zip(phi.attention().map(|a| a.dims()));
+        Ok(AgentSpec {
             kind: self.agent.kind,
             body_obs_dim: task.body_obs_dim,
             task_obs_dim: task.obs_dim,
@@ -386,19 +389,19 @@ impl Config {
             reacher: self.reacher,
             setter: self.setter,
             attention,
-        }
+        })
     }
 
-    pub fn rollout(&self) -> RolloutConfig {
-        RolloutConfig {
+    pub fn rollout(&self) -> Result<RolloutConfig> {
+        Ok(RolloutConfig {
             t_max: self.run.t_max,
             setter_t_max: self.run.setter_t_max,
             g_max: self.agent.g_max.unwrap_or(if self.env.body == BodyKind::PointMass { 20 } else { 100 }),
             goal_threshold: self.agent.goal_threshold,
             reward_scale: self.agent.reward_scale,
             setter_reward_scale: self.agent.setter_reward_scale,
-            embedding: self.agent.embedding,
-        }
+            phi: self.phi()?,
+        })
     }
 
     pub fn learner(&self) -> LearnerConfig {

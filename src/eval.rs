@@ -4,11 +4,12 @@
 use crate::config::Config;
 use crate::run;
 use anyhow::{Context, Result, bail};
+use goalrl_actor::embedding::Embedding;
 use goalrl_actor::env::BodyKind;
 use goalrl_actor::env::point_mass::{A_MAX, V_MAX};
-use goalrl_actor::rollout::{Embedding, Sink};
+use goalrl_actor::rollout::Sink;
 use goalrl_actor::task::{TaskKind, make_task};
-use goalrl_actor::trace::{Trace, gather_part_names};
+use goalrl_actor::trace::Trace;
 use goalrl_learner::checkpoint::Checkpoint;
 use goalrl_protocol::EpisodeStats;
 use serde_json::json;
@@ -74,10 +75,7 @@ pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<
     let mut sink = Episodes { done: Vec::new(), setter: vec![vec![0.0; sl.len()]; envs] };
     let mut bodies = vec![vec![0.0f32; rl.len()]; envs];
     if trace.is_some() {
-        let parts = match cfg.agent.embedding {
-            Embedding::Attention => gather_part_names(cfg.task.apples, cfg.task.bombs),
-            _ => Vec::new(),
-        };
+        let parts = ro.phi().attention().map(|a| a.names()).unwrap_or_default();
         ro.trace = Some(Trace { body: format!("{:?}", cfg.env.body), parts, ..Default::default() });
     }
     ro.start(&ck.params, &mut sink);

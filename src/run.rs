@@ -4,7 +4,7 @@
 
 use crate::config::Config;
 use anyhow::{Context, Result, bail};
-use goalrl_actor::rollout::Rollout;
+use goalrl_actor::rollout::{Rollout, fragment_layouts};
 use goalrl_actor::task::{TaskSpec, make_task};
 use goalrl_actor::worker::{ActorArgs, ActorError};
 use goalrl_agent::agent::Agent;
@@ -25,6 +25,9 @@ pub const BUILD: &str = concat!(env!("CARGO_PKG_VERSION"), "-debug");
 #[cfg(not(debug_assertions))]
 pub const BUILD: &str = concat!(env!("CARGO_PKG_VERSION"), "-release");
 
+/// Set in the environment, every actor process fails at start-up (tests of the supervisor).
+pub const FAULT_ACTOR_START: &str = "GOALRL_FAULT_ACTOR_START";
+
 /// Exit codes of the processes.
 pub mod exit {
     pub const OK: i32 = 0;
@@ -44,12 +47,8 @@ pub struct Setup {
 
 pub fn setup(config: &Config, run_id: &str) -> Result<Setup> {
     let task = make_task(&config.env, &config.task)?.spec().clone();
-    let agent = Agent::new(&config.agent_spec(&task));
-    let r = &agent.reacher;
-    let reacher_layout =
-        ReacherLayout { t: config.run.t_max, n_in: r.input_dim(), act: r.act_dim, hidden: r.hidden };
-    let parts = agent.setter.as_ref().and_then(|s| s.attention).map_or(0, |a| a.input);
-    let setter_layout = SetterLayout { t: config.run.setter_t_max, k: agent.spec.goal_dim, parts };
+    let agent = Agent::new(&config.agent_spec(&task)?);
+    let (reacher_layout, setter_layout) = fragment_layouts(&agent, &config.rollout()?);
     let spec = RunSpec {
         protocol: PROTOCOL_VERSION,
         run_id: run_id.to_string(),
@@ -78,7 +77,7 @@ pub fn rollout(config: &Config, agent: Agent, actor_id: u32) -> Result<Rollout> 
     let tasks = (0..config.run.envs_per_actor)
         .map(|_| make_task(&config.env, &config.task))
         .collect::<Result<Vec<_>, _>>()?;
-    Ok(Rollout::new(agent, config.rollout(), tasks, actor_id, config.run.seed))
+    Ok(Rollout::new(agent, config.rollout()?, tasks, actor_id, config.run.seed))
 }
 
 /// The learner of a run directory, fresh or resumed from its newest checkpoint.
@@ -203,6 +202,10 @@ pub fn actor_process(
     config: Option<&Path>,
     deterministic: bool,
 ) -> Result<i32> {
+    // Fault injection for the supervisor's tests: an actor that can never start.
+    if std::env::var_os(FAULT_ACTOR_START).is_some() {
+        bail!("actor {actor_id} refuses to start: {FAULT_ACTOR_START} is set");
+    }
     let path = config.map(Path::to_path_buf).unwrap_or_else(|| run_dir.join("config.toml"));
     let config = Config::load(&path, &[])?;
     let s = setup(&config, run_id)?;

@@ -50,6 +50,30 @@ fn every_config_resolves_and_runs_a_few_hundred_steps() {
     }
 }
 
+/// φ sizes the attention input from the task: other apple and bomb counts train (issue 9
+/// found 3/3 running with the indicator always zero and 30/30 panicking).
+#[test]
+fn learned_attention_runs_with_any_number_of_apples_and_bombs() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (apples, bombs) in [(3, 3), (8, 8), (30, 30)] {
+        let dir = tmp.path().join(format!("{apples}-{bombs}"));
+        let out = goalrl()
+            .args(["train", "--serial", "--max-env-steps", "2000"])
+            .args(["--config", "configs/pointmass_gather_hard_attention.toml", "--run-dir"])
+            .arg(&dir)
+            .args(["--set", &format!("task.apples={apples}"), "--set", &format!("task.bombs={bombs}")])
+            .args(["--set", "run.setter_batch_fragments=1", "--set", "run.setter_t_max=2"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{apples}/{bombs}: {}", String::from_utf8_lossy(&out.stderr));
+        let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        let rows: Vec<Vec<&str>> = metrics.lines().map(|l| l.split(',').collect()).collect();
+        let col = rows[0].iter().position(|&c| c == "setter_updates").unwrap();
+        let updates: f64 = rows.last().unwrap()[col].parse().unwrap();
+        assert!(updates > 0.0, "{apples}/{bombs}: πS trained: {metrics}");
+    }
+}
+
 #[test]
 fn eval_prints_the_promised_fields_and_oracle_bounds_gather() {
     let tmp = tempfile::tempdir().unwrap();

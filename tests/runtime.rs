@@ -356,25 +356,22 @@ fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
     assert!(log.contains("resumed"), "the new learner resumed from a checkpoint");
 }
 
-/// An actor that dies at start-up every time (hard attention over 30 + 30 objects, which its
-/// input layout cannot hold) uses up its restarts; the run then ends with a non-zero exit and
-/// the actor's last error instead of waiting forever.
+/// An actor that fails at start-up every time (fault injection) uses up its restarts; the run
+/// then ends with a non-zero exit and the actor's last error instead of waiting forever.
 #[test]
 fn a_run_whose_actors_all_gave_up_fails_with_their_last_error() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("all-gone");
     let out = goalrl()
-        .args(["train", "--config", "configs/pointmass_gather_hard_attention.toml", "--actors", "1"])
-        .args(["--set", "task.apples=30", "--set", "task.bombs=30", "--max-minutes", "5", "--run-dir"])
+        .args(["train", "--actors", "1", "--max-minutes", "5", "--run-dir"])
         .arg(&dir)
+        .env(goalrl::run::FAULT_ACTOR_START, "1")
         .output()
         .unwrap();
-    // When φ learns to size itself from the task (issue 9), this config runs or is refused up
-    // front; this test then needs another actor that cannot start.
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(err.contains("every actor has stopped") && err.contains("actor 0 died 6 times"), "{err}");
-    assert!(err.contains("panicked"), "the actor's own error is shown: {err}");
+    assert!(err.contains("refuses to start"), "the actor's own error is shown: {err}");
 }
 
 /// A rogue process on the machine publishes garbage fragments into a running learner's

@@ -3,11 +3,13 @@
 //! # Layout
 //! - [`env`]: bodies behind the [`env::Env`] trait (point mass, HalfCheetah, Ant).
 //! - [`task`]: tasks that wrap a body (random goals, gather) behind [`task::Task`].
+//! - [`embedding`]: φ, the goal embedding: fixed variants and the learned one's input.
 //! - [`rollout`]: stepping environments with the agent and writing fragments (pure).
 //! - [`trace`]: a recorded evaluation episode.
 //! - [`worker`]: the actor process's loop over iceoryx2 (connect, check the spec, produce
 //!   fragments within the learner's flow control, pick up parameters).
 
+pub mod embedding;
 pub mod env;
 pub mod rollout;
 pub mod task;

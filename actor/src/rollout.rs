@@ -7,35 +7,21 @@
 //! terminal/truncated flag and the LSTM state is zeroed for the next step, as in monobeast. πS
 //! fragments fill at their own pace (T_S goal-steps) and go out through [`Sink`].
 //!
-//! Goal embedding z_t = φ(s_t): the agent's position, the closest uncollected apple relative to
-//! the agent (that apple fixed while the goal is active), or attention over the 12 parts of the
-//! point-mass gather state (position, velocity, 5 apples, 5 bombs; scaled to about [−1, 1]).
+//! The goal embedding z_t = φ(s_t) is [`crate::embedding`]'s.
 
+use crate::embedding::{Embedding, Phi};
 use crate::env::EndReason;
-use crate::task::{ObjectKind, Task};
+use crate::task::Task;
 use crate::trace::{Trace, TraceObject, TraceStep};
 use goalrl_agent::agent::{Agent, AgentKind};
 use goalrl_agent::reacher::{ActOutput, ActScratch, ReacherState};
 use goalrl_agent::rewards::{distance, intrinsic};
-use goalrl_agent::setter::{AttentionKind, SetterAction};
+use goalrl_agent::setter::SetterAction;
 use goalrl_protocol::{EpisodeStats, ReacherLayout, SetterLayout};
 use rand::SeedableRng;
-use serde::{Deserialize, Serialize};
-
-/// Which φ the hierarchical agent uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Embedding {
-    /// The agent's position (x, or x-y).
-    Position,
-    /// The closest uncollected apple relative to the agent.
-    ClosestApple,
-    /// Learned: attention over the parts of the state ([attention] section).
-    Attention,
-}
 
 /// Rollout settings (thesis tables 5.1 and 5.3).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct RolloutConfig {
     /// πR steps per fragment (T_max).
     pub t_max: usize,
@@ -49,7 +35,26 @@ pub struct RolloutConfig {
     pub reward_scale: f32,
     /// Scale of πS's reward.
     pub setter_reward_scale: f32,
-    pub embedding: Embedding,
+    pub phi: Phi,
+}
+
+/// The fragment layouts of `agent` under `cfg`, for the run spec and the actor alike.
+pub fn fragment_layouts(agent: &Agent, cfg: &RolloutConfig) -> (ReacherLayout, SetterLayout) {
+    let r = &agent.reacher;
+    let reacher = ReacherLayout { t: cfg.t_max, n_in: r.input_dim(), act: r.act_dim, hidden: r.hidden };
+    let setter = SetterLayout { t: cfg.setter_t_max, k: agent.spec.goal_dim, parts: cfg.phi.input_len() };
+    (reacher, setter)
+}
+
+/// Where goals come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum GoalSource {
+    /// The flat baseline has none.
+    Flat,
+    /// The task's random goals (thesis 5.1): the task judges and replaces them.
+    Task,
+    /// πS (thesis 5.2, 5.3): reached in goal space, or ended after g_max steps.
+    Setter,
 }
 
 /// Where the rollout sends what is not a πR fragment.
@@ -98,30 +103,15 @@ pub struct Rollout {
     rng: rand_pcg::Pcg64Mcg,
     alpha: f32,
     z_dim: usize,
+    source: GoalSource,
+    /// The attention input of the step being embedded, and πR's z.
+    x: Vec<f32>,
+    z_buf: Vec<f32>,
     values: Vec<f32>,
     /// Evaluation: mean actions and mean goals.
     pub deterministic: bool,
     /// Evaluation: records environment 0's current episode while set and not `done`.
     pub trace: Option<Trace>,
-}
-
-/// The point mass's position and velocity scaled to about [−1, 1] (by the placement range and
-/// v_max), for the learned embedding, whose inputs the thesis normalises (5.3.2).
-const BODY_SCALES: [f32; 4] = [0.1, 0.1, 10.0, 10.0];
-
-/// The attention input of the point-mass gather state: 12 parts of 2 values, scaled to about
-/// [−1, 1] (positions by the placement range, velocity by v_max, relative positions by twice
-/// the range), then the apples' collected indicator.
-fn attention_input(task: &dyn Task, out: &mut [f32]) {
-    let obs = task.observation();
-    for (i, &o) in obs.iter().enumerate().take(24) {
-        out[i] = o as f32 * if i < 4 { BODY_SCALES[i] } else { 0.05 };
-    }
-    for (i, o) in task.objects().iter().filter(|o| o.kind == ObjectKind::Apple).enumerate() {
-        if 24 + i < out.len() {
-            out[24 + i] = o.collected as u8 as f32;
-        }
-    }
 }
 
 impl Rollout {
@@ -134,18 +124,18 @@ impl Rollout {
     ) -> Self {
         let b = tasks.len();
         let r = &agent.reacher;
-        let reacher_layout =
-            ReacherLayout { t: cfg.t_max, n_in: r.input_dim(), act: r.act_dim, hidden: r.hidden };
-        let parts = agent.setter.as_ref().and_then(|s| s.attention).map_or(0, |a| a.input);
+        let (reacher_layout, setter_layout) = fragment_layouts(&agent, &cfg);
         let z_dim = agent.spec.goal_dim;
-        // Invariants of every embedding goalrl defines; the per-step buffers rely on them.
-        assert!(z_dim <= 2 && parts <= 64, "goal space of {z_dim} dimensions, attention input of {parts}");
-        let setter_layout = SetterLayout { t: cfg.setter_t_max, k: z_dim, parts };
+        let source = match (agent.spec.kind, &agent.setter) {
+            (AgentKind::Flat, _) => GoalSource::Flat,
+            (AgentKind::Hierarchical, None) => GoalSource::Task,
+            (AgentKind::Hierarchical, Some(_)) => GoalSource::Setter,
+        };
         let alpha = 1.0 / tasks[0].spec().dt as f32;
         let mut ro = Self {
             state: ReacherState::zeros(r.hidden, b),
             inputs: vec![0.0; r.input_dim() * b],
-            goals: vec![GoalSlot { parts: vec![0.0; parts], ..Default::default() }; b],
+            goals: vec![GoalSlot { parts: vec![0.0; setter_layout.parts], ..Default::default() }; b],
             rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed ^ ((actor_id as u64) << 40) ^ 0xA5A5),
             scratch: ActScratch::default(),
             out: ActOutput::default(),
@@ -158,6 +148,9 @@ impl Rollout {
             setter_layout,
             alpha,
             z_dim,
+            source,
+            x: Vec::new(),
+            z_buf: Vec::new(),
             values: Vec::new(),
             deterministic: false,
             trace: None,
@@ -167,6 +160,10 @@ impl Rollout {
             ro.tasks[env].reset(s);
         }
         ro
+    }
+
+    pub fn phi(&self) -> &Phi {
+        &self.cfg.phi
     }
 
     pub fn envs(&self) -> usize {
@@ -179,73 +176,38 @@ impl Rollout {
     }
 
     fn hierarchical(&self) -> bool {
-        self.agent.spec.kind == AgentKind::Hierarchical
+        self.source != GoalSource::Flat
     }
 
     /// φ(s_t) for environment `env` under its active goal.
-    fn embed(&self, env: usize, z: &mut [f32]) {
-        let task = self.tasks[env].as_ref();
-        let pos = task.body().position();
-        match self.cfg.embedding {
-            Embedding::Position => {
-                for (zi, p) in z.iter_mut().zip(pos) {
-                    *zi = *p as f32;
-                }
-            }
-            Embedding::ClosestApple => match self.goals[env].apple {
-                Some(i) => {
-                    let o = task.objects()[i].pos;
-                    z[0] = (o[0] - pos[0]) as f32;
-                    z[1] = (o[1] - pos[1]) as f32;
-                }
-                None => z.fill(0.0),
-            },
-            Embedding::Attention => {
-                let slot = &self.goals[env];
-                // 12 parts of 2 values and 5 indicators fit on the stack: no allocation per step.
-                let mut buf = [0.0f32; 64];
-                let x = &mut buf[..slot.parts.len()];
-                attention_input(task, x);
-                let att = self.agent.setter.as_ref().and_then(|s| s.attention).expect("attention configured");
-                let k = self.z_dim;
-                match att.cfg.kind {
-                    AttentionKind::Hard => z.copy_from_slice(&x[slot.action.choice * k..][..k]),
-                    AttentionKind::Soft => {
-                        z.fill(0.0);
-                        for (j, w) in slot.action.weights.iter().enumerate() {
-                            for d in 0..k {
-                                z[d] += w * x[j * k + d];
-                            }
-                        }
-                    }
-                }
-            }
-        }
+    fn embed(&mut self, env: usize, z: &mut [f32]) {
+        let slot = &self.goals[env];
+        self.cfg.phi.embed(self.tasks[env].as_ref(), slot.apple, &slot.action, &mut self.x, z);
     }
 
     /// Sets a new goal for `env` (hierarchical agent only) and records it in the πS fragment.
     fn set_goal(&mut self, p: &[f32], env: usize, sink: &mut dyn Sink) {
         let k = self.z_dim;
-        let Some(setter) = self.agent.setter.as_ref() else {
+        if self.source == GoalSource::Task {
             // Random goals: the task owns them.
             let task = self.tasks[env].as_ref();
             let g =
                 task.goal().map(|g| g.iter().map(|&v| v as f32).collect()).unwrap_or_else(|| vec![0.0; k]);
             self.goals[env].goal = g;
             return;
-        };
+        }
         let task = self.tasks[env].as_ref();
-        if self.cfg.embedding == Embedding::ClosestApple {
+        if self.cfg.phi.embedding == Embedding::ClosestApple {
             let pos = task.body().position();
             self.goals[env].apple = crate::task::closest_apple(task.objects(), pos);
         }
         let mut z = vec![0.0; k];
         let mut parts = std::mem::take(&mut self.goals[env].parts);
-        if self.cfg.embedding == Embedding::Attention {
-            attention_input(task, &mut parts);
-        } else {
-            self.embed(env, &mut z);
+        match self.cfg.phi.attention() {
+            Some(input) => input.write(task, &mut parts),
+            None => self.embed(env, &mut z),
         }
+        let setter = self.agent.setter.as_ref().expect("learned setter");
         let action = setter.act(p, &z, &parts, self.deterministic, &mut self.rng);
         let slot = &mut self.goals[env];
         slot.goal = action.goal.clone();
@@ -277,19 +239,19 @@ impl Rollout {
         }
         let body = task.body().observation();
         // With a learned embedding g − z is normalised too; raw positions (±10) would drown it.
-        let normalise = self.cfg.embedding == Embedding::Attention;
         for (i, (c, o)) in col.iter_mut().zip(body).enumerate() {
-            *c = *o as f32 * if normalise { BODY_SCALES[i] } else { 1.0 };
+            *c = *o as f32 * self.cfg.phi.body_scale(i);
         }
-        let k = self.z_dim;
-        let mut zbuf = [0.0f32; 2];
-        let z = &mut zbuf[..k];
-        self.embed(env, z);
+        let (k, body_len) = (self.z_dim, body.len());
+        let mut z = std::mem::take(&mut self.z_buf);
+        z.resize(k, 0.0);
+        self.embed(env, &mut z);
         let g = &self.goals[env].goal;
         let col = &mut self.inputs[env * n_in..(env + 1) * n_in];
         for d in 0..k {
-            col[body.len() + d] = g[d] - z[d];
+            col[body_len + d] = g[d] - z[d];
         }
+        self.z_buf = z;
     }
 
     /// Prepares the first step: goals and inputs for every environment. Call once, with the
@@ -386,10 +348,10 @@ impl Rollout {
                     f.boot[t] = boot;
                 }
                 // A random goal is the task's to judge; a learned one is reached in goal space.
-                let reached = match (self.hierarchical(), &self.agent.setter) {
-                    (false, _) => false,
-                    (true, None) => step.goal_reached,
-                    (true, Some(_)) => distance(&z_next, &self.goals[b].goal) <= self.cfg.goal_threshold,
+                let reached = match self.source {
+                    GoalSource::Flat => false,
+                    GoalSource::Task => step.goal_reached,
+                    GoalSource::Setter => distance(&z_next, &self.goals[b].goal) <= self.cfg.goal_threshold,
                 };
                 if recording {
                     self.record_after(reached, &step);
@@ -400,7 +362,7 @@ impl Rollout {
                     slot.steps += 1;
                     slot.extrinsic += step.reward as f32;
                     slot.goals_reached += reached as u32;
-                    let learned = self.agent.setter.is_some();
+                    let learned = self.source == GoalSource::Setter;
                     if learned && (reached || slot.steps >= self.cfg.g_max || step.done()) {
                         self.end_goal(p, b, &z_next, &step, sink);
                     }
@@ -409,7 +371,7 @@ impl Rollout {
                     self.end_episode(b, version, step.end.as_ref(), sink);
                 }
                 // A random goal may have changed inside the task; a new episode needs a goal.
-                if self.hierarchical() && (step.done() || self.agent.setter.is_none()) {
+                if (step.done() && self.hierarchical()) || self.source == GoalSource::Task {
                     self.set_goal(p, b, sink);
                 }
                 self.write_input(b);
@@ -425,15 +387,17 @@ impl Rollout {
         let task = self.tasks[0].as_ref();
         let slot = &self.goals[0];
         let pos = task.body().position().to_vec();
-        let goal_world = match (self.cfg.embedding, self.agent.setter.is_some()) {
-            _ if !self.hierarchical() => None,
-            (Embedding::Position, _) | (_, false) => Some(slot.goal.iter().map(|&g| g as f64).collect()),
+        let goal_world = match (self.source, self.cfg.phi.embedding) {
+            (GoalSource::Flat, _) => None,
+            (GoalSource::Task, _) | (_, Embedding::Position) => {
+                Some(slot.goal.iter().map(|&g| g as f64).collect())
+            }
             // z = apple − position, so the goal z = g is reached at apple − g.
-            (Embedding::ClosestApple, true) => slot.apple.map(|i| {
+            (GoalSource::Setter, Embedding::ClosestApple) => slot.apple.map(|i| {
                 let o = task.objects()[i].pos;
                 vec![o[0] - slot.goal[0] as f64, o[1] - slot.goal[1] as f64]
             }),
-            (Embedding::Attention, true) => None,
+            (GoalSource::Setter, Embedding::Attention) => None,
         };
         let trace = self.trace.as_mut().expect("recording");
         if trace.steps.is_empty() {
@@ -540,7 +504,7 @@ impl Rollout {
     fn end_episode(&mut self, b: usize, version: u64, end: Option<&EndReason>, sink: &mut dyn Sink) {
         let st = self.tasks[b].stats().clone();
         let slot = &mut self.goals[b];
-        let (goals_set, goals_reached) = if self.agent.setter.is_none() {
+        let (goals_set, goals_reached) = if self.source == GoalSource::Task {
             (st.goals_set, st.goals_reached)
         } else {
             (slot.goals_set, slot.goals_reached)

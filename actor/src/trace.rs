@@ -45,11 +45,3 @@ pub struct Trace {
     /// The episode ended (a trace is written once it has).
     pub done: bool,
 }
-
-/// The 12 parts of the point-mass gather state that attention chooses from.
-pub fn gather_part_names(apples: usize, bombs: usize) -> Vec<String> {
-    let mut v = vec!["position".to_string(), "velocity".to_string()];
-    v.extend((1..=apples).map(|i| format!("apple {i}")));
-    v.extend((1..=bombs).map(|i| format!("bomb {i}")));
-    v
-}

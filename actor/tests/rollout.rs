@@ -2,8 +2,9 @@
 //! episode ends inside a fragment, the bootstrap input, and the LSTM state each fragment
 //! carries (re-derived by unrolling the network over the previous fragment).
 
+use goalrl_actor::embedding::{Embedding, Phi};
 use goalrl_actor::env::{Env, PointMass};
-use goalrl_actor::rollout::{Embedding, Rollout, RolloutConfig, Sink};
+use goalrl_actor::rollout::{Rollout, RolloutConfig, Sink};
 use goalrl_actor::task::{EpisodeStats, Task, TaskSpec, TaskStep};
 use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
 
@@ -97,7 +98,7 @@ fn fragments_episodes_and_lstm_state_line_up() {
         goal_threshold: 0.1,
         reward_scale: 0.5,
         setter_reward_scale: 1.0,
-        embedding: Embedding::Position,
+        phi: Phi::fixed(Embedding::Position),
     };
     let mut ro = Rollout::new(agent.clone(), cfg, tasks, 0, 9);
     let l = ro.reacher_layout;

@@ -5,9 +5,10 @@
 //! - Hierarchical: πR on body observation ⧺ (g − z_t), plus πS (unless πS is random, whose goals
 //!   come from the task) and, for a learned embedding, the attention inside πS.
 
+use crate::attention::{AttentionConfig, AttentionDims};
 use crate::params::{Layout, ParamError};
 use crate::reacher::{Reacher, ReacherConfig};
-use crate::setter::{AttentionConfig, AttentionDims, Setter, SetterConfig, SetterKind};
+use crate::setter::{Setter, SetterConfig, SetterKind};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 

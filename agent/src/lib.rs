@@ -7,11 +7,13 @@
 //! - [`mat`], [`activation`], [`linear`], [`lstm`]: layers (forward + backward).
 //! - [`gaussian`], [`categorical`]: policy heads (log-probability, entropy, gradients).
 //! - [`recurrent`]: Linear + ELU → LSTM → Linear, the shape of πR's actor and critic.
-//! - [`reacher`] (πR and the flat baseline), [`setter`] (πS and attention), [`agent`] (both).
+//! - [`reacher`] (πR and the flat baseline), [`setter`] (πS), [`attention`] (the learned
+//!   embedding's f_att and z = S·a), [`agent`] (all of them).
 //! - [`a3c`], [`returns`], [`rmsprop`], [`rewards`]: the learning math.
 pub mod a3c;
 pub mod activation;
 pub mod agent;
+pub mod attention;
 pub mod categorical;
 pub mod gaussian;
 pub mod gemm;

@@ -16,6 +16,7 @@ use crate::a3c::{A3cConfig, LossStats, targets};
 use crate::activation::{
     elu_backward, elu_inplace, sigmoid, sigmoid_grad_from_output, softmax, softmax_backward,
 };
+use crate::attention::{Attention, AttentionConfig, AttentionDims, AttentionKind, attend};
 use crate::categorical;
 use crate::gaussian::log_prob_fixed;
 use crate::linear::Linear;
@@ -83,68 +84,10 @@ impl SetterConfig {
     }
 }
 
-/// Soft or hard attention.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AttentionKind {
-    Soft,
-    Hard,
-}
-
-/// f_att's shape.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AttentionNet {
-    Linear,
-    /// Linear + ELU → Linear, hidden 16.
-    Mlp,
-}
-
-/// The `[attention]` section: a learned embedding (thesis 5.3).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AttentionConfig {
-    pub kind: AttentionKind,
-    pub net: AttentionNet,
-    pub hidden: usize,
-    /// Feed the "apple collected" indicator to f_att.
-    pub indicator: bool,
-    /// Entropy bonus on the attention weights.
-    pub entropy_beta: f32,
-}
-
-impl Default for AttentionConfig {
-    fn default() -> Self {
-        Self {
-            kind: AttentionKind::Hard,
-            net: AttentionNet::Linear,
-            hidden: 16,
-            indicator: true,
-            entropy_beta: 0.01,
-        }
-    }
-}
-
-/// Sizes of the learned embedding's input.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct AttentionDims {
-    pub parts: usize,
-    pub indicator: usize,
-}
-
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Mean {
     Linear(Linear),
     Gated(Linear, Linear),
-}
-
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Attention {
-    pub cfg: AttentionConfig,
-    pub parts: usize,
-    pub input: usize,
-    first: Linear,
-    second: Option<Linear>,
 }
 
 /// The goal-setting policy: where its tensors live and its dimensions.
@@ -247,19 +190,7 @@ impl Setter {
             Linear::new(layout, &format!("{name}.critic2"), h, 1),
         );
         let var = layout.add_fixed(format!("{name}.var"), 1, 1);
-        let attention = attention.map(|(acfg, dims)| {
-            let input = dims.parts * goal_dim + if acfg.indicator { dims.indicator } else { 0 };
-            let (first, second) = match acfg.net {
-                AttentionNet::Linear => {
-                    (Linear::new(layout, &format!("{name}.att"), input, dims.parts), None)
-                }
-                AttentionNet::Mlp => (
-                    Linear::new(layout, &format!("{name}.att1"), input, acfg.hidden),
-                    Some(Linear::new(layout, &format!("{name}.att2"), acfg.hidden, dims.parts)),
-                ),
-            };
-            Attention { cfg: acfg, parts: dims.parts, input, first, second }
-        });
+        let attention = attention.map(|(acfg, dims)| Attention::new(layout, name, acfg, dims));
         Self { cfg: *cfg, goal_dim, mean, critic, var, attention }
     }
 
@@ -282,49 +213,13 @@ impl Setter {
         self.critic.1.init(p, rng);
         p[self.var.offset] = self.cfg.variance(0);
         if let Some(att) = &self.attention {
-            att.first.init(p, rng);
-            if let Some(s) = att.second {
-                s.init(p, rng);
-            }
+            att.init(p, rng);
         }
     }
 
     /// Writes the scheduled variance for `updates` πS updates into the parameters.
     pub fn schedule(&self, p: &mut [f32], updates: u64) {
         p[self.var.offset] = self.cfg.variance(updates);
-    }
-
-    /// Attention logits (parts × N) for inputs (input × N).
-    fn attention_logits(
-        &self,
-        att: &Attention,
-        p: &[f32],
-        x: &[f32],
-        hidden: &mut DMatrix<f32>,
-        logits: &mut DMatrix<f32>,
-    ) {
-        let n = x.len() / att.input;
-        ensure(logits, att.parts, n);
-        match att.second {
-            None => att.first.forward(p, x, logits.as_mut_slice()),
-            Some(second) => {
-                ensure(hidden, att.cfg.hidden, n);
-                att.first.forward(p, x, hidden.as_mut_slice());
-                elu_inplace(hidden.as_mut_slice());
-                second.forward(p, hidden.as_slice(), logits.as_mut_slice());
-            }
-        }
-    }
-
-    /// z = S·a for one sample: S is the first parts·k values of `x` (part j = x[j·k..(j+1)·k]).
-    fn embed(&self, x: &[f32], a: &[f32], z: &mut [f32]) {
-        let k = self.goal_dim;
-        z.fill(0.0);
-        for (j, &aj) in a.iter().enumerate() {
-            for d in 0..k {
-                z[d] += aj * x[j * k + d];
-            }
-        }
     }
 
     /// μ (k × N) from z (k × N); keeps f's activations for the backward pass.
@@ -383,21 +278,14 @@ impl Setter {
         out.z = match &self.attention {
             None => z[..k].to_vec(),
             Some(att) => {
-                self.attention_logits(att, p, &x[..att.input], &mut ws.att_hidden, &mut ws.logits);
+                att.logits(p, &x[..att.input], &mut ws.att_hidden, &mut ws.logits);
                 out.weights = vec![0.0; att.parts];
                 softmax(ws.logits.as_slice(), &mut out.weights);
-                let mut zz = vec![0.0; k];
-                match att.cfg.kind {
-                    AttentionKind::Soft => {
-                        out.choice = categorical::sample(&out.weights, true, rng);
-                        self.embed(x, &out.weights, &mut zz);
-                    }
-                    AttentionKind::Hard => {
-                        out.choice = categorical::sample(&out.weights, deterministic, rng);
-                        zz.copy_from_slice(&x[out.choice * k..(out.choice + 1) * k]);
-                    }
-                }
-                zz
+                // Soft attention records its arg-max as the choice (for the trace).
+                out.choice = categorical::sample(&out.weights, deterministic || !att.hard(), rng);
+                let mut z = vec![0.0; k];
+                attend(att.cfg.kind, x, &out.weights, out.choice, &mut z);
+                z
             }
         };
         self.mean_forward(p, &out.z, &mut ws.f_hidden, &mut ws.f_out, &mut ws.mean);
@@ -481,27 +369,17 @@ impl Setter {
                     });
                 }
                 check_finite("parts", batch.parts)?;
-                self.attention_logits(att, p, batch.parts, &mut ws.att_hidden, &mut ws.logits);
+                att.logits(p, batch.parts, &mut ws.att_hidden, &mut ws.logits);
                 ensure(&mut ws.probs, att.parts, n);
                 for i in 0..n {
                     let x = &batch.parts[i * att.input..(i + 1) * att.input];
                     let pr = &mut ws.probs.as_mut_slice()[i * att.parts..(i + 1) * att.parts];
                     softmax(&ws.logits.as_slice()[i * att.parts..(i + 1) * att.parts], pr);
-                    let zi = &mut ws.z.as_mut_slice()[i * k..(i + 1) * k];
-                    match att.cfg.kind {
-                        AttentionKind::Soft => self.embed(x, pr, zi),
-                        AttentionKind::Hard => {
-                            let c = batch.choice[i] as usize;
-                            if c >= att.parts {
-                                return Err(ParamError::InputShape {
-                                    what: "choice",
-                                    got: c,
-                                    expected: att.parts,
-                                });
-                            }
-                            zi.copy_from_slice(&x[c * k..(c + 1) * k]);
-                        }
+                    let c = if att.hard() { batch.choice[i] as usize } else { 0 };
+                    if c >= att.parts {
+                        return Err(ParamError::InputShape { what: "choice", got: c, expected: att.parts });
                     }
+                    attend(att.cfg.kind, x, pr, c, &mut ws.z.as_mut_slice()[i * k..(i + 1) * k]);
                 }
             }
         }
@@ -651,21 +529,7 @@ impl Setter {
                     }
                 }
             }
-            match att.second {
-                None => att.first.backward(p, batch.parts, ws.d_logits.as_slice(), g, None),
-                Some(second) => {
-                    ensure(&mut ws.d_att_hidden, att.cfg.hidden, n);
-                    second.backward(
-                        p,
-                        ws.att_hidden.as_slice(),
-                        ws.d_logits.as_slice(),
-                        g,
-                        Some(ws.d_att_hidden.as_mut_slice()),
-                    );
-                    elu_backward(ws.d_att_hidden.as_mut_slice(), ws.att_hidden.as_slice());
-                    att.first.backward(p, batch.parts, ws.d_att_hidden.as_slice(), g, None);
-                }
-            }
+            att.backward(p, batch.parts, ws.d_logits.as_slice(), &ws.att_hidden, &mut ws.d_att_hidden, g);
         }
         let nf = tb as f32;
         for v in [

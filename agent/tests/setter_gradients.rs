@@ -5,6 +5,7 @@ mod common;
 
 use common::*;
 use goalrl_agent::a3c::{A3cConfig, Correction};
+use goalrl_agent::attention::*;
 use goalrl_agent::linear::Linear;
 use goalrl_agent::params::Layout;
 use goalrl_agent::returns::{Steps, nstep, vtrace};
@@ -46,7 +47,9 @@ fn case(cfg: SetterConfig, att: Option<AttentionConfig>) -> Case {
         "setter",
         K,
         &cfg,
-        att.map(|a| (a, AttentionDims { parts: PARTS, indicator: IND })),
+        att.map(|a| {
+            (a, AttentionDims { parts: PARTS, input: PARTS * K + if a.indicator { IND } else { 0 } })
+        }),
     );
     let mut p = vec![0.0f32; layout.len];
     setter.init(&mut p, &mut rand_pcg::Pcg64Mcg::seed_from_u64(3));

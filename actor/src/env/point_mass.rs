@@ -10,12 +10,14 @@ use super::{BodyStep, Env, EnvError, RewardTerms, check_action};
 pub const A_MAX: f64 = 0.1;
 /// Largest velocity per component (v_max), in units per step.
 pub const V_MAX: f64 = 0.1;
+/// Observation: position (2), velocity (2).
+pub const OBS_DIM: usize = 4;
 
-/// The point-mass body. Observation: position (2), velocity (2).
+/// The point-mass body.
 #[derive(Clone, Debug, Default)]
 pub struct PointMass {
     /// [x, y, vx, vy]; position is the first two.
-    state: [f64; 4],
+    state: [f64; OBS_DIM],
 }
 
 impl PointMass {
@@ -29,7 +31,7 @@ impl Env for PointMass {
         "point_mass"
     }
     fn obs_dim(&self) -> usize {
-        4
+        OBS_DIM
     }
     fn act_dim(&self) -> usize {
         2

@@ -1,0 +1,214 @@
+//! φ, the goal embedding z_t = φ(s_t) (thesis ch. 4), in one place: the fixed variants, the
+//! learned embedding's input (which parts a state has, how each is scaled, their names, the
+//! "apple collected" indicator), and z = S·a over that input.
+//!
+//! Fixed: the agent's position (random goals), or the closest uncollected apple relative to the
+//! agent (gather; that apple is fixed while the goal is active).
+//!
+//! Learned (thesis 5.3.2): the gather state reshaped into parts of 2 values — the body's own
+//! (position and velocity for the point mass), then each apple's and each bomb's position
+//! relative to the agent — each scaled to about [−1, 1] (positions by the placement range,
+//! velocities by v_max, relative positions by twice the range), then one flag per apple that
+//! reads 1 once it is collected (when `[attention] indicator` is on). πR's body observation is
+//! scaled the same way, since its goal input g − z lives in this normalised space.
+
+use crate::env::{BodyKind, EnvError, point_mass};
+use crate::task::{ObjectKind, Task, TaskConfig, TaskKind};
+use goalrl_agent::attention::{AttentionConfig, AttentionDims, AttentionKind, attend};
+use goalrl_agent::setter::SetterAction;
+use serde::{Deserialize, Serialize};
+
+/// Which φ the hierarchical agent uses (`agent.embedding`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Embedding {
+    /// The agent's position (x, or x-y).
+    Position,
+    /// The closest uncollected apple relative to the agent.
+    ClosestApple,
+    /// Learned: attention over the parts of the state ([attention] section).
+    Attention,
+}
+
+/// Values per part of the learned embedding: every part is a point in the plane.
+pub const PART_DIM: usize = 2;
+
+/// One part of the attention input: where its two values sit in the task observation.
+#[derive(Clone, Debug, PartialEq)]
+struct Part {
+    name: String,
+    offset: usize,
+    scale: f32,
+}
+
+/// The learned embedding's input for one task: `parts` × 2 scaled values, then the indicator.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AttentionInput {
+    kind: AttentionKind,
+    parts: Vec<Part>,
+    /// One flag per apple, or none.
+    flags: usize,
+    /// The body observation's scales (πR's input), one per body observation value.
+    body_scales: Vec<f32>,
+    obs_dim: usize,
+}
+
+impl AttentionInput {
+    /// The input for `task` on `body`, or why attention cannot run there (naming the key).
+    pub fn new(body: BodyKind, task: &TaskConfig, att: &AttentionConfig) -> Result<Self, EnvError> {
+        let bad = |why: String| Err(EnvError::Config(format!("agent.embedding = \"attention\": {why}")));
+        if task.kind != TaskKind::Gather {
+            return bad(format!("needs task.kind = \"gather\", not {:?}", task.kind));
+        }
+        let range = task.placement_range as f32;
+        // The body's own parts. Only the point mass's observation is a list of planar points;
+        // the MuJoCo bodies' joint angles are not, and would need a grouping of their own.
+        let (mut parts, body_obs_dim) = match body {
+            BodyKind::PointMass => {
+                let v = 1.0 / point_mass::V_MAX as f32;
+                let parts = vec![
+                    Part { name: "position".into(), offset: 0, scale: 1.0 / range },
+                    Part { name: "velocity".into(), offset: 2, scale: v },
+                ];
+                (parts, point_mass::OBS_DIM)
+            }
+            other => return bad(format!("is defined for env.body = \"point_mass\" only, not {other:?}")),
+        };
+        let body_scales = parts.iter().flat_map(|p| [p.scale; PART_DIM]).collect();
+        let objects = (1..=task.apples)
+            .map(|i| format!("apple {i}"))
+            .chain((1..=task.bombs).map(|i| format!("bomb {i}")));
+        for (i, name) in objects.enumerate() {
+            parts.push(Part { name, offset: body_obs_dim + PART_DIM * i, scale: 0.5 / range });
+        }
+        Ok(Self {
+            kind: att.kind,
+            flags: if att.indicator { task.apples } else { 0 },
+            obs_dim: body_obs_dim + PART_DIM * (task.apples + task.bombs),
+            parts,
+            body_scales,
+        })
+    }
+
+    /// P, the number of parts.
+    pub fn parts(&self) -> usize {
+        self.parts.len()
+    }
+
+    /// f_att's input length: P·2 values, then the flags.
+    pub fn len(&self) -> usize {
+        PART_DIM * self.parts.len() + self.flags
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn dims(&self) -> AttentionDims {
+        AttentionDims { parts: self.parts(), input: self.len() }
+    }
+
+    /// The parts' names, in the order of the attention weights.
+    pub fn names(&self) -> Vec<String> {
+        self.parts.iter().map(|p| p.name.clone()).collect()
+    }
+
+    /// Writes the input for the task's current state into `out` (`len()` values).
+    pub fn write(&self, task: &dyn Task, out: &mut [f32]) {
+        let obs = task.observation();
+        assert_eq!(obs.len(), self.obs_dim, "attention input built for another task's observation");
+        let (values, flags) = out.split_at_mut(PART_DIM * self.parts.len());
+        for (v, part) in values.chunks_exact_mut(PART_DIM).zip(&self.parts) {
+            for (vd, &o) in v.iter_mut().zip(&obs[part.offset..part.offset + PART_DIM]) {
+                *vd = o as f32 * part.scale;
+            }
+        }
+        let apples = task.objects().iter().filter(|o| o.kind == ObjectKind::Apple);
+        for (f, o) in flags.iter_mut().zip(apples) {
+            *f = o.collected as u8 as f32;
+        }
+    }
+}
+
+/// φ of one run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Phi {
+    pub embedding: Embedding,
+    attention: Option<AttentionInput>,
+}
+
+impl Phi {
+    /// A fixed embedding (position or closest apple).
+    pub fn fixed(embedding: Embedding) -> Self {
+        assert_ne!(embedding, Embedding::Attention, "a learned embedding needs its input: Phi::new");
+        Self { embedding, attention: None }
+    }
+
+    /// φ for a config: `attention` is its `[attention]` section, required with
+    /// `embedding = "attention"` and refused without.
+    pub fn new(
+        embedding: Embedding,
+        body: BodyKind,
+        task: &TaskConfig,
+        attention: Option<&AttentionConfig>,
+    ) -> Result<Self, EnvError> {
+        let attention = match (embedding, attention) {
+            (Embedding::Attention, Some(att)) => Some(AttentionInput::new(body, task, att)?),
+            (Embedding::Attention, None) | (_, Some(_)) => {
+                return Err(EnvError::Config(
+                    "agent.embedding = \"attention\" and an [attention] section go together".into(),
+                ));
+            }
+            (_, None) => None,
+        };
+        Ok(Self { embedding, attention })
+    }
+
+    pub fn attention(&self) -> Option<&AttentionInput> {
+        self.attention.as_ref()
+    }
+
+    /// The attention input's length (0 for a fixed embedding): a πS fragment's `parts`.
+    pub fn input_len(&self) -> usize {
+        self.attention.as_ref().map_or(0, AttentionInput::len)
+    }
+
+    /// The scale of each body observation value in πR's input (1 for a fixed embedding).
+    pub fn body_scale(&self, i: usize) -> f32 {
+        self.attention.as_ref().and_then(|a| a.body_scales.get(i).copied()).unwrap_or(1.0)
+    }
+
+    /// z_t for `task` under the active goal: `apple` is the closest-apple embedding's apple,
+    /// `action` the learned one's attention, `x` a buffer for its input.
+    pub fn embed(
+        &self,
+        task: &dyn Task,
+        apple: Option<usize>,
+        action: &SetterAction,
+        x: &mut Vec<f32>,
+        z: &mut [f32],
+    ) {
+        let pos = task.body().position();
+        match (self.embedding, &self.attention) {
+            (Embedding::Position, _) => {
+                for (zi, p) in z.iter_mut().zip(pos) {
+                    *zi = *p as f32;
+                }
+            }
+            (Embedding::ClosestApple, _) => match apple {
+                Some(i) => {
+                    let o = task.objects()[i].pos;
+                    z[0] = (o[0] - pos[0]) as f32;
+                    z[1] = (o[1] - pos[1]) as f32;
+                }
+                None => z.fill(0.0),
+            },
+            (Embedding::Attention, Some(input)) => {
+                x.resize(input.len(), 0.0);
+                input.write(task, x);
+                attend(input.kind, x, &action.weights, action.choice, z);
+            }
+            (Embedding::Attention, None) => unreachable!("Phi::new gives attention its input"),
+        }
+    }
+}

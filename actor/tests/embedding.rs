@@ -1,0 +1,147 @@
+//! φ's learned-embedding input against its definition (thesis 5.3.2): sized from the task,
+//! every part scaled to about [−1, 1], one flag per apple that flips when the apple is taken,
+//! and refused where it is not defined, naming the key.
+
+use goalrl_actor::embedding::{AttentionInput, Embedding, Phi};
+use goalrl_actor::env::{BodyConfig, BodyKind, point_mass};
+use goalrl_actor::task::{ObjectKind, Task, TaskConfig, TaskKind, make_task};
+use goalrl_agent::attention::{AttentionConfig, AttentionKind};
+use goalrl_agent::setter::SetterAction;
+
+fn gather(apples: usize, bombs: usize) -> TaskConfig {
+    TaskConfig { apples, bombs, ..TaskConfig::default() }
+}
+
+/// Drives the point mass onto apple `i` (a PD controller, clamped like the policy's actions)
+/// and returns the steps it took, or `None` if the episode ended first.
+fn collect_apple(task: &mut dyn Task, i: usize) -> Option<usize> {
+    for step in 1..=task.spec().episode_len {
+        let (pos, obs) = (task.body().position().to_vec(), task.body().observation().to_vec());
+        let target = task.objects()[i].pos;
+        let a: Vec<f32> = (0..2)
+            .map(|d| {
+                ((0.2 * (target[d] - pos[d]) - 1.5 * obs[2 + d]) / point_mass::A_MAX).clamp(-1.0, 1.0) as f32
+            })
+            .collect();
+        let s = task.step(&a).unwrap();
+        if task.objects()[i].collected {
+            return Some(step);
+        }
+        if s.done() {
+            return None;
+        }
+    }
+    None
+}
+
+#[test]
+fn the_input_is_sized_from_the_task_and_its_indicator_flips_when_an_apple_is_taken() {
+    let att = AttentionConfig::default();
+    for (apples, bombs) in [(3, 3), (5, 5), (8, 8), (30, 30)] {
+        let cfg = gather(apples, bombs);
+        let input = AttentionInput::new(BodyKind::PointMass, &cfg, &att).unwrap();
+        let parts = 2 + apples + bombs;
+        assert_eq!(input.parts(), parts);
+        assert_eq!(input.len(), 2 * parts + apples, "parts, then one flag per apple");
+        let names = input.names();
+        assert_eq!(names[..2], ["position", "velocity"]);
+        assert_eq!(names[2], "apple 1");
+        assert_eq!(names[2 + apples], "bomb 1");
+        assert_eq!(names.last().unwrap(), &format!("bomb {bombs}"));
+
+        let mut task = make_task(&BodyConfig::default(), &cfg).unwrap();
+        task.reset(11);
+        let mut x = vec![f32::NAN; input.len()];
+        input.write(task.as_ref(), &mut x);
+        let obs = task.observation().to_vec();
+        let range = cfg.placement_range as f32;
+        // Relative positions by twice the placement range: every one within [−1, 1].
+        for j in 0..apples + bombs {
+            for d in 0..2 {
+                let expected = obs[4 + 2 * j + d] as f32 * 0.5 / range;
+                assert!((x[4 + 2 * j + d] - expected).abs() < 1e-6, "object {j}, {apples}/{bombs}");
+                assert!(expected.abs() <= 1.0);
+            }
+        }
+        assert!(x[2 * parts..].iter().all(|&f| f == 0.0), "no apple taken yet");
+
+        // Take the nearest apple; its flag (and only its) reads 1, its part zeros.
+        let pos = task.body().position().to_vec();
+        let i = goalrl_actor::task::closest_apple(task.objects(), &pos).unwrap();
+        let steps = collect_apple(task.as_mut(), i).expect("the controller reaches the apple");
+        input.write(task.as_ref(), &mut x);
+        let flags = &x[2 * parts..];
+        let taken: Vec<usize> = task
+            .objects()
+            .iter()
+            .filter(|o| o.kind == ObjectKind::Apple)
+            .enumerate()
+            .filter(|(_, o)| o.collected)
+            .map(|(j, _)| j)
+            .collect();
+        assert!(taken.contains(&i), "after {steps} steps");
+        for (j, &f) in flags.iter().enumerate() {
+            assert_eq!(f, taken.contains(&j) as u8 as f32, "flag {j} of {apples}/{bombs}");
+        }
+        assert_eq!(x[4 + 2 * i..4 + 2 * i + 2], [0.0, 0.0], "a taken apple reads as zeros");
+        // Own position by the range, velocity by v_max.
+        let body = task.body().observation();
+        assert!((x[0] - body[0] as f32 / range).abs() < 1e-6);
+        assert!((x[2] - body[2] as f32 / point_mass::V_MAX as f32).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn without_the_indicator_the_input_is_the_parts_alone() {
+    let att = AttentionConfig { indicator: false, ..AttentionConfig::default() };
+    let input = AttentionInput::new(BodyKind::PointMass, &gather(4, 2), &att).unwrap();
+    assert_eq!(input.len(), 2 * 8);
+}
+
+#[test]
+fn z_is_the_attended_part_or_the_weighted_sum() {
+    let cfg = gather(3, 3);
+    let mut task = make_task(&BodyConfig::default(), &cfg).unwrap();
+    task.reset(5);
+    let mut x = Vec::new();
+    let hard = AttentionConfig::default();
+    let phi = Phi::new(Embedding::Attention, BodyKind::PointMass, &cfg, Some(&hard)).unwrap();
+    let input = phi.attention().unwrap();
+    let mut all = vec![0.0; input.len()];
+    input.write(task.as_ref(), &mut all);
+    let mut z = [0.0f32; 2];
+    let action = SetterAction { choice: 4, weights: vec![0.0; 8], ..Default::default() };
+    phi.embed(task.as_ref(), None, &action, &mut x, &mut z);
+    assert_eq!(z, [all[8], all[9]], "part 4 (apple 3)");
+
+    let soft = AttentionConfig { kind: AttentionKind::Soft, ..hard };
+    let phi = Phi::new(Embedding::Attention, BodyKind::PointMass, &cfg, Some(&soft)).unwrap();
+    let mut weights = vec![0.0; 8];
+    weights[2] = 0.25;
+    weights[7] = 0.75;
+    let action = SetterAction { choice: 7, weights, ..Default::default() };
+    phi.embed(task.as_ref(), None, &action, &mut x, &mut z);
+    for d in 0..2 {
+        let expected = 0.25 * all[4 + d] + 0.75 * all[14 + d];
+        assert!((z[d] - expected).abs() < 1e-6, "{z:?}");
+    }
+}
+
+#[test]
+fn attention_is_refused_where_it_is_not_defined_naming_the_key() {
+    let att = AttentionConfig::default();
+    for body in [BodyKind::HalfCheetah, BodyKind::Ant] {
+        let err = AttentionInput::new(body, &gather(5, 5), &att).unwrap_err().to_string();
+        assert!(err.contains("agent.embedding") && err.contains("point_mass"), "{err}");
+    }
+    let random = TaskConfig { kind: TaskKind::RandomGoals, ..TaskConfig::default() };
+    let err = AttentionInput::new(BodyKind::PointMass, &random, &att).unwrap_err().to_string();
+    assert!(err.contains("task.kind"), "{err}");
+    let err =
+        Phi::new(Embedding::Attention, BodyKind::PointMass, &gather(5, 5), None).unwrap_err().to_string();
+    assert!(err.contains("[attention]"), "{err}");
+    let err = Phi::new(Embedding::ClosestApple, BodyKind::PointMass, &gather(5, 5), Some(&att))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("[attention]"), "{err}");
+}

@@ -1,0 +1,155 @@
+//! The learned goal embedding's network (thesis 3.2.4, eq. 3.17): f_att over the flattened
+//! parts of the state, the attention weights a = softmax(f_att(x)), and z = S·a, soft
+//! (differentiated through) or hard (a sampled part, trained as a discrete action).
+//!
+//! Which parts a state has and how they are scaled is the actor's φ (`goalrl_actor::embedding`);
+//! this module sees only `parts` vectors of `k` values, then whatever else the input carries.
+
+use crate::activation::{elu_backward, elu_inplace};
+use crate::linear::Linear;
+use crate::mat::ensure;
+use crate::params::Layout;
+use nalgebra::DMatrix;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// Soft or hard attention.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AttentionKind {
+    Soft,
+    Hard,
+}
+
+/// f_att's shape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AttentionNet {
+    Linear,
+    /// Linear + ELU → Linear.
+    Mlp,
+}
+
+/// The `[attention]` section: a learned embedding (thesis 5.3).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AttentionConfig {
+    pub kind: AttentionKind,
+    pub net: AttentionNet,
+    /// Hidden units of the `mlp` f_att (thesis: 16).
+    pub hidden: usize,
+    /// Feed the "apple collected" indicator to f_att.
+    pub indicator: bool,
+    /// Entropy bonus on the attention weights.
+    pub entropy_beta: f32,
+}
+
+impl Default for AttentionConfig {
+    fn default() -> Self {
+        Self {
+            kind: AttentionKind::Hard,
+            net: AttentionNet::Linear,
+            hidden: 16,
+            indicator: true,
+            entropy_beta: 0.01,
+        }
+    }
+}
+
+/// Sizes of the learned embedding's input, as φ defines them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttentionDims {
+    /// P, the parts attention chooses from.
+    pub parts: usize,
+    /// f_att's input: the P·k part values, then any extra inputs (e.g. the indicator).
+    pub input: usize,
+}
+
+/// f_att and its tensors.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Attention {
+    pub cfg: AttentionConfig,
+    pub parts: usize,
+    pub input: usize,
+    first: Linear,
+    second: Option<Linear>,
+}
+
+impl Attention {
+    pub fn new(layout: &mut Layout, name: &str, cfg: AttentionConfig, dims: AttentionDims) -> Self {
+        let (first, second) = match cfg.net {
+            AttentionNet::Linear => {
+                (Linear::new(layout, &format!("{name}.att"), dims.input, dims.parts), None)
+            }
+            AttentionNet::Mlp => (
+                Linear::new(layout, &format!("{name}.att1"), dims.input, cfg.hidden),
+                Some(Linear::new(layout, &format!("{name}.att2"), cfg.hidden, dims.parts)),
+            ),
+        };
+        Self { cfg, parts: dims.parts, input: dims.input, first, second }
+    }
+
+    pub fn init(&self, p: &mut [f32], rng: &mut impl Rng) {
+        self.first.init(p, rng);
+        if let Some(s) = self.second {
+            s.init(p, rng);
+        }
+    }
+
+    pub fn hard(&self) -> bool {
+        self.cfg.kind == AttentionKind::Hard
+    }
+
+    /// Logits (parts × N) for inputs x (input × N); `hidden` keeps the mlp's activations.
+    pub fn logits(&self, p: &[f32], x: &[f32], hidden: &mut DMatrix<f32>, logits: &mut DMatrix<f32>) {
+        let n = x.len() / self.input;
+        ensure(logits, self.parts, n);
+        match self.second {
+            None => self.first.forward(p, x, logits.as_mut_slice()),
+            Some(second) => {
+                ensure(hidden, self.cfg.hidden, n);
+                self.first.forward(p, x, hidden.as_mut_slice());
+                elu_inplace(hidden.as_mut_slice());
+                second.forward(p, hidden.as_slice(), logits.as_mut_slice());
+            }
+        }
+    }
+
+    /// Accumulates the gradient of f_att's tensors into `g` from dL/dlogits (parts × N).
+    pub fn backward(
+        &self,
+        p: &[f32],
+        x: &[f32],
+        d_logits: &[f32],
+        hidden: &DMatrix<f32>,
+        d_hidden: &mut DMatrix<f32>,
+        g: &mut [f32],
+    ) {
+        match self.second {
+            None => self.first.backward(p, x, d_logits, g, None),
+            Some(second) => {
+                ensure(d_hidden, self.cfg.hidden, hidden.ncols());
+                second.backward(p, hidden.as_slice(), d_logits, g, Some(d_hidden.as_mut_slice()));
+                elu_backward(d_hidden.as_mut_slice(), hidden.as_slice());
+                self.first.backward(p, x, d_hidden.as_slice(), g, None);
+            }
+        }
+    }
+}
+
+/// z = S·a for one sample (eq. 3.17), S being the first `weights.len()` parts of `k` values of
+/// `x`: the attended part for hard attention, the weighted sum for soft.
+pub fn attend(kind: AttentionKind, x: &[f32], weights: &[f32], choice: usize, z: &mut [f32]) {
+    let k = z.len();
+    match kind {
+        AttentionKind::Hard => z.copy_from_slice(&x[choice * k..(choice + 1) * k]),
+        AttentionKind::Soft => {
+            z.fill(0.0);
+            for (j, &a) in weights.iter().enumerate() {
+                for (zd, &xd) in z.iter_mut().zip(&x[j * k..(j + 1) * k]) {
+                    *zd += a * xd;
+                }
+            }
+        }
+    }
+}
