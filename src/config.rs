@@ -11,7 +11,7 @@ use goalrl_actor::rollout::RolloutConfig;
 use goalrl_actor::task::{TaskKind, TaskSpec};
 use goalrl_agent::a3c::{A3cConfig, Correction};
 use goalrl_agent::agent::{AgentKind, AgentSpec};
-use goalrl_agent::attention::AttentionConfig;
+use goalrl_agent::attention::{AttentionConfig, AttentionKind};
 use goalrl_agent::reacher::ReacherConfig;
 use goalrl_agent::rmsprop::RmsPropConfig;
 use goalrl_agent::setter::{SetterConfig, SetterKind};
@@ -294,8 +294,19 @@ impl Config {
         if self.agent.kind == AgentKind::Hierarchical {
             let random_task = self.task.kind == TaskKind::RandomGoals;
             let random_setter = self.setter.kind == SetterKind::Random;
-            if random_task != random_setter {
-                bail!("setter.kind = \"random\" goes with task.kind = \"random_goals\" and only with it");
+            let attention = self.agent.embedding == Embedding::Attention;
+            if random_task && !random_setter {
+                bail!(
+                    "task.kind = \"random_goals\" needs setter.kind = \"random\": its goals are the task's"
+                );
+            }
+            if random_setter && !random_task && !attention {
+                bail!(
+                    "setter.kind = \"random\" goes with task.kind = \"random_goals\", or with agent.embedding = \"attention\" (random goals on a random part)"
+                );
+            }
+            if random_setter && attention && self.attention.is_some_and(|a| a.kind != AttentionKind::Hard) {
+                bail!("setter.kind = \"random\" over a learned embedding needs attention.kind = \"hard\"");
             }
             match self.agent.embedding {
                 Embedding::Position if !random_task => {
@@ -336,7 +347,7 @@ impl Config {
             ("setter_a3c.gamma", sa.gamma as f64, ZeroToOne),
             ("setter_a3c.entropy_beta", sa.entropy_beta as f64, Finite),
             ("setter_a3c.value_coef", sa.value_coef as f64, NonNegative),
-            ("optimizer.learning_rate", o.learning_rate as f64, Positive),
+            ("optimizer.learning_rate", o.learning_rate as f64, PositiveUpToOne),
             ("optimizer.decay", o.decay as f64, ZeroToBelowOne),
             ("optimizer.epsilon", o.epsilon as f64, Positive),
             ("run.grad_clip", r.grad_clip as f64, Positive),
@@ -383,6 +394,7 @@ impl Config {
         Ok(AgentSpec {
             kind: self.agent.kind,
             body_obs_dim: task.body_obs_dim,
+            reacher_extra_dim: phi.reacher_extra_dim(),
             task_obs_dim: task.obs_dim,
             act_dim: task.act_dim,
             goal_dim,
@@ -400,6 +412,7 @@ impl Config {
             goal_threshold: self.agent.goal_threshold,
             reward_scale: self.agent.reward_scale,
             setter_reward_scale: self.agent.setter_reward_scale,
+            random_goal_var: self.setter.init_var,
             phi: self.phi()?,
         })
     }

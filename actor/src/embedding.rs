@@ -45,6 +45,7 @@ struct Part {
 #[derive(Clone, Debug, PartialEq)]
 pub struct AttentionInput {
     kind: AttentionKind,
+    reacher_sees_part: bool,
     parts: Vec<Part>,
     /// One flag per apple, or none.
     flags: usize,
@@ -81,8 +82,12 @@ impl AttentionInput {
         for (i, name) in objects.enumerate() {
             parts.push(Part { name, offset: body_obs_dim + PART_DIM * i, scale: 0.5 / range });
         }
+        if att.reacher_sees_part && att.kind != AttentionKind::Hard {
+            return bad("attention.reacher_sees_part needs attention.kind = \"hard\"".into());
+        }
         Ok(Self {
             kind: att.kind,
+            reacher_sees_part: att.reacher_sees_part,
             flags: if att.indicator { task.apples } else { 0 },
             obs_dim: body_obs_dim + PART_DIM * (task.apples + task.bombs),
             parts,
@@ -102,6 +107,10 @@ impl AttentionInput {
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    pub fn kind(&self) -> AttentionKind {
+        self.kind
     }
 
     pub fn dims(&self) -> AttentionDims {
@@ -171,6 +180,19 @@ impl Phi {
     /// The attention input's length (0 for a fixed embedding): a πS fragment's `parts`.
     pub fn input_len(&self) -> usize {
         self.attention.as_ref().map_or(0, AttentionInput::len)
+    }
+
+    /// Inputs πR gets besides its body observation and g − z: the attended part's one-hot
+    /// (`attention.reacher_sees_part`), or none.
+    pub fn reacher_extra_dim(&self) -> usize {
+        self.attention.as_ref().filter(|a| a.reacher_sees_part).map_or(0, AttentionInput::parts)
+    }
+
+    /// Writes those inputs for the goal `action` set.
+    pub fn write_reacher_extra(&self, action: &SetterAction, out: &mut [f32]) {
+        for (j, o) in out.iter_mut().enumerate() {
+            *o = (j == action.choice) as u8 as f32;
+        }
     }
 
     /// The scale of each body observation value in πR's input (1 for a fixed embedding).

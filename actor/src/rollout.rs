@@ -35,6 +35,8 @@ pub struct RolloutConfig {
     pub reward_scale: f32,
     /// Scale of πS's reward.
     pub setter_reward_scale: f32,
+    /// The variance of a random part's goal around z ([`GoalSource::RandomPart`]).
+    pub random_goal_var: f32,
     pub phi: Phi,
 }
 
@@ -55,6 +57,10 @@ enum GoalSource {
     Task,
     /// πS (thesis 5.2, 5.3): reached in goal space, or ended after g_max steps.
     Setter,
+    /// Not in the thesis: a uniformly random part of the learned embedding's input, and a goal
+    /// g ~ N(z, setter.init_var·I) in it, judged like πS's; πR learns alone (`setter.kind =
+    /// "random"` with attention). Says whether πR can reach goals in that space at all.
+    RandomPart,
 }
 
 /// Where the rollout sends what is not a πR fragment.
@@ -128,6 +134,7 @@ impl Rollout {
         let z_dim = agent.spec.goal_dim;
         let source = match (agent.spec.kind, &agent.setter) {
             (AgentKind::Flat, _) => GoalSource::Flat,
+            (AgentKind::Hierarchical, None) if cfg.phi.attention().is_some() => GoalSource::RandomPart,
             (AgentKind::Hierarchical, None) => GoalSource::Task,
             (AgentKind::Hierarchical, Some(_)) => GoalSource::Setter,
         };
@@ -207,13 +214,20 @@ impl Rollout {
             Some(input) => input.write(task, &mut parts),
             None => self.embed(env, &mut z),
         }
-        let setter = self.agent.setter.as_ref().expect("learned setter");
-        let action = setter.act(p, &z, &parts, self.deterministic, &mut self.rng);
+        let action = match &self.agent.setter {
+            Some(setter) => setter.act(p, &z, &parts, self.deterministic, &mut self.rng),
+            None => self.random_part(&parts),
+        };
         let slot = &mut self.goals[env];
         slot.goal = action.goal.clone();
         slot.steps = 0;
         slot.extrinsic = 0.0;
         slot.goals_set += 1;
+        if self.source == GoalSource::RandomPart {
+            slot.parts = parts;
+            slot.action = action;
+            return;
+        }
         // Column setter_t of the πS fragment: where this goal was set from.
         let t = slot.setter_t;
         let layout = self.setter_layout;
@@ -223,6 +237,19 @@ impl Rollout {
         f.choice[t] = action.choice as f32;
         slot.parts = parts;
         slot.action = action;
+    }
+
+    /// A random part of the attention input `x` and a goal near it ([`GoalSource::RandomPart`]).
+    fn random_part(&mut self, x: &[f32]) -> SetterAction {
+        use rand::Rng;
+        let input = self.cfg.phi.attention().expect("random parts of a learned embedding");
+        let choice = self.rng.random_range(0..input.parts());
+        let k = self.z_dim;
+        let z = x[choice * k..(choice + 1) * k].to_vec();
+        let std = self.cfg.random_goal_var.sqrt();
+        let goal =
+            z.iter().map(|&zi| zi + std * self.rng.sample::<f32, _>(rand_distr::StandardNormal)).collect();
+        SetterAction { goal, mean: z.clone(), z, var: self.cfg.random_goal_var, choice, ..Default::default() }
     }
 
     /// Writes the πR input of `env` for its current state into `self.inputs`.
@@ -242,7 +269,9 @@ impl Rollout {
         for (i, (c, o)) in col.iter_mut().zip(body).enumerate() {
             *c = *o as f32 * self.cfg.phi.body_scale(i);
         }
-        let (k, body_len) = (self.z_dim, body.len());
+        let extra = self.cfg.phi.reacher_extra_dim();
+        self.cfg.phi.write_reacher_extra(&self.goals[env].action, &mut col[body.len()..body.len() + extra]);
+        let (k, body_len) = (self.z_dim, body.len() + extra);
         let mut z = std::mem::take(&mut self.z_buf);
         z.resize(k, 0.0);
         self.embed(env, &mut z);
@@ -351,7 +380,9 @@ impl Rollout {
                 let reached = match self.source {
                     GoalSource::Flat => false,
                     GoalSource::Task => step.goal_reached,
-                    GoalSource::Setter => distance(&z_next, &self.goals[b].goal) <= self.cfg.goal_threshold,
+                    GoalSource::Setter | GoalSource::RandomPart => {
+                        distance(&z_next, &self.goals[b].goal) <= self.cfg.goal_threshold
+                    }
                 };
                 if recording {
                     self.record_after(reached, &step);
@@ -362,9 +393,11 @@ impl Rollout {
                     slot.steps += 1;
                     slot.extrinsic += step.reward as f32;
                     slot.goals_reached += reached as u32;
-                    let learned = self.source == GoalSource::Setter;
-                    if learned && (reached || slot.steps >= self.cfg.g_max || step.done()) {
-                        self.end_goal(p, b, &z_next, &step, sink);
+                    let ended = reached || slot.steps >= self.cfg.g_max || step.done();
+                    match self.source {
+                        GoalSource::Setter if ended => self.end_goal(p, b, &z_next, &step, sink),
+                        GoalSource::RandomPart if ended && !step.done() => self.set_goal(p, b, sink),
+                        _ => {}
                     }
                 }
                 if step.done() {
@@ -397,7 +430,7 @@ impl Rollout {
                 let o = task.objects()[i].pos;
                 vec![o[0] - slot.goal[0] as f64, o[1] - slot.goal[1] as f64]
             }),
-            (GoalSource::Setter, Embedding::Attention) => None,
+            (GoalSource::Setter, Embedding::Attention) | (GoalSource::RandomPart, _) => None,
         };
         let trace = self.trace.as_mut().expect("recording");
         if trace.steps.is_empty() {
@@ -461,11 +494,17 @@ impl Rollout {
     ) {
         let setter = self.agent.setter.as_ref().expect("learned setter");
         let (k, layout) = (self.z_dim, self.setter_layout);
+        // The attention input of the state the goal ended in (before any reset).
+        let mut x_end = std::mem::take(&mut self.x);
+        x_end.resize(layout.parts, 0.0);
+        if let Some(input) = self.cfg.phi.attention() {
+            input.write(self.tasks[b].as_ref(), &mut x_end);
+        }
         let slot = &mut self.goals[b];
         let t = slot.setter_t;
         let logp = setter.behaviour_logp(&slot.action, z_next);
         let boot =
-            if step.truncated { setter.act(p, z_next, &slot.parts, true, &mut self.rng).value } else { 0.0 };
+            if step.truncated { setter.act(p, z_next, &x_end, true, &mut self.rng).value } else { 0.0 };
         let f = layout.fields_mut(sink.setter_body(b));
         f.goals[t * k..(t + 1) * k].copy_from_slice(&slot.goal);
         f.reached[t * k..(t + 1) * k].copy_from_slice(z_next);
@@ -481,11 +520,11 @@ impl Rollout {
         let slot = &mut self.goals[b];
         if slot.setter_t == layout.t {
             if step.done() {
-                // The bootstrap column is unused after an episode end; keep it finite.
+                // The bootstrap column is unused after an episode end: the state it ended in.
                 let f = layout.fields_mut(sink.setter_body(b));
                 let t = layout.t;
                 f.z[t * k..(t + 1) * k].copy_from_slice(z_next);
-                f.parts[t * layout.parts..(t + 1) * layout.parts].copy_from_slice(&slot.parts);
+                f.parts[t * layout.parts..(t + 1) * layout.parts].copy_from_slice(&x_end);
                 f.choice[t] = slot.action.choice as f32;
             }
             sink.setter_done(b);
@@ -499,6 +538,7 @@ impl Rollout {
                 f.choice[0] = choice as f32;
             }
         }
+        self.x = x_end;
     }
 
     fn end_episode(&mut self, b: usize, version: u64, end: Option<&EndReason>, sink: &mut dyn Sink) {

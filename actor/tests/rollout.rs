@@ -83,6 +83,7 @@ fn fragments_episodes_and_lstm_state_line_up() {
     let agent = Agent::new(&AgentSpec {
         kind: AgentKind::Flat,
         body_obs_dim: 4,
+        reacher_extra_dim: 0,
         task_obs_dim: 2,
         act_dim: 2,
         goal_dim: 0,
@@ -98,6 +99,7 @@ fn fragments_episodes_and_lstm_state_line_up() {
         goal_threshold: 0.1,
         reward_scale: 0.5,
         setter_reward_scale: 1.0,
+        random_goal_var: 0.0,
         phi: Phi::fixed(Embedding::Position),
     };
     let mut ro = Rollout::new(agent.clone(), cfg, tasks, 0, 9);

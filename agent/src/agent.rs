@@ -26,6 +26,8 @@ pub struct AgentSpec {
     pub kind: AgentKind,
     /// The body's observation (πR's input in the hierarchical agent).
     pub body_obs_dim: usize,
+    /// What πR sees besides the body and g − z (the attended part's one-hot, or nothing).
+    pub reacher_extra_dim: usize,
     /// The task's observation (the flat agent's input).
     pub task_obs_dim: usize,
     pub act_dim: usize,
@@ -57,7 +59,7 @@ impl Agent {
                 let r = Reacher::new(
                     &mut layout,
                     "reacher",
-                    spec.body_obs_dim,
+                    spec.body_obs_dim + spec.reacher_extra_dim,
                     spec.goal_dim,
                     spec.act_dim,
                     &spec.reacher,

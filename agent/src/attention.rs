@@ -42,6 +42,10 @@ pub struct AttentionConfig {
     pub indicator: bool,
     /// Entropy bonus on the attention weights.
     pub entropy_beta: f32,
+    /// Not in the thesis: πR's input also carries a one-hot of the attended part (hard
+    /// attention), since the action that moves z towards g differs between parts (for a relative
+    /// position the body moves along g − z, for its own position against it).
+    pub reacher_sees_part: bool,
 }
 
 impl Default for AttentionConfig {
@@ -52,6 +56,7 @@ impl Default for AttentionConfig {
             hidden: 16,
             indicator: true,
             entropy_beta: 0.01,
+            reacher_sees_part: false,
         }
     }
 }

@@ -126,6 +126,7 @@ fn agent() -> Agent {
     Agent::new(&AgentSpec {
         kind: AgentKind::Hierarchical,
         body_obs_dim: 4,
+        reacher_extra_dim: 0,
         task_obs_dim: 24,
         act_dim: 2,
         goal_dim: 2,

@@ -277,6 +277,7 @@ fn hard_attention_as_a_discrete_action() {
         entropy_beta: 0.05,
         indicator: true,
         hidden: 4,
+        ..Default::default()
     };
     check(cfg(SetterKind::Linear, UpdateRule::Goals), Some(att), a3c, "hard attention, linear f_att");
     let att = AttentionConfig { net: AttentionNet::Mlp, ..att };
