@@ -33,6 +33,10 @@ pub struct AgentSection {
     pub reward_scale: f32,
     /// πS's reward scale (table 5.3: 1.0).
     pub setter_reward_scale: f32,
+    /// Not in the thesis: πR's goal input is (g − z)·this. The learned embedding's normalised
+    /// goal space makes g − z small (a relative position ÷ 20); 20 gives πR world units again,
+    /// as with a fixed embedding. Its reward and the threshold are unchanged.
+    pub goal_input_scale: f32,
 }
 
 impl Default for AgentSection {
@@ -44,6 +48,7 @@ impl Default for AgentSection {
             goal_threshold: 0.1,
             reward_scale: 0.1,
             setter_reward_scale: 1.0,
+            goal_input_scale: 1.0,
         }
     }
 }
@@ -337,6 +342,7 @@ impl Config {
             ("agent.goal_threshold", a.goal_threshold as f64, Positive),
             ("agent.reward_scale", a.reward_scale as f64, Finite),
             ("agent.setter_reward_scale", a.setter_reward_scale as f64, Finite),
+            ("agent.goal_input_scale", a.goal_input_scale as f64, Distance),
             ("reacher.max_var", self.reacher.max_var as f64, Positive),
             ("setter.init_var", self.setter.init_var as f64, Positive),
             ("setter.min_var", self.setter.min_var as f64, Positive),
@@ -413,6 +419,7 @@ impl Config {
             reward_scale: self.agent.reward_scale,
             setter_reward_scale: self.agent.setter_reward_scale,
             random_goal_var: self.setter.init_var,
+            goal_input_scale: self.agent.goal_input_scale,
             phi: self.phi()?,
         })
     }

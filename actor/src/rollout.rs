@@ -37,6 +37,8 @@ pub struct RolloutConfig {
     pub setter_reward_scale: f32,
     /// The variance of a random part's goal around z ([`GoalSource::RandomPart`]).
     pub random_goal_var: f32,
+    /// πR's goal input is (g − z)·this.
+    pub goal_input_scale: f32,
     pub phi: Phi,
 }
 
@@ -278,7 +280,7 @@ impl Rollout {
         let g = &self.goals[env].goal;
         let col = &mut self.inputs[env * n_in..(env + 1) * n_in];
         for d in 0..k {
-            col[body_len + d] = g[d] - z[d];
+            col[body_len + d] = (g[d] - z[d]) * self.cfg.goal_input_scale;
         }
         self.z_buf = z;
     }

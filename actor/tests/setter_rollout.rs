@@ -206,6 +206,7 @@ fn learned_setter_fragments_follow_the_goal_schedule() {
         reward_scale: 1.0,
         setter_reward_scale: SETTER_SCALE,
         random_goal_var: 0.0,
+        goal_input_scale: 1.0,
         phi,
     };
     let tasks: Vec<Box<dyn Task>> = (0..2).map(|_| Box::new(Scripted::new()) as Box<dyn Task>).collect();
@@ -310,7 +311,8 @@ impl Sink for NoSetter {
 
 /// `setter.kind = "random"` over the learned embedding, with `attention.reacher_sees_part`:
 /// πR's input is [scaled body, one-hot of the attended part, g − z]; the part and the goal hold
-/// for the goal's G_MAX steps (or until the episode ends), so g − z + z is constant within a goal.
+/// for the goal's G_MAX steps (or until the episode ends), so (g − z)·scale / scale + z is constant
+/// within a goal.
 #[test]
 fn random_parts_give_reacher_the_attended_part_and_a_fixed_goal() {
     let task_cfg = TaskConfig { apples: 1, bombs: 1, placement_range: RANGE, ..TaskConfig::default() };
@@ -338,6 +340,7 @@ fn random_parts_give_reacher_the_attended_part_and_a_fixed_goal() {
         reward_scale: 1.0,
         setter_reward_scale: SETTER_SCALE,
         random_goal_var: 0.04,
+        goal_input_scale: 20.0,
         phi,
     };
     let mut ro = Rollout::new(agent, cfg, vec![Box::new(Scripted::new())], 0, 3);
@@ -367,7 +370,7 @@ fn random_parts_give_reacher_the_attended_part_and_a_fixed_goal() {
             assert_eq!(*part.get_or_insert(c), c, "the part holds for the goal {gs:?}");
             parts_seen[c] = true;
             let z = &input(s, gs.e)[2 * c..2 * c + 2];
-            let g: Vec<f32> = x[8..10].iter().zip(z).map(|(d, zi)| d + zi).collect();
+            let g: Vec<f32> = x[8..10].iter().zip(z).map(|(d, zi)| d / 20.0 + zi).collect();
             let first = goal_world.get_or_insert_with(|| g.clone());
             assert!(close(&g, first), "the goal holds for {gs:?}: {g:?} vs {first:?}");
         }
