@@ -58,6 +58,23 @@ pub struct LossStats {
     pub samples: usize,
 }
 
+impl LossStats {
+    /// Sums over the samples → means.
+    pub(crate) fn average(&mut self) {
+        let n = self.samples as f32;
+        for v in [
+            &mut self.policy_loss,
+            &mut self.value_loss,
+            &mut self.entropy,
+            &mut self.advantage,
+            &mut self.value,
+            &mut self.log_ratio,
+        ] {
+            *v /= n;
+        }
+    }
+}
+
 /// Value targets and advantages (T·B each) for one batch, following `cfg` (`steps.gamma` is
 /// the discount); `log_rho` holds the log ratios of learner and behaviour policy.
 pub(crate) fn targets(

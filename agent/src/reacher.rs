@@ -306,17 +306,7 @@ impl Reacher {
         // ---- backward through both networks
         self.actor.backward(p, actor_in, &ws.keep[..tb], ws.dy_actor.as_slice(), &mut ws.actor, g);
         self.critic.backward(p, batch.inputs, &ws.keep, ws.dy_critic.as_slice(), &mut ws.critic, g);
-        let n = tb as f32;
-        for v in [
-            &mut stats.policy_loss,
-            &mut stats.value_loss,
-            &mut stats.entropy,
-            &mut stats.advantage,
-            &mut stats.value,
-            &mut stats.log_ratio,
-        ] {
-            *v /= n;
-        }
+        stats.average();
         Ok(stats)
     }
 }

@@ -325,81 +325,18 @@ impl Setter {
         g: &mut [f32],
         ws: &mut SetterWorkspace,
     ) -> Result<LossStats, ParamError> {
-        let (k, t_len, b) = (self.goal_dim, batch.t, batch.b);
-        let (tb, n) = (t_len * b, (t_len + 1) * b);
-        for (what, got, expected) in [
-            ("goals", batch.goals.len(), k * tb),
-            ("reached", batch.reached.len(), k * tb),
-            ("rewards", batch.rewards.len(), tb),
-            ("terminal", batch.terminal.len(), tb),
-            ("truncated", batch.truncated.len(), tb),
-            ("boot", batch.boot.len(), tb),
-            ("behaviour_logp", batch.behaviour_logp.len(), tb),
-        ] {
-            if got != expected {
-                return Err(ParamError::InputShape { what, got, expected });
-            }
-        }
-        check_finite("rewards", batch.rewards)?;
-        check_finite("goals", batch.goals)?;
+        self.check_batch(batch)?;
+        let (t_len, b) = (batch.t, batch.b);
+        let tb = t_len * b;
         let var = p[self.var.offset];
-        // ---- embedding z (k × N)
-        ensure(&mut ws.z, k, n);
-        match &self.attention {
-            None => {
-                if batch.z.len() != k * n {
-                    return Err(ParamError::InputShape { what: "z", got: batch.z.len(), expected: k * n });
-                }
-                check_finite("z", batch.z)?;
-                ws.z.as_mut_slice().copy_from_slice(batch.z);
-            }
-            Some(att) => {
-                if batch.parts.len() != att.input * n {
-                    return Err(ParamError::InputShape {
-                        what: "parts",
-                        got: batch.parts.len(),
-                        expected: att.input * n,
-                    });
-                }
-                if att.cfg.kind == AttentionKind::Hard && batch.choice.len() != n {
-                    return Err(ParamError::InputShape {
-                        what: "choice",
-                        got: batch.choice.len(),
-                        expected: n,
-                    });
-                }
-                check_finite("parts", batch.parts)?;
-                att.logits(p, batch.parts, &mut ws.att_hidden, &mut ws.logits);
-                ensure(&mut ws.probs, att.parts, n);
-                for i in 0..n {
-                    let x = &batch.parts[i * att.input..(i + 1) * att.input];
-                    let pr = &mut ws.probs.as_mut_slice()[i * att.parts..(i + 1) * att.parts];
-                    softmax(&ws.logits.as_slice()[i * att.parts..(i + 1) * att.parts], pr);
-                    let c = if att.hard() { batch.choice[i] as usize } else { 0 };
-                    if c >= att.parts {
-                        return Err(ParamError::InputShape { what: "choice", got: c, expected: att.parts });
-                    }
-                    attend(att.cfg.kind, x, pr, c, &mut ws.z.as_mut_slice()[i * k..(i + 1) * k]);
-                }
-            }
-        }
-        // ---- mean and value for every column (the last B are the bootstrap states)
+        // ---- forward: z, then μ and V for every column (the last B are the bootstrap states)
+        self.embed_batch(p, batch, ws);
         self.mean_forward(p, ws.z.as_slice(), &mut ws.f_hidden, &mut ws.f_out, &mut ws.mean);
         self.critic_forward(p, ws.z.as_slice(), &mut ws.c_hidden, &mut ws.values);
         let mut stats = LossStats { samples: tb, ..Default::default() };
         ws.log_rho.resize(tb, 0.0);
-        let hard = self.attention.filter(|a| a.cfg.kind == AttentionKind::Hard);
         for i in 0..tb {
-            let target = match self.cfg.update_rule {
-                UpdateRule::Goals => &batch.goals[i * k..(i + 1) * k],
-                UpdateRule::States => &batch.reached[i * k..(i + 1) * k],
-            };
-            let mut lp = log_prob_fixed(&ws.mean.as_slice()[i * k..(i + 1) * k], var, target);
-            if let Some(att) = hard {
-                let c = batch.choice[i] as usize;
-                lp += ws.probs.as_slice()[i * att.parts + c].max(1e-30).ln();
-            }
-            ws.log_rho[i] = lp - batch.behaviour_logp[i];
+            ws.log_rho[i] = self.log_prob(batch, ws, var, i) - batch.behaviour_logp[i];
             stats.log_ratio += ws.log_rho[i].abs();
         }
         // ---- targets and advantages
@@ -414,22 +351,124 @@ impl Setter {
             gamma: cfg.gamma,
         };
         targets(cfg, &steps, &ws.log_rho, &mut ws.targets, &mut ws.adv);
-        // ---- gradients of the mean and the value (the bootstrap columns get none)
-        let scale = 1.0 / b as f32;
+        // ---- backward, every output gradient scaled by 1/B (mean over fragments)
+        self.output_grads(batch, cfg, var, ws, &mut stats);
+        self.mean_backward(p, g, ws);
+        self.critic_backward(p, g, ws);
+        if let Some(att) = &self.attention {
+            self.attention_backward(att, p, batch, g, ws);
+        }
+        stats.average();
+        // The Gaussian's entropy, the same for every goal-step (the variance is scheduled).
+        stats.entropy = 0.5 * self.goal_dim as f32 * (1.0 + (2.0 * std::f32::consts::PI * var).ln());
+        Ok(stats)
+    }
+
+    /// Every field's length against the batch's T and B, and finiteness, naming the field.
+    fn check_batch(&self, batch: &SetterBatch) -> Result<(), ParamError> {
+        let (k, tb, n) = (self.goal_dim, batch.t * batch.b, (batch.t + 1) * batch.b);
+        let mut sizes = vec![
+            ("goals", batch.goals.len(), k * tb),
+            ("reached", batch.reached.len(), k * tb),
+            ("rewards", batch.rewards.len(), tb),
+            ("terminal", batch.terminal.len(), tb),
+            ("truncated", batch.truncated.len(), tb),
+            ("boot", batch.boot.len(), tb),
+            ("behaviour_logp", batch.behaviour_logp.len(), tb),
+        ];
+        match &self.attention {
+            None => sizes.push(("z", batch.z.len(), k * n)),
+            Some(att) => {
+                sizes.push(("parts", batch.parts.len(), att.input * n));
+                if att.hard() {
+                    sizes.push(("choice", batch.choice.len(), n));
+                }
+            }
+        }
+        for (what, got, expected) in sizes {
+            if got != expected {
+                return Err(ParamError::InputShape { what, got, expected });
+            }
+        }
+        check_finite("rewards", batch.rewards)?;
+        check_finite("goals", batch.goals)?;
+        match &self.attention {
+            None => check_finite("z", batch.z)?,
+            Some(att) => {
+                check_finite("parts", batch.parts)?;
+                if let Some(&c) =
+                    batch.choice.iter().find(|&&c| c as usize >= att.parts).filter(|_| att.hard())
+                {
+                    return Err(ParamError::InputShape {
+                        what: "choice",
+                        got: c as usize,
+                        expected: att.parts,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// z (k × N) for every column: the batch's own, or the attention's (weights in `ws.probs`).
+    fn embed_batch(&self, p: &[f32], batch: &SetterBatch, ws: &mut SetterWorkspace) {
+        let (k, n) = (self.goal_dim, (batch.t + 1) * batch.b);
+        ensure(&mut ws.z, k, n);
+        let Some(att) = &self.attention else {
+            ws.z.as_mut_slice().copy_from_slice(batch.z);
+            return;
+        };
+        att.logits(p, batch.parts, &mut ws.att_hidden, &mut ws.logits);
+        ensure(&mut ws.probs, att.parts, n);
+        for i in 0..n {
+            let x = &batch.parts[i * att.input..(i + 1) * att.input];
+            let pr = &mut ws.probs.as_mut_slice()[i * att.parts..(i + 1) * att.parts];
+            softmax(&ws.logits.as_slice()[i * att.parts..(i + 1) * att.parts], pr);
+            let c = if att.hard() { batch.choice[i] as usize } else { 0 };
+            attend(att.cfg.kind, x, pr, c, &mut ws.z.as_mut_slice()[i * k..(i + 1) * k]);
+        }
+    }
+
+    /// The point whose probability the update raises at goal-step `i` (eq. 4.2).
+    fn target<'a>(&self, batch: &SetterBatch<'a>, i: usize) -> &'a [f32] {
+        let k = self.goal_dim;
+        match self.cfg.update_rule {
+            UpdateRule::Goals => &batch.goals[i * k..(i + 1) * k],
+            UpdateRule::States => &batch.reached[i * k..(i + 1) * k],
+        }
+    }
+
+    /// log π of goal-step `i` under the current parameters (+ log a_k for hard attention).
+    fn log_prob(&self, batch: &SetterBatch, ws: &SetterWorkspace, var: f32, i: usize) -> f32 {
+        let k = self.goal_dim;
+        let mut lp = log_prob_fixed(&ws.mean.as_slice()[i * k..(i + 1) * k], var, self.target(batch, i));
+        if let Some(att) = self.attention.filter(Attention::hard) {
+            lp += ws.probs.as_slice()[i * att.parts + batch.choice[i] as usize].max(1e-30).ln();
+        }
+        lp
+    }
+
+    /// dL/dμ and dL/dV for every goal-step (the bootstrap columns get none), and the stats.
+    fn output_grads(
+        &self,
+        batch: &SetterBatch,
+        cfg: &A3cConfig,
+        var: f32,
+        ws: &mut SetterWorkspace,
+        stats: &mut LossStats,
+    ) {
+        let (k, tb, n) = (self.goal_dim, batch.t * batch.b, (batch.t + 1) * batch.b);
+        let scale = 1.0 / batch.b as f32;
         ensure(&mut ws.d_mean, k, n);
         ensure(&mut ws.d_value, 1, n);
         ws.d_mean.fill(0.0);
         ws.d_value.fill(0.0);
         for i in 0..tb {
-            let target = match self.cfg.update_rule {
-                UpdateRule::Goals => &batch.goals[i * k..(i + 1) * k],
-                UpdateRule::States => &batch.reached[i * k..(i + 1) * k],
-            };
             let (adv, err) = (ws.adv[i], ws.values[i] - ws.targets[i]);
             let mean = &ws.mean.as_slice()[i * k..(i + 1) * k];
             // L = −A·log N(target; μ, var): dL/dμ = −A·(target − μ)/var.
             for ((dm, &mu), &tg) in
-                ws.d_mean.as_mut_slice()[i * k..(i + 1) * k].iter_mut().zip(mean).zip(target)
+                ws.d_mean.as_mut_slice()[i * k..(i + 1) * k].iter_mut().zip(mean).zip(self.target(batch, i))
             {
                 *dm = -adv * (tg - mu) / var * scale;
             }
@@ -440,11 +479,12 @@ impl Setter {
             stats.advantage += adv;
             stats.value += ws.values[i];
         }
-        stats.entropy = 0.5 * k as f32 * (1.0 + (2.0 * std::f32::consts::PI * var).ln());
-        // ---- backward: mean net and critic, collecting dL/dz for a soft embedding
-        let soft = self.attention.is_some_and(|a| a.cfg.kind == AttentionKind::Soft);
+    }
+
+    /// Backward through the mean net into its tensors, and dL/dz into `ws.dz`.
+    fn mean_backward(&self, p: &[f32], g: &mut [f32], ws: &mut SetterWorkspace) {
+        let (k, n) = (self.goal_dim, ws.z.ncols());
         ensure(&mut ws.dz, k, n);
-        ensure(&mut ws.dz_part, k, n);
         match self.mean {
             Mean::Linear(l) => {
                 l.backward(p, ws.z.as_slice(), ws.d_mean.as_slice(), g, Some(ws.dz.as_mut_slice()));
@@ -472,6 +512,12 @@ impl Setter {
                 }
             }
         }
+    }
+
+    /// Backward through the critic into its tensors; with soft attention its dL/dz joins `ws.dz`.
+    fn critic_backward(&self, p: &[f32], g: &mut [f32], ws: &mut SetterWorkspace) {
+        let (k, n) = (self.goal_dim, ws.z.ncols());
+        ensure(&mut ws.dz_part, k, n);
         ensure(&mut ws.d_c_hidden, self.cfg.hidden, n);
         self.critic.1.backward(
             p,
@@ -488,59 +534,46 @@ impl Setter {
             g,
             Some(ws.dz_part.as_mut_slice()),
         );
-        if soft {
-            let (dz, dzc) = (ws.dz.as_mut_slice(), ws.dz_part.as_slice());
-            for i in 0..dz.len() {
-                dz[i] += dzc[i];
+        if self.attention.is_some_and(|a| !a.hard()) {
+            for (dz, &dzc) in ws.dz.as_mut_slice().iter_mut().zip(ws.dz_part.as_slice()) {
+                *dz += dzc;
             }
         }
-        // ---- backward into the attention
-        if let Some(att) = &self.attention {
-            ensure(&mut ws.d_logits, att.parts, n);
-            ws.d_logits.fill(0.0);
-            ws.scratch.resize(2 * att.parts, 0.0);
-            let beta = att.cfg.entropy_beta * scale;
-            for i in 0..tb {
-                let logits = &ws.logits.as_slice()[i * att.parts..(i + 1) * att.parts];
-                let dl = &mut ws.d_logits.as_mut_slice()[i * att.parts..(i + 1) * att.parts];
-                match att.cfg.kind {
-                    AttentionKind::Hard => {
-                        let (pbuf, _) = ws.scratch.split_at_mut(att.parts);
-                        categorical::backward(
-                            logits,
-                            batch.choice[i] as usize,
-                            ws.adv[i] * scale,
-                            beta,
-                            pbuf,
-                            dl,
-                        );
-                    }
-                    AttentionKind::Soft => {
-                        // dL/da_j = ⟨S_j, dz⟩, plus the entropy bonus; then through the softmax.
-                        let x = &batch.parts[i * att.input..(i + 1) * att.input];
-                        let pr = &ws.probs.as_slice()[i * att.parts..(i + 1) * att.parts];
-                        let dz = &ws.dz.as_slice()[i * k..(i + 1) * k];
-                        let (da, _) = ws.scratch.split_at_mut(att.parts);
-                        for j in 0..att.parts {
-                            let dh_dp = -(pr[j].max(1e-30).ln() + 1.0);
-                            da[j] = (0..k).map(|d| x[j * k + d] * dz[d]).sum::<f32>() - beta * dh_dp;
-                        }
-                        softmax_backward(pr, da, dl);
-                    }
+    }
+
+    /// Backward into f_att: hard, the part as a discrete action (eq. 3.8); soft, through z = S·a.
+    fn attention_backward(
+        &self,
+        att: &Attention,
+        p: &[f32],
+        batch: &SetterBatch,
+        g: &mut [f32],
+        ws: &mut SetterWorkspace,
+    ) {
+        let (k, tb, n) = (self.goal_dim, batch.t * batch.b, (batch.t + 1) * batch.b);
+        let scale = 1.0 / batch.b as f32;
+        ensure(&mut ws.d_logits, att.parts, n);
+        ws.d_logits.fill(0.0);
+        ws.scratch.resize(att.parts, 0.0);
+        let beta = att.cfg.entropy_beta * scale;
+        for i in 0..tb {
+            let logits = &ws.logits.as_slice()[i * att.parts..(i + 1) * att.parts];
+            let dl = &mut ws.d_logits.as_mut_slice()[i * att.parts..(i + 1) * att.parts];
+            if att.hard() {
+                let c = batch.choice[i] as usize;
+                categorical::backward(logits, c, ws.adv[i] * scale, beta, &mut ws.scratch, dl);
+            } else {
+                // dL/da_j = ⟨S_j, dz⟩, plus the entropy bonus; then through the softmax.
+                let x = &batch.parts[i * att.input..(i + 1) * att.input];
+                let pr = &ws.probs.as_slice()[i * att.parts..(i + 1) * att.parts];
+                let dz = &ws.dz.as_slice()[i * k..(i + 1) * k];
+                for (j, da) in ws.scratch.iter_mut().enumerate() {
+                    let dh_dp = -(pr[j].max(1e-30).ln() + 1.0);
+                    *da = (0..k).map(|d| x[j * k + d] * dz[d]).sum::<f32>() - beta * dh_dp;
                 }
+                softmax_backward(pr, &ws.scratch, dl);
             }
-            att.backward(p, batch.parts, ws.d_logits.as_slice(), &ws.att_hidden, &mut ws.d_att_hidden, g);
         }
-        let nf = tb as f32;
-        for v in [
-            &mut stats.policy_loss,
-            &mut stats.value_loss,
-            &mut stats.advantage,
-            &mut stats.value,
-            &mut stats.log_ratio,
-        ] {
-            *v /= nf;
-        }
-        Ok(stats)
+        att.backward(p, batch.parts, ws.d_logits.as_slice(), &ws.att_hidden, &mut ws.d_att_hidden, g);
     }
 }
