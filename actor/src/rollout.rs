@@ -17,7 +17,7 @@ use goalrl_agent::agent::{Agent, AgentKind};
 use goalrl_agent::reacher::{ActOutput, ActScratch, ReacherState};
 use goalrl_agent::rewards::{distance, intrinsic};
 use goalrl_agent::setter::SetterAction;
-use goalrl_protocol::{EpisodeStats, ReacherLayout, SetterLayout};
+use goalrl_protocol::{EpisodeStats, ReacherLayout, SetterLayout, episode_end};
 use rand::SeedableRng;
 
 /// Rollout settings (thesis tables 5.1 and 5.3).
@@ -560,9 +560,9 @@ impl Rollout {
             apples: st.apples,
             bombs: st.bombs,
             end: match end {
-                None => 0,
-                Some(EndReason::Unhealthy) => 1,
-                Some(EndReason::Unstable(_)) => 2,
+                None => episode_end::TIME_LIMIT,
+                Some(EndReason::Unhealthy) => episode_end::UNHEALTHY,
+                Some(EndReason::Unstable(_)) => episode_end::UNSTABLE,
             },
             ret: st.ret,
             policy_version: version,

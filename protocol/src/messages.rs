@@ -52,6 +52,16 @@ pub struct ParamHeader {
     pub consumed_setter: u64,
 }
 
+/// Why an episode ended ([`EpisodeStats::end`]; a plain u32 in shared memory).
+pub mod episode_end {
+    /// The time limit, or the task's own end (every apple taken).
+    pub const TIME_LIMIT: u32 = 0;
+    /// The body left its healthy range (Gymnasium's termination).
+    pub const UNHEALTHY: u32 = 1;
+    /// The simulation went unstable (MuJoCo's warning, non-finite state).
+    pub const UNSTABLE: u32 = 2;
+}
+
 /// One finished episode.
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -64,7 +74,7 @@ pub struct EpisodeStats {
     pub goals_reached: u32,
     pub apples: u32,
     pub bombs: u32,
-    /// 0: time limit, 1: unhealthy, 2: unstable simulation.
+    /// Why it ended: one of [`episode_end`].
     pub end: u32,
     pub ret: f64,
     pub policy_version: u64,
