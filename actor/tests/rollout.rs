@@ -5,7 +5,7 @@
 use goalrl_actor::embedding::{Embedding, Phi};
 use goalrl_actor::env::{Env, PointMass};
 use goalrl_actor::rollout::{Rollout, RolloutConfig, Sink};
-use goalrl_actor::task::{EpisodeStats, Task, TaskSpec, TaskStep};
+use goalrl_actor::task::{EpisodeCounters, Task, TaskSpec, TaskStep};
 use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
 
 /// Observation = [steps so far in the episode, episode index]; 7 steps per episode.
@@ -13,7 +13,7 @@ struct Counting {
     spec: TaskSpec,
     body: PointMass,
     obs: [f64; 2],
-    stats: EpisodeStats,
+    stats: EpisodeCounters,
 }
 
 const EPISODE: usize = 7;
@@ -24,7 +24,7 @@ impl Task for Counting {
     }
     fn reset(&mut self, seed: u64) {
         self.obs = [0.0, (seed % 1000) as f64];
-        self.stats = EpisodeStats::default();
+        self.stats = EpisodeCounters::default();
     }
     fn step(&mut self, action: &[f32]) -> Result<TaskStep, goalrl_actor::env::EnvError> {
         assert_eq!(action.len(), 2);
@@ -40,7 +40,7 @@ impl Task for Counting {
     fn body(&self) -> &dyn Env {
         &self.body
     }
-    fn stats(&self) -> &EpisodeStats {
+    fn stats(&self) -> &EpisodeCounters {
         &self.stats
     }
 }

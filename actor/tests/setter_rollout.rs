@@ -6,7 +6,7 @@
 use goalrl_actor::embedding::{Embedding, Phi};
 use goalrl_actor::env::{BodyKind, Env, PointMass};
 use goalrl_actor::rollout::{Rollout, RolloutConfig, Sink};
-use goalrl_actor::task::{EpisodeStats, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep};
+use goalrl_actor::task::{EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep};
 use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
 use goalrl_agent::attention::AttentionConfig;
 use goalrl_agent::setter::{SetterConfig, SetterKind, UpdateRule};
@@ -29,7 +29,7 @@ struct Scripted {
     episode: i64,
     obs: Vec<f64>,
     objects: Vec<Object>,
-    stats: EpisodeStats,
+    stats: EpisodeCounters,
 }
 
 fn length(e: i64) -> usize {
@@ -62,7 +62,7 @@ impl Scripted {
             episode: -1,
             obs: Vec::new(),
             objects: vec![object(ObjectKind::Apple), object(ObjectKind::Bomb)],
-            stats: EpisodeStats::default(),
+            stats: EpisodeCounters::default(),
         }
     }
     fn refresh(&mut self) {
@@ -78,7 +78,7 @@ impl Task for Scripted {
     fn reset(&mut self, _seed: u64) {
         self.episode += 1;
         self.s = 0;
-        self.stats = EpisodeStats::default();
+        self.stats = EpisodeCounters::default();
         self.refresh();
     }
     fn step(&mut self, _: &[f32]) -> Result<TaskStep, goalrl_actor::env::EnvError> {
@@ -103,7 +103,7 @@ impl Task for Scripted {
     fn objects(&self) -> &[Object] {
         &self.objects
     }
-    fn stats(&self) -> &EpisodeStats {
+    fn stats(&self) -> &EpisodeCounters {
         &self.stats
     }
 }

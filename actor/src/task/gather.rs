@@ -6,7 +6,7 @@
 //! Observation: body observation ⧺ each object's position relative to the agent (apples first,
 //! then bombs, x then y). Extrinsic reward: +1 per apple, −1 per bomb, nothing else.
 
-use super::{EpisodeStats, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
+use super::{EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
 use crate::env::{Env, EnvError};
 use rand::Rng;
 
@@ -19,7 +19,7 @@ pub struct Gather<E: Env> {
     pickup_radius: f64,
     objects: Vec<Object>,
     obs: Vec<f64>,
-    stats: EpisodeStats,
+    stats: EpisodeCounters,
 }
 
 impl<E: Env> Gather<E> {
@@ -57,7 +57,7 @@ impl<E: Env> Gather<E> {
             min_distance: cfg.min_initial_distance,
             pickup_radius: cfg.pickup_radius,
             objects,
-            stats: EpisodeStats::default(),
+            stats: EpisodeCounters::default(),
         };
         task.reset(0);
         Ok(task)
@@ -99,7 +99,7 @@ impl<E: Env> Task for Gather<E> {
             };
             o.collected = false;
         }
-        self.stats = EpisodeStats::default();
+        self.stats = EpisodeCounters::default();
         self.refresh_obs();
     }
 
@@ -139,7 +139,7 @@ impl<E: Env> Task for Gather<E> {
     fn objects(&self) -> &[Object] {
         &self.objects
     }
-    fn stats(&self) -> &EpisodeStats {
+    fn stats(&self) -> &EpisodeCounters {
         &self.stats
     }
 }

@@ -153,7 +153,7 @@ impl TaskStep {
 
 /// Counters of the current episode.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct EpisodeStats {
+pub struct EpisodeCounters {
     pub steps: usize,
     pub ret: f64,
     pub goals_set: u32,
@@ -209,7 +209,7 @@ pub trait Task: Send {
     fn objects(&self) -> &[Object] {
         &[]
     }
-    fn stats(&self) -> &EpisodeStats;
+    fn stats(&self) -> &EpisodeCounters;
 }
 
 /// Builds the task a config names on the body it names.

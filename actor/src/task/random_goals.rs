@@ -6,7 +6,7 @@
 //! learns the same thing πR does: α·(d(x_t, g) − d(x_{t+1}, g)) + control terms, α = 1/dt,
 //! measured against the goal that was active during the step.
 
-use super::{EpisodeStats, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
+use super::{EpisodeCounters, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
 use crate::env::{Env, EnvError};
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
@@ -22,7 +22,7 @@ pub struct RandomGoals<E: Env> {
     goal: [f64; 2],
     goal_steps: usize,
     obs: Vec<f64>,
-    stats: EpisodeStats,
+    stats: EpisodeCounters,
 }
 
 impl<E: Env> RandomGoals<E> {
@@ -48,7 +48,7 @@ impl<E: Env> RandomGoals<E> {
             rng: task_rng(0),
             goal: [0.0; 2],
             goal_steps: 0,
-            stats: EpisodeStats::default(),
+            stats: EpisodeCounters::default(),
         };
         task.reset(0);
         task
@@ -89,7 +89,7 @@ impl<E: Env> Task for RandomGoals<E> {
     fn reset(&mut self, seed: u64) {
         self.env.reset(seed);
         self.rng = task_rng(seed);
-        self.stats = EpisodeStats::default();
+        self.stats = EpisodeCounters::default();
         self.new_goal();
         self.refresh_obs();
     }
@@ -133,7 +133,7 @@ impl<E: Env> Task for RandomGoals<E> {
     fn goal(&self) -> Option<&[f64]> {
         Some(&self.goal[..self.spec.pos_dim])
     }
-    fn stats(&self) -> &EpisodeStats {
+    fn stats(&self) -> &EpisodeCounters {
         &self.stats
     }
 }
