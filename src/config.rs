@@ -25,9 +25,10 @@ pub struct AgentSection {
     pub kind: AgentKind,
     /// φ of the hierarchical agent.
     pub embedding: Embedding,
-    /// Steps before a learned goal is given up (default 20 point mass, 100 otherwise; 40 in 5.3).
+    /// Steps before a goal is given up, learned or random (default: 200 for random goals,
+    /// thesis 5.1; for πS's goals 20 on the point mass and 100 otherwise; 40 in 5.3).
     pub g_max: Option<usize>,
-    /// A goal is reached within this distance (thesis: 0.1).
+    /// A goal, learned or random, is reached within this distance of z (thesis: 0.1).
     pub goal_threshold: f32,
     /// πR's (and the flat agent's) reward scale (table 5.1: 0.1).
     pub reward_scale: f32,
@@ -243,9 +244,21 @@ impl Config {
     pub fn parse(text: &str, sets: &[String]) -> Result<Self> {
         let mut doc: toml::Table = toml::from_str(text)?;
         apply_overrides(&mut doc, sets)?;
-        let cfg: Config = toml::Value::Table(doc).try_into()?;
+        let mut cfg: Config = toml::Value::Table(doc).try_into()?;
         cfg.validate()?;
+        // The task judges random goals by the agent's rule (one name per concept).
+        cfg.task.goal_threshold = cfg.agent.goal_threshold as f64;
+        cfg.task.max_goal_steps = cfg.g_max();
         Ok(cfg)
+    }
+
+    /// Steps before a goal is given up.
+    pub fn g_max(&self) -> usize {
+        self.agent.g_max.unwrap_or(match (self.task.kind, self.env.body) {
+            (TaskKind::RandomGoals, _) => 200,
+            (_, BodyKind::PointMass) => 20,
+            _ => 100,
+        })
     }
 
     /// The resolved config, as written into the run directory and the run spec.
@@ -335,11 +348,10 @@ impl Config {
         let (ra, sa, o) = (&self.reacher_a3c, &self.setter_a3c, &self.optimizer);
         let mut checks: Vec<(&str, f64, Range)> = vec![
             ("task.goal_distance", t.goal_distance, Distance),
-            ("task.goal_threshold", t.goal_threshold, Distance),
             ("task.placement_range", t.placement_range, Distance),
             ("task.min_initial_distance", t.min_initial_distance, NonNegative),
             ("task.pickup_radius", t.pickup_radius, Distance),
-            ("agent.goal_threshold", a.goal_threshold as f64, Positive),
+            ("agent.goal_threshold", a.goal_threshold as f64, Distance),
             ("agent.reward_scale", a.reward_scale as f64, Finite),
             ("agent.setter_reward_scale", a.setter_reward_scale as f64, Finite),
             ("agent.goal_input_scale", a.goal_input_scale as f64, Distance),
@@ -414,7 +426,7 @@ impl Config {
         Ok(RolloutConfig {
             t_max: self.run.t_max,
             setter_t_max: self.run.setter_t_max,
-            g_max: self.agent.g_max.unwrap_or(if self.env.body == BodyKind::PointMass { 20 } else { 100 }),
+            g_max: self.g_max(),
             goal_threshold: self.agent.goal_threshold,
             reward_scale: self.agent.reward_scale,
             setter_reward_scale: self.agent.setter_reward_scale,
@@ -451,5 +463,18 @@ mod tests {
         assert_eq!(A3cConfig::default().correction, Correction::Vtrace);
         let c = Config::parse("", &["reacher_a3c.correction=\"none\"".into()]).unwrap();
         assert_eq!(c.reacher_a3c.correction, Correction::None);
+    }
+
+    /// One goal rule at both levels: the task judges random goals by `agent.goal_threshold`
+    /// and `agent.g_max`, and `[task]` has no keys of its own for them.
+    #[test]
+    fn random_goals_are_judged_by_the_agents_goal_rule() {
+        let text = "[task]\nkind = \"random_goals\"\n[setter]\nkind = \"random\"\n[agent]\nembedding = \"position\"\n";
+        let c = Config::parse(text, &["agent.goal_threshold=0.25".into()]).unwrap();
+        assert_eq!((c.task.goal_threshold, c.task.max_goal_steps), (0.25, 200));
+        let c = Config::parse(text, &["agent.g_max=50".into()]).unwrap();
+        assert_eq!((c.task.goal_threshold, c.task.max_goal_steps), (0.1f32 as f64, 50));
+        let err = Config::parse("[task]\ngoal_threshold = 0.3\n", &[]).unwrap_err();
+        assert!(format!("{err:#}").contains("goal_threshold"), "{err:#}");
     }
 }

@@ -28,9 +28,12 @@ pub struct TaskConfig {
     pub episode_len: Option<usize>,
     /// Random goals: distance of a new goal from the current position.
     pub goal_distance: f64,
-    /// Random goals: a goal counts as reached within this L2 distance.
+    /// Random goals: a goal counts as reached within this L2 distance, and is discarded when
+    /// not reached after `max_goal_steps`. Not keys of `[task]`: a goal is one concept at both
+    /// levels, so these come from `agent.goal_threshold` and `agent.g_max`.
+    #[serde(skip)]
     pub goal_threshold: f64,
-    /// Random goals: a goal not reached after this many steps is discarded.
+    #[serde(skip)]
     pub max_goal_steps: usize,
     /// Gather: number of apples (+1 each).
     pub apples: usize,
