@@ -61,7 +61,7 @@ pub struct UpdateStats {
     pub lag_mean: f32,
 }
 
-struct Batch {
+struct ReacherBuffer {
     b: usize,
     filled: usize,
     lag_sum: u64,
@@ -75,7 +75,7 @@ struct Batch {
     state: ReacherState,
 }
 
-struct SBatch {
+struct SetterBuffer {
     b: usize,
     filled: usize,
     lag_sum: u64,
@@ -101,11 +101,11 @@ pub struct Learner {
     pub reacher_layout: ReacherLayout,
     pub setter_layout: SetterLayout,
     layout_hash: u64,
-    rb: Batch,
-    sb: SBatch,
+    reacher_buf: ReacherBuffer,
+    setter_buf: SetterBuffer,
     grad: Vec<f32>,
-    rws: ReacherWorkspace,
-    sws: SetterWorkspace,
+    reacher_ws: ReacherWorkspace,
+    setter_ws: SetterWorkspace,
 }
 
 /// Counts one more fragment into a batch of `b`; when that fills it, empties the count and
@@ -138,7 +138,7 @@ impl Learner {
     ) -> Self {
         let (b, t, n) = (cfg.batch_fragments, reacher_layout.t, params.len());
         let h = reacher_layout.hidden;
-        let rb = Batch {
+        let reacher_buf = ReacherBuffer {
             b,
             filled: 0,
             lag_sum: 0,
@@ -153,7 +153,7 @@ impl Learner {
         };
         let (sbn, st, k, p) =
             (cfg.setter_batch_fragments, setter_layout.t, setter_layout.k, setter_layout.parts);
-        let sb = SBatch {
+        let setter_buf = SetterBuffer {
             b: sbn,
             filled: 0,
             lag_sum: 0,
@@ -178,10 +178,10 @@ impl Learner {
             counters: Counters::default(),
             reacher_layout,
             setter_layout,
-            rb,
-            sb,
-            rws: ReacherWorkspace::default(),
-            sws: SetterWorkspace::default(),
+            reacher_buf,
+            setter_buf,
+            reacher_ws: ReacherWorkspace::default(),
+            setter_ws: SetterWorkspace::default(),
         }
     }
 
@@ -216,16 +216,16 @@ impl Learner {
         let l = self.reacher_layout;
         self.admit(h, KIND_REACHER, l.len(), body)?;
         let f = l.fields(body);
-        let rb = &mut self.rb;
-        let (b, bb, hd) = (rb.filled, rb.b, l.hidden);
-        scatter(&mut rb.inputs, f.inputs, l.n_in, b, bb);
-        scatter(&mut rb.actions, f.actions, l.act, b, bb);
-        scatter(&mut rb.rewards, f.rewards, 1, b, bb);
-        scatter(&mut rb.terminal, f.terminal, 1, b, bb);
-        scatter(&mut rb.truncated, f.truncated, 1, b, bb);
-        scatter(&mut rb.boot, f.boot, 1, b, bb);
-        scatter(&mut rb.logp, f.logp, 1, b, bb);
-        let s = &mut rb.state;
+        let reacher_buf = &mut self.reacher_buf;
+        let (b, bb, hd) = (reacher_buf.filled, reacher_buf.b, l.hidden);
+        scatter(&mut reacher_buf.inputs, f.inputs, l.n_in, b, bb);
+        scatter(&mut reacher_buf.actions, f.actions, l.act, b, bb);
+        scatter(&mut reacher_buf.rewards, f.rewards, 1, b, bb);
+        scatter(&mut reacher_buf.terminal, f.terminal, 1, b, bb);
+        scatter(&mut reacher_buf.truncated, f.truncated, 1, b, bb);
+        scatter(&mut reacher_buf.boot, f.boot, 1, b, bb);
+        scatter(&mut reacher_buf.logp, f.logp, 1, b, bb);
+        let s = &mut reacher_buf.state;
         for (m, dst) in
             [&mut s.actor_h, &mut s.actor_c, &mut s.critic_h, &mut s.critic_c].into_iter().enumerate()
         {
@@ -234,20 +234,21 @@ impl Learner {
         self.counters.env_steps += l.t as u64;
         self.counters.fragments_trained += 1;
         let lag = self.counters.version.saturating_sub(h.policy_version);
-        let Some(lag_mean) = fill(&mut rb.filled, &mut rb.lag_sum, rb.b, lag) else {
+        let Some(lag_mean) = fill(&mut reacher_buf.filled, &mut reacher_buf.lag_sum, reacher_buf.b, lag)
+        else {
             return Ok(None);
         };
         let batch = ReacherBatch {
             t: l.t,
-            b: rb.b,
-            inputs: &rb.inputs,
-            actions: &rb.actions,
-            rewards: &rb.rewards,
-            terminal: &rb.terminal,
-            truncated: &rb.truncated,
-            boot: &rb.boot,
-            behaviour_logp: &rb.logp,
-            state: &rb.state,
+            b: reacher_buf.b,
+            inputs: &reacher_buf.inputs,
+            actions: &reacher_buf.actions,
+            rewards: &reacher_buf.rewards,
+            terminal: &reacher_buf.terminal,
+            truncated: &reacher_buf.truncated,
+            boot: &reacher_buf.boot,
+            behaviour_logp: &reacher_buf.logp,
+            state: &reacher_buf.state,
         };
         self.grad.fill(0.0);
         let loss = self.agent.reacher.loss_and_grad(
@@ -255,7 +256,7 @@ impl Learner {
             &batch,
             &self.cfg.reacher,
             &mut self.grad,
-            &mut self.rws,
+            &mut self.reacher_ws,
         );
         Ok(self.apply(loss.map_err(|e| e.to_string()), false, lag_mean))
     }
@@ -280,44 +281,44 @@ impl Learner {
                 h.actor, h.env
             )));
         }
-        let sb = &mut self.sb;
-        let (b, bb) = (sb.filled, sb.b);
-        scatter(&mut sb.z, f.z, l.k, b, bb);
+        let setter_buf = &mut self.setter_buf;
+        let (b, bb) = (setter_buf.filled, setter_buf.b);
+        scatter(&mut setter_buf.z, f.z, l.k, b, bb);
         if l.parts > 0 {
-            scatter(&mut sb.parts, f.parts, l.parts, b, bb);
+            scatter(&mut setter_buf.parts, f.parts, l.parts, b, bb);
         }
         for (t, &c) in f.choice.iter().enumerate() {
-            sb.choice[t * bb + b] = c as u32;
+            setter_buf.choice[t * bb + b] = c as u32;
         }
-        scatter(&mut sb.goals, f.goals, l.k, b, bb);
-        scatter(&mut sb.reached, f.reached, l.k, b, bb);
-        scatter(&mut sb.rewards, f.rewards, 1, b, bb);
-        scatter(&mut sb.terminal, f.terminal, 1, b, bb);
-        scatter(&mut sb.truncated, f.truncated, 1, b, bb);
-        scatter(&mut sb.boot, f.boot, 1, b, bb);
-        scatter(&mut sb.logp, f.logp, 1, b, bb);
+        scatter(&mut setter_buf.goals, f.goals, l.k, b, bb);
+        scatter(&mut setter_buf.reached, f.reached, l.k, b, bb);
+        scatter(&mut setter_buf.rewards, f.rewards, 1, b, bb);
+        scatter(&mut setter_buf.terminal, f.terminal, 1, b, bb);
+        scatter(&mut setter_buf.truncated, f.truncated, 1, b, bb);
+        scatter(&mut setter_buf.boot, f.boot, 1, b, bb);
+        scatter(&mut setter_buf.logp, f.logp, 1, b, bb);
         let lag = self.counters.version.saturating_sub(h.policy_version);
-        let Some(lag_mean) = fill(&mut sb.filled, &mut sb.lag_sum, sb.b, lag) else {
+        let Some(lag_mean) = fill(&mut setter_buf.filled, &mut setter_buf.lag_sum, setter_buf.b, lag) else {
             return Ok(None);
         };
         let batch = SetterBatch {
             t: l.t,
-            b: sb.b,
-            z: &sb.z,
-            parts: &sb.parts,
-            choice: &sb.choice,
-            goals: &sb.goals,
-            reached: &sb.reached,
-            rewards: &sb.rewards,
-            terminal: &sb.terminal,
-            truncated: &sb.truncated,
-            boot: &sb.boot,
-            behaviour_logp: &sb.logp,
+            b: setter_buf.b,
+            z: &setter_buf.z,
+            parts: &setter_buf.parts,
+            choice: &setter_buf.choice,
+            goals: &setter_buf.goals,
+            reached: &setter_buf.reached,
+            rewards: &setter_buf.rewards,
+            terminal: &setter_buf.terminal,
+            truncated: &setter_buf.truncated,
+            boot: &setter_buf.boot,
+            behaviour_logp: &setter_buf.logp,
         };
         self.grad.fill(0.0);
         let setter = self.agent.setter.as_ref().expect("checked above");
         let loss =
-            setter.loss_and_grad(&self.params, &batch, &self.cfg.setter, &mut self.grad, &mut self.sws);
+            setter.loss_and_grad(&self.params, &batch, &self.cfg.setter, &mut self.grad, &mut self.setter_ws);
         Ok(self.apply(loss.map_err(|e| e.to_string()), true, lag_mean))
     }
 
