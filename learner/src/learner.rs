@@ -61,6 +61,7 @@ pub struct UpdateStats {
     pub lag_mean: f32,
 }
 
+/// πR fragments gathered into one batch of `b`, time-major, until it is full.
 struct ReacherBuffer {
     b: usize,
     filled: usize,
@@ -75,6 +76,7 @@ struct ReacherBuffer {
     state: ReacherState,
 }
 
+/// πS fragments gathered into one batch of `b`, likewise.
 struct SetterBuffer {
     b: usize,
     filled: usize,
