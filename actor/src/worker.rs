@@ -9,6 +9,7 @@ use goalrl_protocol::{
     CONTROL_SHUTDOWN, EpisodeStats, FragmentHeader, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION, ParamHeader,
     RunSpec,
 };
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::sample_mut::SampleMut;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -108,37 +109,12 @@ pub fn run<S: iceoryx2::service::Service>(
         stats_pub,
     } = Ports::open(&services, envs, rl.len(), sl.len())?;
 
-    let wait_for = |what: &str, f: &mut dyn FnMut() -> Result<bool, ActorError>| -> Result<(), ActorError> {
-        let start = Instant::now();
-        loop {
-            if f()? {
-                return Ok(());
-            }
-            if stop.load(Ordering::Relaxed) {
-                return Err(ActorError::Lost("stopped".into()));
-            }
-            if start.elapsed() > args.connect_timeout {
-                return Err(ActorError::Lost(format!(
-                    "no {what} within {} s",
-                    args.connect_timeout.as_secs()
-                )));
-            }
-            let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));
-        }
+    let wait_for = |what: &str, f: &mut dyn FnMut() -> Result<bool, ActorError>| {
+        wait_until(&listener, stop, args.connect_timeout, what, f)
     };
-    // ---- the spec must match this actor's own
-    wait_for("run spec", &mut || match spec_sub.receive() {
-        Ok(Some(s)) => {
-            let spec = RunSpec::decode(s.payload()).map_err(|e| ActorError::Mismatch(e.to_string()))?;
-            spec.check_against(&args.expected).map_err(|e| ActorError::Mismatch(e.to_string()))?;
-            Ok(true)
-        }
-        Ok(None) => Ok(false),
-        Err(e) => Err(ActorError::Lost(format!("{e:?}"))),
-    })?;
     let hash = args.expected.layout_hash;
     let mut snap = Snapshot { params: vec![0.0f32; args.expected.param_len], version: 0 };
-    wait_for("parameters", &mut || take_params(&params_sub, hash, &mut snap, None))?;
+    handshake(&spec_sub, &params_sub, &listener, args, stop, &mut snap)?;
     let version = snap.version;
     tracing::info!(actor = args.actor_id, envs, version, "connected to the learner");
 
@@ -189,29 +165,7 @@ pub fn run<S: iceoryx2::service::Service>(
             }
         }
         // ---- one fragment per environment, written in place into loaned samples
-        let mut samples = Vec::with_capacity(envs);
-        for env in 0..envs {
-            let mut s =
-                reacher_pub.loan_slice(rl.len()).map_err(|e| ActorError::Lost(format!("loan: {e:?}")))?;
-            *s.user_header_mut() = FragmentHeader {
-                kind: KIND_REACHER,
-                env: env as u32,
-                policy_version: snap.version,
-                steps: rl.t as u32,
-                len: rl.len() as u32,
-                seq: reacher_sent + env as u64,
-                ..header
-            };
-            samples.push(s);
-        }
-        sink.header.policy_version = snap.version;
-        {
-            let mut bodies: Vec<&mut [f32]> = samples.iter_mut().map(|s| s.payload_mut()).collect();
-            rollout.fragment(&snap.params, snap.version, &mut bodies, &mut sink);
-        }
-        for s in samples {
-            s.send().map_err(|e| ActorError::Lost(format!("sending a πR fragment: {e:?}")))?;
-        }
+        send_round(&mut rollout, &reacher_pub, &snap, reacher_sent, &mut sink)?;
         reacher_sent += envs as u64;
         for st in sink.stats.drain(..) {
             let _ = stats_pub.send_copy(st);
@@ -228,6 +182,86 @@ pub fn run<S: iceoryx2::service::Service>(
             take_params(&params_sub, hash, &mut snap, None)?;
         }
     }
+}
+
+/// Polls `f` until it says done, waking on the learner's events, until `timeout` or `stop`.
+fn wait_until<S: iceoryx2::service::Service>(
+    listener: &Listener<S>,
+    stop: &AtomicBool,
+    timeout: Duration,
+    what: &str,
+    f: &mut dyn FnMut() -> Result<bool, ActorError>,
+) -> Result<(), ActorError> {
+    let start = Instant::now();
+    loop {
+        if f()? {
+            return Ok(());
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Err(ActorError::Lost("stopped".into()));
+        }
+        if start.elapsed() > timeout {
+            return Err(ActorError::Lost(format!("no {what} within {} s", timeout.as_secs())));
+        }
+        let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));
+    }
+}
+
+/// The learner's run spec must match this actor's own; then its first parameters.
+fn handshake<S: iceoryx2::service::Service>(
+    spec_sub: &Subscriber<S, [u8], ()>,
+    params_sub: &Subscriber<S, [f32], ParamHeader>,
+    listener: &Listener<S>,
+    args: &ActorArgs,
+    stop: &AtomicBool,
+    snap: &mut Snapshot,
+) -> Result<(), ActorError> {
+    let timeout = args.connect_timeout;
+    wait_until(listener, stop, timeout, "run spec", &mut || match spec_sub.receive() {
+        Ok(Some(s)) => {
+            let spec = RunSpec::decode(s.payload()).map_err(|e| ActorError::Mismatch(e.to_string()))?;
+            spec.check_against(&args.expected).map_err(|e| ActorError::Mismatch(e.to_string()))?;
+            Ok(true)
+        }
+        Ok(None) => Ok(false),
+        Err(e) => Err(ActorError::Lost(format!("{e:?}"))),
+    })?;
+    let hash = args.expected.layout_hash;
+    wait_until(listener, stop, timeout, "parameters", &mut || take_params(params_sub, hash, snap, None))
+}
+
+/// One πR fragment per environment, written in place into loaned samples and sent.
+fn send_round<S: iceoryx2::service::Service>(
+    rollout: &mut Rollout,
+    reacher_pub: &FragmentPublisher<S>,
+    snap: &Snapshot,
+    reacher_sent: u64,
+    sink: &mut FragmentSink<S>,
+) -> Result<(), ActorError> {
+    let rl = rollout.reacher_layout;
+    let mut samples = Vec::with_capacity(rollout.envs());
+    for env in 0..rollout.envs() {
+        let mut s = reacher_pub.loan_slice(rl.len()).map_err(|e| ActorError::Lost(format!("loan: {e:?}")))?;
+        *s.user_header_mut() = FragmentHeader {
+            kind: KIND_REACHER,
+            env: env as u32,
+            policy_version: snap.version,
+            steps: rl.t as u32,
+            len: rl.len() as u32,
+            seq: reacher_sent + env as u64,
+            ..sink.header
+        };
+        samples.push(s);
+    }
+    sink.header.policy_version = snap.version;
+    {
+        let mut bodies: Vec<&mut [f32]> = samples.iter_mut().map(|s| s.payload_mut()).collect();
+        rollout.fragment(&snap.params, snap.version, &mut bodies, sink);
+    }
+    for s in samples {
+        s.send().map_err(|e| ActorError::Lost(format!("sending a πR fragment: {e:?}")))?;
+    }
+    Ok(())
 }
 
 /// How a round got room under flow control.
