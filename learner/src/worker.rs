@@ -10,10 +10,11 @@ use goalrl_protocol::ipc::{FragmentSubscriber, Services, Sizes, TransportError, 
 use goalrl_protocol::{
     CONTROL_SHUTDOWN, Control, EpisodeStats, FragmentHeader, PROTOCOL_VERSION, ParamHeader, RunSpec,
 };
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -166,6 +167,75 @@ fn save_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result
     Ok(ck.save(&args.run_dir.join("checkpoints"))?)
 }
 
+/// Publishes the learner's parameters (with its consumption counters) and wakes the actors.
+fn publish_params<S: iceoryx2::service::Service>(
+    params_pub: &Publisher<S, [f32], ParamHeader>,
+    notifier: &Notifier<S>,
+    learner: &Learner,
+    layout_hash: u64,
+) -> Result<(), TransportError> {
+    let mut s = params_pub.loan_slice(learner.params.len()).map_err(t("params"))?;
+    *s.user_header_mut() = ParamHeader {
+        protocol: PROTOCOL_VERSION,
+        len: learner.params.len() as u32,
+        layout_hash,
+        version: learner.counters.version,
+        consumed_reacher: learner.counters.consumed_reacher,
+        consumed_setter: learner.counters.consumed_setter,
+    };
+    s.payload_mut().copy_from_slice(&learner.params);
+    s.send().map_err(t("params"))?;
+    let _ = notifier.notify();
+    Ok(())
+}
+
+/// The progress report: a metrics.csv row and a log line every `every`, over a window of
+/// episodes and updates.
+struct Reporter {
+    metrics: MetricsWriter,
+    every: Duration,
+    last: Instant,
+    window: Window,
+    steps_at_last: u64,
+    updates_at_last: u64,
+}
+
+impl Reporter {
+    fn open(path: &Path, every: Duration, c: &Counters) -> Result<Self, LearnerError> {
+        let metrics = MetricsWriter::open(path).map_err(|e| LearnerError::Io(format!("metrics.csv: {e}")))?;
+        let (steps_at_last, updates_at_last) = (c.env_steps, c.version);
+        Ok(Self {
+            metrics,
+            every,
+            last: Instant::now(),
+            window: Window::default(),
+            steps_at_last,
+            updates_at_last,
+        })
+    }
+
+    fn due(&self) -> bool {
+        self.last.elapsed() >= self.every
+    }
+
+    fn report(&mut self, c: &Counters, wall_s: f64) -> Result<(), LearnerError> {
+        let dt = self.last.elapsed().as_secs_f64().max(1e-9);
+        let report = Report {
+            wall_s,
+            steps_per_s: (c.env_steps - self.steps_at_last) as f64 / dt,
+            updates_per_s: (c.version - self.updates_at_last) as f64 / dt,
+            counters: c,
+            window: &self.window,
+        };
+        self.metrics.write(&report).map_err(|e| LearnerError::Io(format!("metrics.csv: {e}")))?;
+        tracing::info!("{}", report.progress_line());
+        self.window = Window::default();
+        (self.steps_at_last, self.updates_at_last) = (c.env_steps, c.version);
+        self.last = Instant::now();
+        Ok(())
+    }
+}
+
 /// Runs the learner until the budget is spent or `stop` is set; writes a final checkpoint.
 pub fn run<S: iceoryx2::service::Service>(
     mut learner: Learner,
@@ -193,32 +263,15 @@ pub fn run<S: iceoryx2::service::Service>(
     let mut s = spec_pub.loan_slice(encoded.len()).map_err(t("spec"))?;
     s.payload_mut().copy_from_slice(&encoded);
     s.send().map_err(t("spec"))?;
-    let publish = |learner: &Learner| -> Result<(), TransportError> {
-        let mut s = params_pub.loan_slice(learner.params.len()).map_err(t("params"))?;
-        *s.user_header_mut() = ParamHeader {
-            protocol: PROTOCOL_VERSION,
-            len: learner.params.len() as u32,
-            layout_hash: args.spec.layout_hash,
-            version: learner.counters.version,
-            consumed_reacher: learner.counters.consumed_reacher,
-            consumed_setter: learner.counters.consumed_setter,
-        };
-        s.payload_mut().copy_from_slice(&learner.params);
-        s.send().map_err(t("params"))?;
-        let _ = notifier.notify();
-        Ok(())
-    };
+    let publish = |learner: &Learner| publish_params(&params_pub, &notifier, learner, args.spec.layout_hash);
     publish(&learner)?;
     tracing::info!(run = %args.run_id, params = learner.params.len(), version = learner.counters.version, "learner up");
 
-    let mut metrics = MetricsWriter::open(&args.run_dir.join("metrics.csv"))
-        .map_err(|e| LearnerError::Io(format!("metrics.csv: {e}")))?;
+    let mut reporter =
+        Reporter::open(&args.run_dir.join("metrics.csv"), args.report_every, &learner.counters)?;
     let start = Instant::now();
     let wall = |start: &Instant| args.wall_offset_s + start.elapsed().as_secs_f64();
-    let (mut last_report, mut last_ckpt, mut last_refresh) = (Instant::now(), Instant::now(), Instant::now());
-    let mut window = Window::default();
-    let mut steps_at_report = learner.counters.env_steps;
-    let mut updates_at_report = learner.counters.version;
+    let (mut last_ckpt, mut last_refresh) = (Instant::now(), Instant::now());
     let mut mismatches_logged = 0u64;
     let exit = loop {
         // ---- sleep until an actor says something (or a short timeout, for timers)
@@ -228,12 +281,18 @@ pub fn run<S: iceoryx2::service::Service>(
             &reacher_sub,
             "fragments/reacher",
             |h, b| learner.push_reacher(h, b),
-            &mut window,
+            &mut reporter.window,
             Some(&mut acked),
         )?;
-        let st = drain(&setter_sub, "fragments/setter", |h, b| learner.push_setter(h, b), &mut window, None)?;
+        let st = drain(
+            &setter_sub,
+            "fragments/setter",
+            |h, b| learner.push_setter(h, b),
+            &mut reporter.window,
+            None,
+        )?;
         while let Some(s) = stats_sub.receive().map_err(t("stats"))? {
-            window.episode(s.payload());
+            reporter.window.episode(s.payload());
             learner.counters.episodes += 1;
         }
         // ---- tell the actors what was taken (flow control) and what changed
@@ -268,23 +327,8 @@ pub fn run<S: iceoryx2::service::Service>(
         let budget_spent = args.max_env_steps.is_some_and(|m| c.env_steps >= m)
             || args.max_time.is_some_and(|m| wall(&start) >= m.as_secs_f64());
         let stopping = budget_spent || stop.load(Ordering::Relaxed);
-        if last_report.elapsed() >= args.report_every || stopping {
-            let dt = last_report.elapsed().as_secs_f64().max(1e-9);
-            let sps = (c.env_steps - steps_at_report) as f64 / dt;
-            let ups = (c.version - updates_at_report) as f64 / dt;
-            let report = Report {
-                wall_s: wall(&start),
-                steps_per_s: sps,
-                updates_per_s: ups,
-                counters: &c,
-                window: &window,
-            };
-            metrics.write(&report).map_err(|e| LearnerError::Io(format!("metrics.csv: {e}")))?;
-            tracing::info!("{}", report.progress_line());
-            window = Window::default();
-            steps_at_report = c.env_steps;
-            updates_at_report = c.version;
-            last_report = Instant::now();
+        if reporter.due() || stopping {
+            reporter.report(&c, wall(&start))?;
         }
         if last_ckpt.elapsed() >= args.checkpoint_every && !stopping {
             let p = save_checkpoint(&learner, args, wall(&start))?;
