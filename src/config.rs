@@ -384,6 +384,7 @@ impl Config {
         }
         if let Some(att) = &self.attention {
             checks.push(("attention.entropy_beta", att.entropy_beta as f64, Finite));
+            checks.push(("attention.goal_scale", att.goal_scale as f64, Distance));
         }
         for (key, v, range) in checks {
             if !range.contains(v) {

@@ -45,6 +45,7 @@ struct Part {
 #[derive(Clone, Debug, PartialEq)]
 pub struct AttentionInput {
     kind: AttentionKind,
+    goal_scale: f32,
     reacher_sees_part: bool,
     parts: Vec<Part>,
     /// One flag per apple, or none.
@@ -87,6 +88,7 @@ impl AttentionInput {
         }
         Ok(Self {
             kind: att.kind,
+            goal_scale: att.goal_scale,
             reacher_sees_part: att.reacher_sees_part,
             flags: if att.indicator { task.apples } else { 0 },
             obs_dim: body_obs_dim + PART_DIM * (task.apples + task.bombs),
@@ -111,6 +113,10 @@ impl AttentionInput {
 
     pub fn kind(&self) -> AttentionKind {
         self.kind
+    }
+
+    pub fn goal_scale(&self) -> f32 {
+        self.goal_scale
     }
 
     pub fn dims(&self) -> AttentionDims {
@@ -228,7 +234,7 @@ impl Phi {
             (Embedding::Attention, Some(input)) => {
                 x.resize(input.len(), 0.0);
                 input.write(task, x);
-                attend(input.kind, x, &action.weights, action.choice, z);
+                attend(input.kind, input.goal_scale, x, &action.weights, action.choice, z);
             }
             (Embedding::Attention, None) => unreachable!("Phi::new gives attention its input"),
         }

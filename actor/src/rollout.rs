@@ -247,7 +247,8 @@ impl Rollout {
         let input = self.cfg.phi.attention().expect("random parts of a learned embedding");
         let choice = self.rng.random_range(0..input.parts());
         let k = self.z_dim;
-        let z = x[choice * k..(choice + 1) * k].to_vec();
+        let mut z = vec![0.0; k];
+        goalrl_agent::attention::attend(input.kind(), input.goal_scale(), x, &[], choice, &mut z);
         let std = self.cfg.random_goal_var.sqrt();
         let goal =
             z.iter().map(|&zi| zi + std * self.rng.sample::<f32, _>(rand_distr::StandardNormal)).collect();

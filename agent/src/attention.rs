@@ -42,9 +42,14 @@ pub struct AttentionConfig {
     pub indicator: bool,
     /// Entropy bonus on the attention weights.
     pub entropy_beta: f32,
+    /// Not in the thesis: z = goal_scale·S·a. f_att's input is normalised to about [−1, 1]
+    /// (thesis 5.3.2), and by default so is the goal space; 20 gives relative positions world
+    /// units again, so that the goal threshold, πS's variance and πR's reward scale keep their
+    /// thesis values (which are in world units).
+    pub goal_scale: f32,
     /// Not in the thesis: πR's input also carries a one-hot of the attended part (hard
-    /// attention), since the action that moves z towards g differs between parts (for a relative
-    /// position the body moves along g − z, for its own position against it).
+    /// attention), since the action that moves z towards g differs between parts (to move a relative
+    /// position towards g the body moves against g − z, to move its own position along it).
     pub reacher_sees_part: bool,
 }
 
@@ -56,6 +61,7 @@ impl Default for AttentionConfig {
             hidden: 16,
             indicator: true,
             entropy_beta: 0.01,
+            goal_scale: 1.0,
             reacher_sees_part: false,
         }
     }
@@ -142,17 +148,21 @@ impl Attention {
     }
 }
 
-/// z = S·a for one sample (eq. 3.17), S being the first `weights.len()` parts of `k` values of
-/// `x`: the attended part for hard attention, the weighted sum for soft.
-pub fn attend(kind: AttentionKind, x: &[f32], weights: &[f32], choice: usize, z: &mut [f32]) {
+/// z = scale·S·a for one sample (eq. 3.17), S being the first `weights.len()` parts of `k`
+/// values of `x`: the attended part for hard attention, the weighted sum for soft.
+pub fn attend(kind: AttentionKind, scale: f32, x: &[f32], weights: &[f32], choice: usize, z: &mut [f32]) {
     let k = z.len();
     match kind {
-        AttentionKind::Hard => z.copy_from_slice(&x[choice * k..(choice + 1) * k]),
+        AttentionKind::Hard => {
+            for (zd, &xd) in z.iter_mut().zip(&x[choice * k..(choice + 1) * k]) {
+                *zd = scale * xd;
+            }
+        }
         AttentionKind::Soft => {
             z.fill(0.0);
             for (j, &a) in weights.iter().enumerate() {
                 for (zd, &xd) in z.iter_mut().zip(&x[j * k..(j + 1) * k]) {
-                    *zd += a * xd;
+                    *zd += scale * a * xd;
                 }
             }
         }

@@ -284,7 +284,7 @@ impl Setter {
                 // Soft attention records its arg-max as the choice (for the trace).
                 out.choice = categorical::sample(&out.weights, deterministic || !att.hard(), rng);
                 let mut z = vec![0.0; k];
-                attend(att.cfg.kind, x, &out.weights, out.choice, &mut z);
+                attend(att.cfg.kind, att.cfg.goal_scale, x, &out.weights, out.choice, &mut z);
                 z
             }
         };
@@ -425,7 +425,7 @@ impl Setter {
             let pr = &mut ws.probs.as_mut_slice()[i * att.parts..(i + 1) * att.parts];
             softmax(&ws.logits.as_slice()[i * att.parts..(i + 1) * att.parts], pr);
             let c = if att.hard() { batch.choice[i] as usize } else { 0 };
-            attend(att.cfg.kind, x, pr, c, &mut ws.z.as_mut_slice()[i * k..(i + 1) * k]);
+            attend(att.cfg.kind, att.cfg.goal_scale, x, pr, c, &mut ws.z.as_mut_slice()[i * k..(i + 1) * k]);
         }
     }
 
@@ -563,13 +563,14 @@ impl Setter {
                 let c = batch.choice[i] as usize;
                 categorical::backward(logits, c, ws.adv[i] * scale, beta, &mut ws.scratch, dl);
             } else {
-                // dL/da_j = ⟨S_j, dz⟩, plus the entropy bonus; then through the softmax.
+                // dL/da_j = scale·⟨S_j, dz⟩, plus the entropy bonus; then through the softmax.
                 let x = &batch.parts[i * att.input..(i + 1) * att.input];
                 let pr = &ws.probs.as_slice()[i * att.parts..(i + 1) * att.parts];
                 let dz = &ws.dz.as_slice()[i * k..(i + 1) * k];
                 for (j, da) in ws.scratch.iter_mut().enumerate() {
                     let dh_dp = -(pr[j].max(1e-30).ln() + 1.0);
-                    *da = (0..k).map(|d| x[j * k + d] * dz[d]).sum::<f32>() - beta * dh_dp;
+                    let dot = (0..k).map(|d| x[j * k + d] * dz[d]).sum::<f32>();
+                    *da = att.cfg.goal_scale * dot - beta * dh_dp;
                 }
                 softmax_backward(pr, &ws.scratch, dl);
             }

@@ -125,12 +125,12 @@ fn forward64(c: &Case, q: &[f64], i: usize) -> (Vec<f64>, Vec<f64>, f64, Vec<f64
             };
             let pr = softmax64(&logits);
             let z = match att.cfg.kind {
-                AttentionKind::Soft => {
-                    (0..K).map(|d| (0..PARTS).map(|j| pr[j] * x[j * K + d]).sum()).collect()
-                }
+                AttentionKind::Soft => (0..K)
+                    .map(|d| (0..PARTS).map(|j| att.cfg.goal_scale as f64 * pr[j] * x[j * K + d]).sum())
+                    .collect(),
                 AttentionKind::Hard => {
                     let ch = c.choice[i] as usize;
-                    x[ch * K..(ch + 1) * K].to_vec()
+                    x[ch * K..(ch + 1) * K].iter().map(|v| att.cfg.goal_scale as f64 * v).collect()
                 }
             };
             (z, pr)
@@ -266,6 +266,8 @@ fn soft_attention_trained_end_to_end() {
     check(cfg(SetterKind::Linear, UpdateRule::Goals), Some(att), a3c, "soft attention, linear f_att");
     let att = AttentionConfig { net: AttentionNet::Mlp, hidden: 4, indicator: false, ..att };
     check(cfg(SetterKind::Gated, UpdateRule::States), Some(att), a3c, "soft attention, MLP f_att");
+    let att = AttentionConfig { goal_scale: 2.5, ..att };
+    check(cfg(SetterKind::Gated, UpdateRule::States), Some(att), a3c, "soft attention, goal scale 2.5");
 }
 
 #[test]
@@ -282,6 +284,8 @@ fn hard_attention_as_a_discrete_action() {
     check(cfg(SetterKind::Linear, UpdateRule::Goals), Some(att), a3c, "hard attention, linear f_att");
     let att = AttentionConfig { net: AttentionNet::Mlp, ..att };
     check(cfg(SetterKind::Linear, UpdateRule::Goals), Some(att), a3c, "hard attention, MLP f_att");
+    let att = AttentionConfig { goal_scale: 2.5, ..att };
+    check(cfg(SetterKind::Linear, UpdateRule::States), Some(att), a3c, "hard attention, goal scale 2.5");
 }
 
 #[test]
