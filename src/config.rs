@@ -211,6 +211,15 @@ fn positive(x: f32) -> bool {
 }
 
 /// Applies `key.path=value` overrides to a TOML document (value parsed as TOML, else a string).
+/// Removes `task.goal_threshold` and `task.max_goal_steps`, which configs resolved by earlier
+/// versions (run directories, checkpoints) carry, and returns their values: they are accepted
+/// where they agree with the agent's goal rule that replaced them.
+fn take_legacy_goal_keys(doc: &mut toml::Table) -> (Option<f64>, Option<f64>) {
+    let Some(task) = doc.get_mut("task").and_then(|t| t.as_table_mut()) else { return (None, None) };
+    let num = |v: toml::Value| v.as_float().or(v.as_integer().map(|i| i as f64)).unwrap_or(f64::NAN);
+    (task.remove("goal_threshold").map(num), task.remove("max_goal_steps").map(num))
+}
+
 pub fn apply_overrides(doc: &mut toml::Table, sets: &[String]) -> Result<()> {
     for s in sets {
         let (key, value) = s.split_once('=').with_context(|| format!("--set {s:?}: expected key=value"))?;
@@ -244,11 +253,22 @@ impl Config {
     pub fn parse(text: &str, sets: &[String]) -> Result<Self> {
         let mut doc: toml::Table = toml::from_str(text)?;
         apply_overrides(&mut doc, sets)?;
+        let legacy = take_legacy_goal_keys(&mut doc);
         let mut cfg: Config = toml::Value::Table(doc).try_into()?;
         cfg.validate()?;
         // The task judges random goals by the agent's rule (one name per concept).
         cfg.task.goal_threshold = cfg.agent.goal_threshold as f64;
         cfg.task.max_goal_steps = cfg.g_max();
+        // Only random goals ever read them; they must agree with what replaced them.
+        let random = cfg.task.kind == TaskKind::RandomGoals;
+        for (key, now, old, new) in [
+            ("task.goal_threshold", "agent.goal_threshold", legacy.0, cfg.task.goal_threshold),
+            ("task.max_goal_steps", "agent.g_max", legacy.1, cfg.task.max_goal_steps as f64),
+        ] {
+            if old.is_some_and(|v| random && !((v - new).abs() <= 1e-6 * new.abs())) {
+                bail!("{key} is now {now} (one goal rule for both levels); move its value there");
+            }
+        }
         Ok(cfg)
     }
 
@@ -475,7 +495,16 @@ mod tests {
         assert_eq!((c.task.goal_threshold, c.task.max_goal_steps), (0.25, 200));
         let c = Config::parse(text, &["agent.g_max=50".into()]).unwrap();
         assert_eq!((c.task.goal_threshold, c.task.max_goal_steps), (0.1f32 as f64, 50));
-        let err = Config::parse("[task]\ngoal_threshold = 0.3\n", &[]).unwrap_err();
-        assert!(format!("{err:#}").contains("goal_threshold"), "{err:#}");
+        let moved = text.replace("kind = \"random_goals\"", "kind = \"random_goals\"\ngoal_threshold = 0.3");
+        let err = Config::parse(&moved, &[]).unwrap_err();
+        assert!(format!("{err:#}").contains("agent.goal_threshold"), "{err:#}");
+        // What earlier versions resolved into run directories still loads.
+        let old = text.replace(
+            "kind = \"random_goals\"",
+            "kind = \"random_goals\"\ngoal_threshold = 0.1\nmax_goal_steps = 200",
+        );
+        assert_eq!(Config::parse(&old, &[]).unwrap().task.max_goal_steps, 200);
+        let c = Config::parse("[task]\ngoal_threshold = 0.1\nmax_goal_steps = 200\n", &[]).unwrap();
+        assert_eq!(c.task.max_goal_steps, 20, "gather never read them");
     }
 }

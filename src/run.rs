@@ -357,7 +357,6 @@ pub fn supervise(a: &RunArgs) -> Result<i32> {
 async fn supervise_async(a: &RunArgs) -> Result<i32> {
     let RunArgs { run_dir, run_id, actors, resume, deterministic } = a;
     let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
-    use tokio::process::Child;
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
     let spawner = Spawner {
         exe: std::env::current_exe().context("locating the goalrl executable")?,
@@ -365,23 +364,17 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
         actors,
         deterministic,
     };
-    let spawn_learner = |run_id: &str, resume: bool| spawner.learner(run_id, resume);
-    let spawn_actor = |i: usize, run_id: &str| spawner.actor(i, run_id);
     // Each learner incarnation gets its own run id, so nothing of a dead one's shared memory
     // can be mistaken for the new one's.
     let mut current_id = run_id.to_string();
-    let mut learner = spawn_learner(&current_id, resume)?;
-    let mut children: Vec<Option<Child>> =
-        (0..actors).map(|i| spawn_actor(i, &current_id).map(Some)).collect::<Result<_>>()?;
-    let mut restarts = vec![Restarts::new(); actors];
+    let mut learner = spawner.learner(&current_id, resume)?;
+    let mut crew = Actors::spawn(&spawner, &current_id)?;
     let mut learner_restarts = Restarts::new();
-    // Why an actor is gone for good (refused the run, or died too often).
-    let mut gone: Vec<Option<String>> = vec![None; actors];
     let mut incarnation = 0u32;
     let mut interrupted = false;
     let signal = |kind| tokio::signal::unix::signal(kind).context("installing a signal handler");
     let (mut sigint, mut sigterm) = (signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?);
-    let interrupt = |learner: &Child| {
+    let interrupt = |learner: &tokio::process::Child| {
         if let Some(pid) = learner.id() {
             // SAFETY: kill(2) with a child's pid and a valid signal number.
             unsafe { libc::kill(pid as libc::pid_t, libc::SIGINT) };
@@ -389,18 +382,6 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
     };
     loop {
         // Wait for the learner, a signal, or any actor to exit.
-        let actor_exit = async {
-            loop {
-                for (i, c) in children.iter_mut().enumerate() {
-                    if let Some(child) = c
-                        && let Ok(Some(status)) = child.try_wait()
-                    {
-                        return (i, status);
-                    }
-                }
-                tokio::time::sleep(Duration::from_millis(100)).await;
-            }
-        };
         tokio::select! {
             status = learner.wait() => {
                 let status = status?;
@@ -409,10 +390,7 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 let backoff = if crashed { learner_restarts.died() } else { None };
                 if let Some(backoff) = backoff {
                     // ---- restart the learner from its newest checkpoint, with fresh actors
-                    for c in children.iter_mut().flatten() {
-                        let _ = c.start_kill();
-                        let _ = c.wait().await;
-                    }
+                    crew.kill().await;
                     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
                     let resume = checkpoint::latest(&run_dir.join("checkpoints")).is_ok();
                     tracing::warn!(
@@ -422,19 +400,13 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                     tokio::time::sleep(backoff).await;
                     incarnation += 1;
                     current_id = format!("{run_id}-r{incarnation}");
-                    learner = spawn_learner(&current_id, resume)?;
+                    learner = spawner.learner(&current_id, resume)?;
                     learner_restarts.started();
-                    for (i, c) in children.iter_mut().enumerate() {
-                        *c = if gone[i].is_none() { Some(spawn_actor(i, &current_id)?) } else { None };
-                        restarts[i].started();
-                    }
+                    crew.respawn(&spawner, &current_id)?;
                     continue;
                 }
                 // The learner told the actors to stop; give them a moment, then end them.
-                for c in children.iter_mut().flatten() {
-                    let _ = tokio::time::timeout(Duration::from_secs(5), c.wait()).await;
-                    let _ = c.start_kill();
-                }
+                crew.finish().await;
                 goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
                 if crashed {
                     bail!(
@@ -456,40 +428,111 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 tracing::info!("interrupted; waiting for the learner's final checkpoint");
                 interrupted = true;
             }
-            (i, status) = actor_exit => {
-                children[i] = None;
-                if interrupted {
+            (i, status) = crew.next_exit() => {
+                if interrupted || !crew.exited(i, status, &spawner, &current_id).await? {
                     continue;
                 }
-                let code = status.code();
-                let log_path = run_dir.join(format!("actor-{i}.log"));
-                if code == Some(exit::OK) {
-                    continue;
-                }
-                if code == Some(exit::REFUSED) {
-                    tracing::error!(actor = i, "actor refused the run; see {}", log_path.display());
-                    gone[i] = Some(format!("refused the run: {}", last_error(&log_path)));
-                } else if let Some(backoff) = restarts[i].died() {
-                    goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-                    tracing::warn!(actor = i, ?status, restart = restarts[i].count, "actor died; restarting in {backoff:?}");
-                    tokio::time::sleep(backoff).await;
-                    children[i] = Some(spawn_actor(i, &current_id)?);
-                    restarts[i].started();
-                    continue;
-                } else {
-                    tracing::error!(actor = i, "actor died {} times; not restarting it", Restarts::MAX + 1);
-                    gone[i] = Some(format!("died {} times (last: {status}): {}", Restarts::MAX + 1, last_error(&log_path)));
-                }
-                if gone.iter().all(Option::is_some) {
-                    // ---- nobody left to make fragments: stop the learner (final checkpoint) and say why
-                    interrupt(&learner);
-                    let _ = tokio::time::timeout(Duration::from_secs(30), learner.wait()).await;
-                    let _ = learner.start_kill();
-                    goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-                    bail!("every actor has stopped, so the run cannot go on:{}", gone_report(&gone));
-                }
+                // ---- nobody left to make fragments: stop the learner (final checkpoint) and say why
+                interrupt(&learner);
+                let _ = tokio::time::timeout(Duration::from_secs(30), learner.wait()).await;
+                let _ = learner.start_kill();
+                goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+                bail!("every actor has stopped, so the run cannot go on:{}", gone_report(&crew.gone));
             }
         }
+    }
+}
+
+/// The run's actor processes: each one's child, its restart budget, and why it is gone for
+/// good (refused the run, or died too often).
+struct Actors {
+    children: Vec<Option<tokio::process::Child>>,
+    restarts: Vec<Restarts>,
+    gone: Vec<Option<String>>,
+}
+
+impl Actors {
+    fn spawn(spawner: &Spawner, run_id: &str) -> Result<Self> {
+        let n = spawner.actors;
+        let children = (0..n).map(|i| spawner.actor(i, run_id).map(Some)).collect::<Result<_>>()?;
+        Ok(Self { children, restarts: vec![Restarts::new(); n], gone: vec![None; n] })
+    }
+
+    /// The next actor to exit, and how.
+    async fn next_exit(&mut self) -> (usize, std::process::ExitStatus) {
+        loop {
+            for (i, c) in self.children.iter_mut().enumerate() {
+                if let Some(child) = c
+                    && let Ok(Some(status)) = child.try_wait()
+                {
+                    self.children[i] = None;
+                    return (i, status);
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    /// Kills every actor (the learner they served is gone).
+    async fn kill(&mut self) {
+        for c in self.children.iter_mut().flatten() {
+            let _ = c.start_kill();
+            let _ = c.wait().await;
+        }
+    }
+
+    /// Gives every actor a moment to see the learner's shutdown, then ends it.
+    async fn finish(&mut self) {
+        for c in self.children.iter_mut().flatten() {
+            let _ = tokio::time::timeout(Duration::from_secs(5), c.wait()).await;
+            let _ = c.start_kill();
+        }
+    }
+
+    /// Fresh actors for a new learner incarnation, but for those gone for good.
+    fn respawn(&mut self, spawner: &Spawner, run_id: &str) -> Result<()> {
+        for (i, c) in self.children.iter_mut().enumerate() {
+            *c = if self.gone[i].is_none() { Some(spawner.actor(i, run_id)?) } else { None };
+            self.restarts[i].started();
+        }
+        Ok(())
+    }
+
+    /// Actor `i` exited: restarts it within its budget, or marks it gone. True when every
+    /// actor is gone.
+    async fn exited(
+        &mut self,
+        i: usize,
+        status: std::process::ExitStatus,
+        spawner: &Spawner<'_>,
+        run_id: &str,
+    ) -> Result<bool> {
+        let code = status.code();
+        let log_path = spawner.run_dir.join(format!("actor-{i}.log"));
+        if code == Some(exit::OK) {
+            return Ok(false);
+        }
+        if code == Some(exit::REFUSED) {
+            tracing::error!(actor = i, "actor refused the run; see {}", log_path.display());
+            self.gone[i] = Some(format!("refused the run: {}", last_error(&log_path)));
+        } else if let Some(backoff) = self.restarts[i].died() {
+            goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+            tracing::warn!(
+                actor = i,
+                ?status,
+                restart = self.restarts[i].count,
+                "actor died; restarting in {backoff:?}"
+            );
+            tokio::time::sleep(backoff).await;
+            self.children[i] = Some(spawner.actor(i, run_id)?);
+            self.restarts[i].started();
+            return Ok(false);
+        } else {
+            tracing::error!(actor = i, "actor died {} times; not restarting it", Restarts::MAX + 1);
+            let why = format!("died {} times (last: {status}): {}", Restarts::MAX + 1, last_error(&log_path));
+            self.gone[i] = Some(why);
+        }
+        Ok(self.gone.iter().all(Option::is_some))
     }
 }
 
