@@ -2,7 +2,7 @@
 //! seeding and bad input.
 
 use goalrl_actor::env::{
-    Ant, BodyConfig, BodyKind, EndReason, Env, EnvError, HalfCheetah, PointMass, assets_dir, make_body,
+    Ant, Body, BodyConfig, BodyKind, EndReason, EnvError, HalfCheetah, PointMass, assets_dir, make_body,
 };
 use goalrl_actor::task::{ObjectKind, TaskConfig, TaskKind, make_task};
 

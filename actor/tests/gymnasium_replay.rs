@@ -1,7 +1,7 @@
 //! Replays rollouts recorded from Gymnasium 1.4.0 + MuJoCo 3.17.0 (see fixtures/gen_gymnasium.py)
 //! and checks observations, every reward term and termination within 1e-5.
 
-use goalrl_actor::env::{Ant, Env, HalfCheetah, assets_dir};
+use goalrl_actor::env::{Ant, Body, HalfCheetah, assets_dir};
 use serde_json::Value;
 
 const TOL: f64 = 1e-5;
@@ -25,7 +25,7 @@ fn replays_gymnasium_v5_rollouts() {
     assert_eq!(cases.len(), 5);
     for (c, case) in cases.iter().enumerate() {
         let (qpos, qvel) = (floats(&case["qpos"]), floats(&case["qvel"]));
-        let mut env: Box<dyn Env> = match case["env"].as_str() {
+        let mut env: Box<dyn Body> = match case["env"].as_str() {
             Some("HalfCheetah-v5") => {
                 let mut e = HalfCheetah::new(&assets_dir().join("half_cheetah.xml")).unwrap();
                 e.set_state(&qpos, &qvel).unwrap();

@@ -3,7 +3,7 @@
 //! carries (re-derived by unrolling the network over the previous fragment).
 
 use goalrl_actor::embedding::{Embedding, Phi};
-use goalrl_actor::env::{Env, PointMass};
+use goalrl_actor::env::{Body, PointMass};
 use goalrl_actor::rollout::{Rollout, RolloutConfig, Sink};
 use goalrl_actor::task::{EpisodeCounters, Task, TaskSpec, TaskStep};
 use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
@@ -37,7 +37,7 @@ impl Task for Counting {
     fn observation(&self) -> &[f64] {
         &self.obs
     }
-    fn body(&self) -> &dyn Env {
+    fn body(&self) -> &dyn Body {
         &self.body
     }
     fn stats(&self) -> &EpisodeCounters {

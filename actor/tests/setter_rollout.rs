@@ -4,7 +4,7 @@
 //! slow re-derivation of the goal schedule written from the rules, not from the rollout.
 
 use goalrl_actor::embedding::{Embedding, Phi};
-use goalrl_actor::env::{BodyKind, Env, PointMass};
+use goalrl_actor::env::{Body, BodyKind, PointMass};
 use goalrl_actor::rollout::{Rollout, RolloutConfig, Sink};
 use goalrl_actor::task::{EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep};
 use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
@@ -97,7 +97,7 @@ impl Task for Scripted {
     fn observation(&self) -> &[f64] {
         &self.obs
     }
-    fn body(&self) -> &dyn Env {
+    fn body(&self) -> &dyn Body {
         &self.body
     }
     fn objects(&self) -> &[Object] {

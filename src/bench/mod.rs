@@ -5,7 +5,7 @@ pub mod ipc;
 pub mod system;
 
 use anyhow::{Result, bail};
-use goalrl_actor::env::{Ant, Env, HalfCheetah, MujocoBody, PointMass, assets_dir};
+use goalrl_actor::env::{Ant, Body, HalfCheetah, MujocoBody, PointMass, assets_dir};
 use goalrl_actor::env::{BodyConfig, BodyKind};
 use goalrl_actor::task::{TaskConfig, TaskKind, make_task};
 use rand::{Rng, SeedableRng};
@@ -88,7 +88,7 @@ fn envs(scale: f64) -> Result<Vec<serde_json::Value>> {
 
 /// Our env step against a bare loop (ctrl write + FRAME_SKIP × mj_step) on the same model,
 /// alternated in rounds so both see the same machine; the ratio is of medians.
-fn mujoco_row<E: Env>(
+fn mujoco_row<E: Body>(
     name: &str,
     env: &mut E,
     budget: Duration,

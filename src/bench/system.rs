@@ -38,7 +38,7 @@ fn thread_cpu_s() -> f64 {
 /// CPU µs per env step of the body's physics alone, random actions in [−1, 1], a reset every
 /// 1000 steps (and whenever the Ant falls, as an episode would).
 fn bare_physics_cpu_us(body: BodyKind, seconds: f64) -> Result<f64> {
-    use goalrl_actor::env::{Ant, Env, FRAME_SKIP, HalfCheetah, MujocoBody, PointMass, assets_dir};
+    use goalrl_actor::env::{Ant, Body, FRAME_SKIP, HalfCheetah, MujocoBody, PointMass, assets_dir};
     use rand::{Rng, SeedableRng};
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
     let mut run = |step: &mut dyn FnMut(&[f32], u64), act: usize| {

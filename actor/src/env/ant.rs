@@ -4,7 +4,7 @@
 //! [0.2, 1.0] or the state is not finite.
 
 use super::mujoco::MujocoBody;
-use super::{BodyStep, EndReason, Env, EnvError, RewardTerms, check_action};
+use super::{Body, BodyStep, EndReason, EnvError, RewardTerms, check_action};
 use std::path::Path;
 
 const CTRL_COST_WEIGHT: f64 = 0.5;
@@ -80,7 +80,7 @@ impl Ant {
     }
 }
 
-impl Env for Ant {
+impl Body for Ant {
     fn name(&self) -> &'static str {
         "ant"
     }

@@ -2,7 +2,7 @@
 //! reward x_velocity − 0.1·Σa², never terminates.
 
 use super::mujoco::MujocoBody;
-use super::{BodyStep, Env, EnvError, RewardTerms, check_action};
+use super::{Body, BodyStep, EnvError, RewardTerms, check_action};
 use std::path::Path;
 
 const CTRL_COST_WEIGHT: f64 = 0.1;
@@ -53,7 +53,7 @@ impl HalfCheetah {
     }
 }
 
-impl Env for HalfCheetah {
+impl Body for HalfCheetah {
     fn name(&self) -> &'static str {
         "half_cheetah"
     }

@@ -1,7 +1,7 @@
-//! The bodies an agent controls, behind one [`Env`] interface: a 2-D point mass and MuJoCo's
+//! The bodies an agent controls, behind one [`Body`] interface: a 2-D point mass and MuJoCo's
 //! HalfCheetah and Ant with Gymnasium v5 semantics.
 //!
-//! An `Env` knows nothing of goals, apples or time limits; those belong to the tasks in
+//! An `Body` knows nothing of goals, apples or time limits; those belong to the tasks in
 //! [`crate::task`]. It reports its reward split into named terms, so that a task can add the
 //! control-based terms to an intrinsic reward (thesis eq. 5.1).
 
@@ -87,12 +87,12 @@ pub enum EnvError {
 ///
 /// `reset` then any number of `step`s; after a step that returned `end: Some(..)` the caller
 /// must `reset` before stepping again.
-pub trait Env: Send {
+pub trait Body: Send {
     /// Name used in configs and messages.
     fn name(&self) -> &'static str;
     fn obs_dim(&self) -> usize;
     fn act_dim(&self) -> usize;
-    /// Dimensions of [`Env::position`]: 1 (HalfCheetah) or 2 (Ant, point mass).
+    /// Dimensions of [`Body::position`]: 1 (HalfCheetah) or 2 (Ant, point mass).
     fn pos_dim(&self) -> usize;
     /// Time one step stands for, in seconds (1 for the point mass, whose unit is the step).
     fn dt(&self) -> f64;
@@ -111,7 +111,7 @@ pub trait Env: Send {
     fn position(&self) -> &[f64];
 }
 
-impl<E: Env + ?Sized> Env for Box<E> {
+impl<E: Body + ?Sized> Body for Box<E> {
     fn name(&self) -> &'static str {
         (**self).name()
     }
@@ -182,7 +182,7 @@ impl Default for BodyConfig {
 }
 
 /// Builds the body a config names.
-pub fn make_body(cfg: &BodyConfig) -> Result<Box<dyn Env>, EnvError> {
+pub fn make_body(cfg: &BodyConfig) -> Result<Box<dyn Body>, EnvError> {
     let dir = cfg.assets_dir.clone().unwrap_or_else(assets_dir);
     Ok(match cfg.body {
         BodyKind::PointMass => Box::new(PointMass::new()),

@@ -4,7 +4,7 @@
 //! Time is counted in steps (dt = 1), so α = 1/dt = 1 in eq. 5.1. Reset places the mass at the
 //! origin at rest: the episode's randomness comes from the task (object placement, goals).
 
-use super::{BodyStep, Env, EnvError, RewardTerms, check_action};
+use super::{Body, BodyStep, EnvError, RewardTerms, check_action};
 
 /// Largest acceleration per component per step (a_max).
 pub const A_MAX: f64 = 0.1;
@@ -26,7 +26,7 @@ impl PointMass {
     }
 }
 
-impl Env for PointMass {
+impl Body for PointMass {
     fn name(&self) -> &'static str {
         "point_mass"
     }

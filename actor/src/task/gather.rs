@@ -7,11 +7,11 @@
 //! then bombs, x then y). Extrinsic reward: +1 per apple, −1 per bomb, nothing else.
 
 use super::{EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
-use crate::env::{Env, EnvError};
+use crate::env::{Body, EnvError};
 use rand::Rng;
 
 /// The gather task over a 2-D body.
-pub struct Gather<E: Env> {
+pub struct Gather<E: Body> {
     env: E,
     spec: TaskSpec,
     range: f64,
@@ -22,7 +22,7 @@ pub struct Gather<E: Env> {
     stats: EpisodeCounters,
 }
 
-impl<E: Env> Gather<E> {
+impl<E: Body> Gather<E> {
     pub fn new(env: E, cfg: &TaskConfig, episode_len: usize) -> Result<Self, EnvError> {
         if env.pos_dim() != 2 {
             return Err(EnvError::Config(format!(
@@ -78,7 +78,7 @@ impl<E: Env> Gather<E> {
     }
 }
 
-impl<E: Env> Task for Gather<E> {
+impl<E: Body> Task for Gather<E> {
     fn spec(&self) -> &TaskSpec {
         &self.spec
     }
@@ -133,7 +133,7 @@ impl<E: Env> Task for Gather<E> {
     fn observation(&self) -> &[f64] {
         &self.obs
     }
-    fn body(&self) -> &dyn Env {
+    fn body(&self) -> &dyn Body {
         &self.env
     }
     fn objects(&self) -> &[Object] {

@@ -8,7 +8,7 @@ mod random_goals;
 pub use gather::Gather;
 pub use random_goals::RandomGoals;
 
-use crate::env::{BodyConfig, BodyKind, EndReason, Env, EnvError, RewardTerms, make_body};
+use crate::env::{Body, BodyConfig, BodyKind, EndReason, EnvError, RewardTerms, make_body};
 use serde::{Deserialize, Serialize};
 
 /// Which task to run.
@@ -203,7 +203,7 @@ pub trait Task: Send {
     /// The task observation (what the flat baseline sees).
     fn observation(&self) -> &[f64];
     /// The body underneath (its observation and position).
-    fn body(&self) -> &dyn Env;
+    fn body(&self) -> &dyn Body;
     /// Random goals: the active goal.
     fn goal(&self) -> Option<&[f64]> {
         None

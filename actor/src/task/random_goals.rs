@@ -7,12 +7,12 @@
 //! measured against the goal that was active during the step.
 
 use super::{EpisodeCounters, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
-use crate::env::{Env, EnvError};
+use crate::env::{Body, EnvError};
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 
 /// The random-goals task over any body.
-pub struct RandomGoals<E: Env> {
+pub struct RandomGoals<E: Body> {
     env: E,
     spec: TaskSpec,
     distance: f64,
@@ -25,7 +25,7 @@ pub struct RandomGoals<E: Env> {
     stats: EpisodeCounters,
 }
 
-impl<E: Env> RandomGoals<E> {
+impl<E: Body> RandomGoals<E> {
     pub fn new(env: E, cfg: &TaskConfig, episode_len: usize) -> Self {
         let (body_obs_dim, pos_dim) = (env.obs_dim(), env.pos_dim());
         let spec = TaskSpec {
@@ -81,7 +81,7 @@ impl<E: Env> RandomGoals<E> {
     }
 }
 
-impl<E: Env> Task for RandomGoals<E> {
+impl<E: Body> Task for RandomGoals<E> {
     fn spec(&self) -> &TaskSpec {
         &self.spec
     }
@@ -127,7 +127,7 @@ impl<E: Env> Task for RandomGoals<E> {
     fn observation(&self) -> &[f64] {
         &self.obs
     }
-    fn body(&self) -> &dyn Env {
+    fn body(&self) -> &dyn Body {
         &self.env
     }
     fn goal(&self) -> Option<&[f64]> {
