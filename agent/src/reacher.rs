@@ -14,7 +14,9 @@ use nalgebra::DMatrix;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-/// The `[reacher]` (or `[flat]`) network settings; defaults from table 5.1.
+/// The `[reacher]` section: the LSTM actor-critic's settings, for πR and for the flat baseline
+/// alike (the flat agent is that network without a goal, and its updates count as πR's in
+/// `metrics.csv`); defaults from table 5.1.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReacherConfig {
