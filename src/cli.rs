@@ -59,6 +59,10 @@ pub enum Command {
         /// Seed of parameters, environments and sampling (sets run.seed; default 0).
         #[arg(long)]
         seed: Option<u64>,
+        /// Evaluate the newest checkpoint with the mean policy every this many seconds, into
+        /// eval.csv (sets run.eval_every_s; default: never; run.eval_episodes episodes each).
+        #[arg(long)]
+        eval_every_s: Option<f64>,
         /// Continue the run in this directory from its newest checkpoint; budgets are totals,
         /// so give a larger --max-minutes / --max-env-steps than it has already used.
         #[arg(long)]
@@ -236,7 +240,14 @@ pub fn run(cli: Cli) -> Result<i32> {
             }
         }
         Command::Learner { run_dir, run_id, actors, resume, deterministic } => {
-            return run::learner_process(&run::RunArgs { run_dir, run_id, actors, resume, deterministic });
+            return run::learner_process(&run::RunArgs {
+                run_dir,
+                run_id,
+                actors,
+                resume,
+                deterministic,
+                eval: None,
+            });
         }
         Command::Actor { run_dir, run_id, actor_id, config, deterministic } => {
             return run::actor_process(&run_dir, &run_id, actor_id, config.as_deref(), deterministic);
@@ -249,11 +260,15 @@ pub fn run(cli: Cli) -> Result<i32> {
             max_env_steps,
             max_minutes,
             seed,
+            eval_every_s,
             resume,
             serial,
             deterministic,
             mut sets,
         } => {
+            if let Some(s) = eval_every_s {
+                sets.push(format!("run.eval_every_s={s}"));
+            }
             if actors == Some(0) {
                 bail!("--actors must be at least 1");
             }

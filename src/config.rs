@@ -117,6 +117,12 @@ pub struct RunSection {
     pub checkpoint_every_s: f64,
     /// How long an actor waits for its learner.
     pub connect_timeout_s: f64,
+    /// Evaluate the newest checkpoint with the mean policy this often, into `eval.csv` beside
+    /// `metrics.csv` (default: never). The evaluation is a child process at the lowest CPU
+    /// priority, so it takes what training leaves.
+    pub eval_every_s: Option<f64>,
+    /// Episodes per periodic evaluation.
+    pub eval_episodes: usize,
 }
 
 impl Default for RunSection {
@@ -136,6 +142,8 @@ impl Default for RunSection {
             report_every_s: 5.0,
             checkpoint_every_s: 60.0,
             connect_timeout_s: 30.0,
+            eval_every_s: None,
+            eval_episodes: 20,
         }
     }
 }
@@ -296,6 +304,7 @@ impl Config {
             ("run.setter_t_max", r.setter_t_max),
             ("run.envs_per_actor", r.envs_per_actor),
             ("run.batch_fragments", r.batch_fragments),
+            ("run.eval_episodes", r.eval_episodes),
             ("run.setter_batch_fragments", r.setter_batch_fragments),
             ("reacher.hidden", self.reacher.hidden),
             ("setter.hidden", self.setter.hidden),
@@ -393,6 +402,9 @@ impl Config {
             ("run.checkpoint_every_s", r.checkpoint_every_s, Seconds),
             ("run.connect_timeout_s", r.connect_timeout_s, Seconds),
         ];
+        if let Some(s) = r.eval_every_s {
+            checks.push(("run.eval_every_s", s, Seconds));
+        }
         if let Some(l) = ra.gae_lambda {
             checks.push(("reacher_a3c.gae_lambda", l as f64, ZeroToOne));
         }

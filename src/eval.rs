@@ -90,6 +90,7 @@ pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<
     }
     let mut out = summary(&sink.done);
     out["checkpoint_version"] = json!(ck.counters.version);
+    out["checkpoint_wall_s"] = json!(ck.wall_s);
     out["env_steps_trained"] = json!(ck.counters.env_steps);
     Ok(out)
 }

@@ -10,12 +10,17 @@ fn column(rows: &[Vec<String>], header: &[String], name: &str) -> Vec<Option<f64
     rows.iter().map(|r| r.get(i).and_then(|v| v.parse().ok())).collect()
 }
 
-fn read_metrics(dir: &Path) -> Result<(Vec<String>, Vec<Vec<String>>)> {
-    let path = dir.join("metrics.csv");
+/// A run's `file` (metrics.csv or eval.csv) as header and rows.
+fn read_csv(dir: &Path, file: &str) -> Result<(Vec<String>, Vec<Vec<String>>)> {
+    let path = dir.join(file);
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines();
-    let header: Vec<String> =
-        lines.next().context("empty metrics.csv")?.split(',').map(String::from).collect();
+    let header: Vec<String> = lines
+        .next()
+        .with_context(|| format!("empty {}", path.display()))?
+        .split(',')
+        .map(String::from)
+        .collect();
     let rows = lines.map(|l| l.split(',').map(String::from).collect()).collect();
     Ok((header, rows))
 }
@@ -67,9 +72,13 @@ impl Group {
     }
 }
 
-/// `metric` over the column `x` (scaled by `x_scale`) for one run.
-fn curve(dir: &Path, x: &str, x_scale: f64, metric: &str) -> Result<Vec<(f64, f64)>> {
-    let (h, rows) = read_metrics(dir)?;
+/// `metric` of `file` over its column `x` (scaled by `x_scale`) for one run. A run without
+/// `eval.csv` (no periodic evaluation) has no evaluation curve.
+fn curve(dir: &Path, file: &str, x: &str, x_scale: f64, metric: &str) -> Result<Vec<(f64, f64)>> {
+    if file == "eval.csv" && !dir.join(file).exists() {
+        return Ok(Vec::new());
+    }
+    let (h, rows) = read_csv(dir, file)?;
     let xs = column(&rows, &h, x);
     let y = column(&rows, &h, metric);
     Ok(xs.iter().zip(&y).filter_map(|(a, b)| Some(((*a)? * x_scale, (*b)?))).collect())
@@ -110,8 +119,9 @@ fn band(curves: &[Vec<(f64, f64)>]) -> Vec<(f64, f64, f64)> {
         .collect()
 }
 
-/// Draws return, goals reached and % of goals reached over env steps and over wall time, one
-/// line per group (its runs averaged, ±1 std shaded) into `out`. Returns the files written.
+/// Draws return, goals reached and % of goals reached over env steps and over wall time, and
+/// the periodic evaluation's return where there is one, one line per group (its runs
+/// averaged, ±1 std shaded) into `out`. Returns the files written.
 pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
     use plotters::prelude::*;
     if groups.iter().all(|g| g.runs.is_empty()) {
@@ -119,19 +129,23 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
     }
     let mut written = Vec::new();
     let metrics = [
-        ("return_mean", "episode return", "curve_return"),
-        ("goals_reached_mean", "goals reached per episode", "curve_goals"),
-        ("goals_reached_pct", "goals reached (% of goals set)", "curve_goals_pct"),
+        ("metrics.csv", "return_mean", "episode return", "curve_return"),
+        ("metrics.csv", "goals_reached_mean", "goals reached per episode", "curve_goals"),
+        ("metrics.csv", "goals_reached_pct", "goals reached (% of goals set)", "curve_goals_pct"),
+        ("eval.csv", "return_mean", "evaluation return (mean policy)", "curve_eval_return"),
     ];
-    let axes =
-        [("env_steps", 1.0, "environment steps", ""), ("wall_s", 1.0 / 60.0, "wall time (minutes)", "_time")];
-    for ((metric, label, file), (x_col, x_scale, x_desc, suffix)) in
+    let axes = [
+        (["env_steps", "env_steps_trained"], 1.0, "environment steps", ""),
+        (["wall_s", "checkpoint_wall_s"], 1.0 / 60.0, "wall time (minutes)", "_time"),
+    ];
+    for ((csv, metric, label, file), (x_cols, x_scale, x_desc, suffix)) in
         metrics.iter().flat_map(|m| axes.iter().map(move |a| (m, a)))
     {
+        let x_col = if *csv == "eval.csv" { x_cols[1] } else { x_cols[0] };
         let mut series = Vec::new();
         for g in groups {
             let curves =
-                g.runs.iter().map(|r| curve(r, x_col, *x_scale, metric)).collect::<Result<Vec<_>>>()?;
+                g.runs.iter().map(|r| curve(r, csv, x_col, *x_scale, metric)).collect::<Result<Vec<_>>>()?;
             let b = band(&curves);
             if !b.is_empty() {
                 let name = if g.runs.len() > 1 {

@@ -175,11 +175,13 @@ pub struct RunArgs {
     pub resume: bool,
     /// One actor that waits for every update: the run is a function of config and seed.
     pub deterministic: bool,
+    /// Periodic evaluation: every this often, this many episodes (`run.eval_every_s`).
+    pub eval: Option<(Duration, usize)>,
 }
 
 /// `goalrl learner`: returns the process exit code.
 pub fn learner_process(a: &RunArgs) -> Result<i32> {
-    let RunArgs { run_dir, run_id, actors, resume, deterministic } = a;
+    let RunArgs { run_dir, run_id, actors, resume, deterministic, .. } = a;
     let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
     let config = Config::load(&run_dir.join("config.toml"), &[])?;
     let s = setup(&config, run_id)?;
@@ -286,7 +288,11 @@ pub fn train(
         actors.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
     };
     tracing::info!(run_dir = %dir.display(), actors = n, serial, deterministic, "training");
-    let args = RunArgs { run_dir: dir.clone(), run_id, actors: n, resume: resuming, deterministic };
+    let eval = cfg.run.eval_every_s.map(|s| (Duration::from_secs_f64(s), cfg.run.eval_episodes));
+    if eval.is_some() && serial {
+        tracing::warn!("run.eval_every_s is ignored with --serial");
+    }
+    let args = RunArgs { run_dir: dir.clone(), run_id, actors: n, resume: resuming, deterministic, eval };
     let code = if serial { self::serial(&cfg, &args)? } else { supervise(&args)? };
     Ok((code, dir))
 }
@@ -355,7 +361,7 @@ pub fn supervise(a: &RunArgs) -> Result<i32> {
 }
 
 async fn supervise_async(a: &RunArgs) -> Result<i32> {
-    let RunArgs { run_dir, run_id, actors, resume, deterministic } = a;
+    let RunArgs { run_dir, run_id, actors, resume, deterministic, eval } = a;
     let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
     let spawner = Spawner {
@@ -374,6 +380,9 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
     let mut interrupted = false;
     let signal = |kind| tokio::signal::unix::signal(kind).context("installing a signal handler");
     let (mut sigint, mut sigterm) = (signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?);
+    let mut evaluator = eval.map(|(_, episodes)| Evaluator::new(&spawner, episodes));
+    let mut eval_tick = tokio::time::interval(eval.map_or(Duration::from_secs(3600), |e| e.0));
+    eval_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let interrupt = |learner: &tokio::process::Child| {
         if let Some(pid) = learner.id() {
             // SAFETY: kill(2) with a child's pid and a valid signal number.
@@ -428,6 +437,11 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 tracing::info!("interrupted; waiting for the learner's final checkpoint");
                 interrupted = true;
             }
+            _ = eval_tick.tick(), if evaluator.is_some() && !interrupted => {
+                if let Some(e) = evaluator.as_mut() {
+                    e.tick();
+                }
+            }
             (i, status) = crew.next_exit() => {
                 if interrupted || !crew.exited(i, status, &spawner, &current_id).await? {
                     continue;
@@ -441,6 +455,90 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
             }
         }
     }
+}
+
+/// Periodic evaluation (`run.eval_every_s`): the newest checkpoint, when it is new, goes to a
+/// `goalrl eval` child at the lowest CPU priority, and its summary becomes a row of `eval.csv`.
+struct Evaluator {
+    exe: PathBuf,
+    run_dir: PathBuf,
+    episodes: usize,
+    /// The checkpoint last given to an evaluation, and whether one is still running.
+    last: Option<PathBuf>,
+    busy: Arc<AtomicBool>,
+}
+
+/// `eval.csv`'s columns: fields of `goalrl eval --json`.
+pub const EVAL_COLUMNS: [&str; 9] = [
+    "checkpoint_wall_s",
+    "env_steps_trained",
+    "checkpoint_version",
+    "episodes",
+    "return_mean",
+    "return_std",
+    "goals_reached_pct",
+    "apples_mean",
+    "bombs_mean",
+];
+
+impl Evaluator {
+    fn new(spawner: &Spawner, episodes: usize) -> Self {
+        let (exe, run_dir) = (spawner.exe.clone(), spawner.run_dir.to_path_buf());
+        Self { exe, run_dir, episodes, last: None, busy: Arc::new(AtomicBool::new(false)) }
+    }
+
+    /// Starts an evaluation of the newest checkpoint unless one runs or it was evaluated.
+    fn tick(&mut self) {
+        let Ok(newest) = checkpoint::latest(&self.run_dir.join("checkpoints")) else { return };
+        if self.busy.load(Ordering::Relaxed) || self.last.as_ref() == Some(&newest) {
+            return;
+        }
+        self.last = Some(newest.clone());
+        self.busy.store(true, Ordering::Relaxed);
+        let mut cmd = tokio::process::Command::new(&self.exe);
+        cmd.arg("eval").arg("--checkpoint").arg(&newest);
+        cmd.args(["--episodes", &self.episodes.to_string(), "--json"]);
+        cmd.stdin(std::process::Stdio::null()).kill_on_drop(true);
+        // SAFETY: nice(2) in the child before exec; it only lowers that process's priority.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::nice(19);
+                Ok(())
+            });
+        }
+        let (busy, csv) = (self.busy.clone(), self.run_dir.join("eval.csv"));
+        tokio::spawn(async move {
+            match cmd.output().await {
+                Ok(out) if out.status.success() => {
+                    if let Err(e) = append_eval_row(&csv, &out.stdout) {
+                        tracing::warn!("periodic evaluation of {}: {e:#}", newest.display());
+                    }
+                }
+                Ok(out) => {
+                    let err = String::from_utf8_lossy(&out.stderr);
+                    tracing::warn!("periodic evaluation of {} failed: {}", newest.display(), err.trim());
+                }
+                Err(e) => tracing::warn!("periodic evaluation could not start: {e}"),
+            }
+            busy.store(false, Ordering::Relaxed);
+        });
+    }
+}
+
+/// Appends `goalrl eval --json`'s summary to `eval.csv` (writing the header first if new).
+fn append_eval_row(csv: &Path, json: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let v: serde_json::Value = serde_json::from_slice(json).context("reading goalrl eval's JSON")?;
+    let cell = |c: &str| v[c].as_f64().map_or(String::new(), |x| x.to_string());
+    let row: Vec<String> = EVAL_COLUMNS.iter().map(|c| cell(c)).collect();
+    let fresh = !csv.exists();
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(csv)?;
+    if fresh {
+        writeln!(f, "{}", EVAL_COLUMNS.join(","))?;
+    }
+    writeln!(f, "{}", row.join(","))?;
+    tracing::info!("evaluation at {} steps: return {} over {} episodes", row[1], row[4], row[3]);
+    Ok(())
 }
 
 /// The run's actor processes: each one's child, its restart budget, and why it is gone for

@@ -466,3 +466,39 @@ fn killing_the_supervisor_ends_its_learner_and_actors() {
     });
     assert!(read(dir.join("learner.log")).contains("learner done"), "the learner stopped cleanly");
 }
+
+/// `--eval-every-s`: the newest checkpoint is evaluated with the mean policy while training
+/// runs, one `eval.csv` row per new checkpoint, and `goalrl plot` draws it.
+#[test]
+fn periodic_evaluation_writes_eval_csv_and_its_curve() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("evaluated");
+    let out = train(
+        &dir,
+        &[
+            "--actors",
+            "1",
+            "--max-minutes",
+            "0.25",
+            "--eval-every-s",
+            "1",
+            "--set",
+            "run.checkpoint_every_s=2",
+        ],
+    );
+    assert!(out.status.success());
+    let text = std::fs::read_to_string(dir.join("eval.csv")).expect("eval.csv");
+    let mut lines = text.lines();
+    assert_eq!(lines.next().unwrap(), goalrl::run::EVAL_COLUMNS.join(","));
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert!(rows.len() >= 2, "one row per new checkpoint: {text}");
+    for r in &rows {
+        assert!(r.iter().all(|v| v.is_finite()), "{r:?}");
+        assert_eq!(r[3], 20.0, "run.eval_episodes episodes");
+    }
+    assert!(rows.windows(2).all(|w| w[1][2] > w[0][2]), "each row a newer checkpoint: {text}");
+    let figs = tmp.path().join("figs");
+    let out = goalrl().arg("plot").arg(&dir).arg("--out").arg(&figs).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(figs.join("curve_eval_return_time.png").exists());
+}
