@@ -273,7 +273,7 @@ impl Config {
             ("task.goal_threshold", "agent.goal_threshold", legacy.0, cfg.task.goal_threshold),
             ("task.max_goal_steps", "agent.g_max", legacy.1, cfg.task.max_goal_steps as f64),
         ] {
-            if old.is_some_and(|v| random && !((v - new).abs() <= 1e-6 * new.abs())) {
+            if old.is_some_and(|v| random && ((v - new).abs() > 1e-6 * new.abs() || v.is_nan())) {
                 bail!("{key} is now {now} (one goal rule for both levels); move its value there");
             }
         }
