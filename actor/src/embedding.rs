@@ -231,6 +231,15 @@ impl Phi {
                 }
                 None => z.fill(0.0),
             },
+            // Hard attention needs only the attended part: this runs two or three times per
+            // environment step, and the whole input is P parts plus the flags.
+            (Embedding::Attention, Some(input)) if input.kind == AttentionKind::Hard => {
+                let part = &input.parts[action.choice];
+                let obs = &task.observation()[part.offset..part.offset + PART_DIM];
+                for (zd, &o) in z.iter_mut().zip(obs) {
+                    *zd = input.goal_scale * (o as f32 * part.scale);
+                }
+            }
             (Embedding::Attention, Some(input)) => {
                 x.resize(input.len(), 0.0);
                 input.write(task, x);
