@@ -76,6 +76,49 @@ pub enum Command {
         /// Override a config key, e.g. --set reacher.hidden=32 (repeatable).
         #[arg(long = "set")]
         sets: Vec<String>,
+        /// Also accept remote actor groups (`goalrl actors --connect`) on this Zenoh locator,
+        /// e.g. tcp/0.0.0.0:7447; they must present the run's `secret` file. With --actors 0
+        /// the learner trains on remote actors only.
+        #[arg(long)]
+        listen: Option<String>,
+    },
+    /// Runs N actor processes on this host for a learner elsewhere (`goalrl train --listen`):
+    /// the run's spec and config come from the learner.
+    Actors {
+        /// The learner's locator, e.g. tcp/learner-host:7447.
+        #[arg(long)]
+        connect: String,
+        /// Actor processes on this host.
+        #[arg(long, default_value_t = 1)]
+        count: usize,
+        /// A copy of the learner run directory's `secret` file.
+        #[arg(long)]
+        secret_file: PathBuf,
+        /// Where this group's config, logs and traffic.json go (default: runs/remote-<time>-<pid>).
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        /// The group's name in the learner's log; rejoining under it keeps its actor ids
+        /// (default: host name and process id).
+        #[arg(long)]
+        group: Option<String>,
+        /// Seconds to wait for the learner, and that it may stay silent before this group
+        /// joins again.
+        #[arg(long, default_value_t = 60.0)]
+        timeout_s: f64,
+    },
+    /// The learner host's gateway for remote actors (started by `train --listen`).
+    #[command(hide = true)]
+    Gateway {
+        #[arg(long)]
+        run_dir: PathBuf,
+        #[arg(long)]
+        run_id: String,
+        #[arg(long)]
+        listen: String,
+        #[arg(long)]
+        first_remote_id: u32,
+        #[arg(long)]
+        remote_slots: u32,
     },
     /// The learner process (started by `train`).
     Learner {
@@ -247,10 +290,32 @@ pub fn run(cli: Cli) -> Result<i32> {
                 resume,
                 deterministic,
                 eval: None,
+                listen: None,
             });
         }
         Command::Actor { run_dir, run_id, actor_id, config, deterministic } => {
             return run::actor_process(&run_dir, &run_id, actor_id, config.as_deref(), deterministic);
+        }
+        Command::Gateway { run_dir, run_id, listen, first_remote_id, remote_slots } => {
+            let a = crate::remote::GatewayArgs { run_dir, run_id, listen, first_remote_id, remote_slots };
+            return crate::remote::gateway_process(&a);
+        }
+        Command::Actors { connect, count, secret_file, run_dir, group, timeout_s } => {
+            if !(timeout_s.is_finite() && timeout_s > 0.0) {
+                bail!("--timeout-s must be a positive number of seconds, got {timeout_s}");
+            }
+            let run_dir = match run_dir {
+                Some(d) => d,
+                None => {
+                    let stamp = std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_secs());
+                    PathBuf::from("runs").join(format!("remote-{stamp}-{}", std::process::id()))
+                }
+            };
+            let timeout = std::time::Duration::from_secs_f64(timeout_s);
+            let a = crate::remote::GroupArgs { connect, count, secret_file, run_dir, group, timeout };
+            return crate::remote::actor_group(&a);
         }
         Command::Train {
             config,
@@ -265,12 +330,13 @@ pub fn run(cli: Cli) -> Result<i32> {
             serial,
             deterministic,
             mut sets,
+            listen,
         } => {
             if let Some(s) = eval_every_s {
                 sets.push(format!("run.eval_every_s={s}"));
             }
-            if actors == Some(0) {
-                bail!("--actors must be at least 1");
+            if actors == Some(0) && listen.is_none() {
+                bail!("--actors must be at least 1 (0 only with --listen, for remote actors alone)");
             }
             if let Some(k) = envs_per_actor {
                 sets.push(format!("run.envs_per_actor={k}"));
@@ -285,7 +351,7 @@ pub fn run(cli: Cli) -> Result<i32> {
                 sets.push(format!("run.seed={s}"));
             }
             let (code, dir) =
-                run::train(config.as_deref(), resume, run_dir, &sets, actors, serial, deterministic)?;
+                run::train(config.as_deref(), resume, run_dir, &sets, actors, serial, deterministic, listen)?;
             println!("{}", dir.display());
             return Ok(code);
         }

@@ -123,6 +123,8 @@ pub struct RunSection {
     pub eval_every_s: Option<f64>,
     /// Episodes per periodic evaluation.
     pub eval_episodes: usize,
+    /// Actor ids the learner keeps for remote actor groups when it listens (`--listen`).
+    pub remote_actors: usize,
 }
 
 impl Default for RunSection {
@@ -144,6 +146,7 @@ impl Default for RunSection {
             connect_timeout_s: 30.0,
             eval_every_s: None,
             eval_episodes: 20,
+            remote_actors: 8,
         }
     }
 }
@@ -305,6 +308,7 @@ impl Config {
             ("run.envs_per_actor", r.envs_per_actor),
             ("run.batch_fragments", r.batch_fragments),
             ("run.eval_episodes", r.eval_episodes),
+            ("run.remote_actors", r.remote_actors),
             ("run.setter_batch_fragments", r.setter_batch_fragments),
             ("reacher.hidden", self.reacher.hidden),
             ("setter.hidden", self.setter.hidden),

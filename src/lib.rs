@@ -7,8 +7,10 @@
 //! - `actor/` (crate `goalrl-actor`): environments, tasks, rollout, actor worker.
 //! - `learner/` (crate `goalrl-learner`): update steps (pure), the learner worker loop,
 //!   checkpoints, `metrics.csv`.
+//! - `remote/` (crate `goalrl-remote`): the Zenoh gateways that bridge a run between hosts.
 //! - this crate: the CLI ([`cli`]), configs ([`config`]), processes and supervision ([`run`]),
 //!   evaluation and the gather oracle ([`eval`]), logging ([`logging`]), figures ([`plot`]),
+//!   remote actor groups and the learner host's gateway ([`remote`]),
 //!   and `goalrl bench` ([`bench`]: `envs` and `nn` in `bench/mod.rs`, [`bench::ipc`],
 //!   [`bench::system`]).
 
@@ -18,4 +20,5 @@ pub mod config;
 pub mod eval;
 pub mod logging;
 pub mod plot;
+pub mod remote;
 pub mod run;

@@ -6,12 +6,14 @@ use tracing_subscriber::util::SubscriberInitExt;
 
 fn filter() -> EnvFilter {
     EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        EnvFilter::new("info,mujoco::time_cmp=off,mujoco_rs=warn,iceoryx2_bb_loggers::tracing=error")
+        EnvFilter::new(
+            "info,mujoco::time_cmp=off,mujoco_rs=warn,iceoryx2_bb_loggers::tracing=error,zenoh=error",
+        )
     })
 }
 
 /// Logs to stderr, filtered by `RUST_LOG` (default: info, minus MuJoCo's compile-time chatter
-/// and iceoryx2's own notes), and to `file` as well when given.
+/// and iceoryx2's and Zenoh's own notes), and to `file` as well when given.
 pub fn init(file: Option<&std::path::Path>) {
     // Colour only on a terminal: an actor's stderr is its log file, `train > log` a pipe.
     use std::io::IsTerminal;

@@ -177,6 +177,8 @@ pub struct RunArgs {
     pub deterministic: bool,
     /// Periodic evaluation: every this often, this many episodes (`run.eval_every_s`).
     pub eval: Option<(Duration, usize)>,
+    /// Accept remote actor groups on this Zenoh locator, with this many actor ids for them.
+    pub listen: Option<(String, usize)>,
 }
 
 /// `goalrl learner`: returns the process exit code.
@@ -264,6 +266,7 @@ pub fn train(
     actors: Option<usize>,
     serial: bool,
     deterministic: bool,
+    listen: Option<String>,
 ) -> Result<(i32, PathBuf)> {
     let (cfg, dir, resuming) = match resume {
         Some(dir) => {
@@ -292,7 +295,23 @@ pub fn train(
     if eval.is_some() && serial {
         tracing::warn!("run.eval_every_s is ignored with --serial");
     }
-    let args = RunArgs { run_dir: dir.clone(), run_id, actors: n, resume: resuming, deterministic, eval };
+    if listen.is_some() && (serial || deterministic) {
+        bail!("--listen needs supervised processes: drop --serial / --deterministic");
+    }
+    let listen = match listen {
+        Some(l) => {
+            let secret = crate::remote::ensure_secret(&dir)?;
+            tracing::info!(
+                "remote actor groups join with: goalrl actors --connect {} --count N --secret-file {} (copy the file to their host)",
+                l.replace("0.0.0.0", "<this-host>"),
+                secret.display()
+            );
+            Some((l, cfg.run.remote_actors))
+        }
+        None => None,
+    };
+    let args =
+        RunArgs { run_dir: dir.clone(), run_id, actors: n, resume: resuming, deterministic, eval, listen };
     let code = if serial { self::serial(&cfg, &args)? } else { supervise(&args)? };
     Ok((code, dir))
 }
@@ -361,20 +380,26 @@ pub fn supervise(a: &RunArgs) -> Result<i32> {
 }
 
 async fn supervise_async(a: &RunArgs) -> Result<i32> {
-    let RunArgs { run_dir, run_id, actors, resume, deterministic, eval } = a;
+    let RunArgs { run_dir, run_id, actors, resume, deterministic, eval, listen } = a;
     let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
     let spawner = Spawner {
         exe: std::env::current_exe().context("locating the goalrl executable")?,
         run_dir,
         actors,
+        first_actor: 0,
         deterministic,
     };
+    let mut gateway = listen.as_ref().map(|(l, slots)| Gateway::new(l, *slots));
     // Each learner incarnation gets its own run id, so nothing of a dead one's shared memory
     // can be mistaken for the new one's.
     let mut current_id = run_id.to_string();
-    let mut learner = spawner.learner(&current_id, resume)?;
+    let remote_slots = gateway.as_ref().map_or(0, |g| g.slots);
+    let mut learner = spawner.learner(&current_id, resume, remote_slots)?;
     let mut crew = Actors::spawn(&spawner, &current_id)?;
+    if let Some(g) = gateway.as_mut() {
+        g.spawn(&spawner, &current_id)?;
+    }
     let mut learner_restarts = Restarts::new();
     let mut incarnation = 0u32;
     let mut interrupted = false;
@@ -400,6 +425,9 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 if let Some(backoff) = backoff {
                     // ---- restart the learner from its newest checkpoint, with fresh actors
                     crew.kill().await;
+                    if let Some(g) = gateway.as_mut() {
+                        g.kill().await;
+                    }
                     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
                     let resume = checkpoint::latest(&run_dir.join("checkpoints")).is_ok();
                     tracing::warn!(
@@ -409,13 +437,19 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                     tokio::time::sleep(backoff).await;
                     incarnation += 1;
                     current_id = format!("{run_id}-r{incarnation}");
-                    learner = spawner.learner(&current_id, resume)?;
+                    learner = spawner.learner(&current_id, resume, remote_slots)?;
                     learner_restarts.started();
                     crew.respawn(&spawner, &current_id)?;
+                    if let Some(g) = gateway.as_mut() {
+                        g.spawn(&spawner, &current_id)?;
+                    }
                     continue;
                 }
                 // The learner told the actors to stop; give them a moment, then end them.
                 crew.finish().await;
+                if let Some(g) = gateway.as_mut() {
+                    g.finish().await;
+                }
                 goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
                 if crashed {
                     bail!(
@@ -442,6 +476,11 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                     e.tick();
                 }
             }
+            status = Gateway::wait(&mut gateway) => {
+                if let Some(g) = gateway.as_mut() {
+                    g.exited(status, &spawner, &current_id, interrupted).await?;
+                }
+            }
             (i, status) = crew.next_exit() => {
                 if interrupted || !crew.exited(i, status, &spawner, &current_id).await? {
                     continue;
@@ -451,7 +490,7 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 let _ = tokio::time::timeout(Duration::from_secs(30), learner.wait()).await;
                 let _ = learner.start_kill();
                 goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-                bail!("every actor has stopped, so the run cannot go on:{}", gone_report(&crew.gone));
+                bail!("every actor has stopped, so the run cannot go on:{}", gone_report(&crew.gone, &spawner));
             }
         }
     }
@@ -543,21 +582,21 @@ fn append_eval_row(csv: &Path, json: &[u8]) -> Result<()> {
 
 /// The run's actor processes: each one's child, its restart budget, and why it is gone for
 /// good (refused the run, or died too often).
-struct Actors {
+pub(crate) struct Actors {
     children: Vec<Option<tokio::process::Child>>,
     restarts: Vec<Restarts>,
-    gone: Vec<Option<String>>,
+    pub(crate) gone: Vec<Option<String>>,
 }
 
 impl Actors {
-    fn spawn(spawner: &Spawner, run_id: &str) -> Result<Self> {
+    pub(crate) fn spawn(spawner: &Spawner, run_id: &str) -> Result<Self> {
         let n = spawner.actors;
         let children = (0..n).map(|i| spawner.actor(i, run_id).map(Some)).collect::<Result<_>>()?;
         Ok(Self { children, restarts: vec![Restarts::new(); n], gone: vec![None; n] })
     }
 
     /// The next actor to exit, and how.
-    async fn next_exit(&mut self) -> (usize, std::process::ExitStatus) {
+    pub(crate) async fn next_exit(&mut self) -> (usize, std::process::ExitStatus) {
         loop {
             for (i, c) in self.children.iter_mut().enumerate() {
                 if let Some(child) = c
@@ -572,7 +611,7 @@ impl Actors {
     }
 
     /// Kills every actor (the learner they served is gone).
-    async fn kill(&mut self) {
+    pub(crate) async fn kill(&mut self) {
         for c in self.children.iter_mut().flatten() {
             let _ = c.start_kill();
             let _ = c.wait().await;
@@ -580,7 +619,7 @@ impl Actors {
     }
 
     /// Gives every actor a moment to see the learner's shutdown, then ends it.
-    async fn finish(&mut self) {
+    pub(crate) async fn finish(&mut self) {
         for c in self.children.iter_mut().flatten() {
             let _ = tokio::time::timeout(Duration::from_secs(5), c.wait()).await;
             let _ = c.start_kill();
@@ -598,7 +637,7 @@ impl Actors {
 
     /// Actor `i` exited: restarts it within its budget, or marks it gone. True when every
     /// actor is gone.
-    async fn exited(
+    pub(crate) async fn exited(
         &mut self,
         i: usize,
         status: std::process::ExitStatus,
@@ -606,17 +645,17 @@ impl Actors {
         run_id: &str,
     ) -> Result<bool> {
         let code = status.code();
-        let log_path = spawner.run_dir.join(format!("actor-{i}.log"));
+        let log_path = spawner.actor_log(i);
         if code == Some(exit::OK) {
             return Ok(false);
         }
         if code == Some(exit::REFUSED) {
-            tracing::error!(actor = i, "actor refused the run; see {}", log_path.display());
+            tracing::error!(actor = spawner.actor_id(i), "actor refused the run; see {}", log_path.display());
             self.gone[i] = Some(format!("refused the run: {}", last_error(&log_path)));
         } else if let Some(backoff) = self.restarts[i].died() {
             goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
             tracing::warn!(
-                actor = i,
+                actor = spawner.actor_id(i),
                 ?status,
                 restart = self.restarts[i].count,
                 "actor died; restarting in {backoff:?}"
@@ -626,7 +665,11 @@ impl Actors {
             self.restarts[i].started();
             return Ok(false);
         } else {
-            tracing::error!(actor = i, "actor died {} times; not restarting it", Restarts::MAX + 1);
+            tracing::error!(
+                actor = spawner.actor_id(i),
+                "actor died {} times; not restarting it",
+                Restarts::MAX + 1
+            );
             let why = format!("died {} times (last: {status}): {}", Restarts::MAX + 1, last_error(&log_path));
             self.gone[i] = Some(why);
         }
@@ -634,12 +677,97 @@ impl Actors {
     }
 }
 
+/// The learner host's gateway process for remote actor groups (`--listen`): started with each
+/// learner incarnation, restarted within a budget when it dies; without it the run goes on
+/// with its local actors.
+struct Gateway {
+    listen: String,
+    slots: usize,
+    child: Option<tokio::process::Child>,
+    restarts: Restarts,
+}
+
+impl Gateway {
+    fn new(listen: &str, slots: usize) -> Self {
+        Self { listen: listen.to_string(), slots, child: None, restarts: Restarts::new() }
+    }
+
+    fn spawn(&mut self, spawner: &Spawner, run_id: &str) -> Result<()> {
+        let mut c = spawner.command("gateway", run_id);
+        c.args(["--listen", &self.listen])
+            .args(["--first-remote-id", &spawner.actors.to_string()])
+            .args(["--remote-slots", &self.slots.to_string()])
+            .arg("--log-file")
+            .arg(spawner.run_dir.join("gateway.log"));
+        self.child = Some(c.spawn().context("starting the gateway for remote actors")?);
+        tracing::debug!(run_id, listen = %self.listen, "gateway started");
+        self.restarts.started();
+        Ok(())
+    }
+
+    /// The gateway's exit (never, while there is none).
+    async fn wait(g: &mut Option<Self>) -> std::io::Result<std::process::ExitStatus> {
+        match g.as_mut().and_then(|g| g.child.as_mut()) {
+            Some(c) => c.wait().await,
+            None => std::future::pending().await,
+        }
+    }
+
+    async fn exited(
+        &mut self,
+        status: std::io::Result<std::process::ExitStatus>,
+        spawner: &Spawner<'_>,
+        run_id: &str,
+        interrupted: bool,
+    ) -> Result<()> {
+        self.child = None;
+        let status = status?;
+        if status.success() || interrupted {
+            return Ok(());
+        }
+        let log = spawner.run_dir.join("gateway.log");
+        match self.restarts.died() {
+            Some(backoff) => {
+                tracing::warn!(?status, "the gateway for remote actors died; restarting it in {backoff:?}");
+                tokio::time::sleep(backoff).await;
+                self.spawn(spawner, run_id)
+            }
+            None => {
+                tracing::error!(
+                    "the gateway died {} times ({}); remote actors cannot join, the run goes on with local ones",
+                    Restarts::MAX + 1,
+                    last_error(&log)
+                );
+                Ok(())
+            }
+        }
+    }
+
+    async fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.start_kill();
+            let _ = c.wait().await;
+        }
+    }
+
+    /// After the learner's shutdown: the gateway passes it on and exits; end it if it does not.
+    async fn finish(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = tokio::time::timeout(Duration::from_secs(5), c.wait()).await;
+            let _ = c.start_kill();
+        }
+    }
+}
+
 /// Starts the run's learner and actor processes (the same executable).
-struct Spawner<'a> {
-    exe: PathBuf,
-    run_dir: &'a Path,
-    actors: usize,
-    deterministic: bool,
+pub(crate) struct Spawner<'a> {
+    pub(crate) exe: PathBuf,
+    pub(crate) run_dir: &'a Path,
+    /// Actor processes; the `i`-th has run-wide id `first_actor + i` (remote groups start past
+    /// the learner host's own actors).
+    pub(crate) actors: usize,
+    pub(crate) first_actor: u32,
+    pub(crate) deterministic: bool,
 }
 
 impl Spawner<'_> {
@@ -662,9 +790,10 @@ impl Spawner<'_> {
         c
     }
 
-    fn learner(&self, run_id: &str, resume: bool) -> Result<tokio::process::Child> {
+    /// The learner, with `remote_slots` actor ids past the local ones for remote groups.
+    fn learner(&self, run_id: &str, resume: bool, remote_slots: usize) -> Result<tokio::process::Child> {
         let mut c = self.command("learner", run_id);
-        c.args(["--actors", &self.actors.to_string()])
+        c.args(["--actors", &(self.actors + remote_slots).to_string()])
             .arg("--log-file")
             .arg(self.run_dir.join("learner.log"));
         if resume {
@@ -673,9 +802,17 @@ impl Spawner<'_> {
         c.spawn().context("starting the learner")
     }
 
-    /// Actor `i`, its stdout and stderr appended to `actor-<i>.log`.
+    fn actor_id(&self, i: usize) -> u32 {
+        self.first_actor + i as u32
+    }
+
+    pub(crate) fn actor_log(&self, i: usize) -> PathBuf {
+        self.run_dir.join(format!("actor-{}.log", self.actor_id(i)))
+    }
+
+    /// Actor `i`, its stdout and stderr appended to `actor-<id>.log`.
     fn actor(&self, i: usize, run_id: &str) -> Result<tokio::process::Child> {
-        let name = format!("actor-{i}.log");
+        let name = format!("actor-{}.log", self.actor_id(i));
         let log = || {
             std::fs::OpenOptions::new()
                 .create(true)
@@ -684,8 +821,8 @@ impl Spawner<'_> {
                 .with_context(|| format!("opening {name}"))
         };
         let mut c = self.command("actor", run_id);
-        c.args(["--actor-id", &i.to_string()]).stdout(log()?).stderr(log()?);
-        c.spawn().with_context(|| format!("starting actor {i}"))
+        c.args(["--actor-id", &self.actor_id(i).to_string()]).stdout(log()?).stderr(log()?);
+        c.spawn().with_context(|| format!("starting actor {}", self.actor_id(i)))
     }
 }
 
@@ -693,7 +830,7 @@ impl Spawner<'_> {
 /// run of hours may lose many actors to outside causes; one that cannot start still gives up
 /// after [`Restarts::MAX`] restarts in a row.
 #[derive(Clone, Copy, Debug)]
-struct Restarts {
+pub(crate) struct Restarts {
     count: u32,
     since: std::time::Instant,
 }
@@ -723,8 +860,11 @@ impl Restarts {
 }
 
 /// One line per actor that is gone for good, and why.
-fn gone_report(gone: &[Option<String>]) -> String {
-    gone.iter().enumerate().map(|(i, g)| format!("\n  actor {i} {}", g.as_deref().unwrap_or(""))).collect()
+pub(crate) fn gone_report(gone: &[Option<String>], spawner: &Spawner) -> String {
+    let line = |(i, g): (usize, &Option<String>)| {
+        format!("\n  actor {} {}", spawner.actor_id(i), g.as_deref().unwrap_or(""))
+    };
+    gone.iter().enumerate().map(line).collect()
 }
 
 /// The last line of an actor's log that reports an error or a panic (else its last line).

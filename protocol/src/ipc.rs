@@ -57,9 +57,29 @@ pub struct Services<S: iceoryx2::service::Service> {
     pub to_actors: ev::PortFactory<S>,
 }
 
-/// A node for goalrl: default config (no config-file search), signals left to the caller.
+/// Set to a name (letters, digits, `-`, `_`), a goalrl process keeps its iceoryx2 state apart
+/// from everyone else's: its own root directory and shared-memory file prefix. Children inherit
+/// it, so e.g. a remote actor group on the learner's own host shares nothing with it.
+pub const IPC_ROOT_ENV: &str = "GOALRL_IPC_ROOT";
+
+/// iceoryx2's default config (no config-file search), under [`IPC_ROOT_ENV`]'s root if set.
+pub fn config() -> Result<iceoryx2::config::Config, TransportError> {
+    let mut cfg = iceoryx2::config::Config::default();
+    let Some(name) = std::env::var(IPC_ROOT_ENV).ok().filter(|n| !n.is_empty()) else { return Ok(cfg) };
+    let bad = |why: &str| TransportError { service: format!("{IPC_ROOT_ENV}={name}"), reason: why.into() };
+    if name.len() > 32 || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+        return Err(bad("give at most 32 letters, digits, '-' or '_'"));
+    }
+    cfg.global.prefix =
+        FileName::new(format!("iox2{name}_").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    let root = Path::new(format!("/tmp/iceoryx2-{name}/").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    cfg.global.set_root_path(&root);
+    Ok(cfg)
+}
+
+/// A node for goalrl (see [`config`]), signals left to the caller.
 pub fn node<S: iceoryx2::service::Service>(name: &str) -> Result<Node<S>, TransportError> {
-    let cfg = iceoryx2::config::Config::default();
+    let cfg = config()?;
     NodeBuilder::new()
         .config(&cfg)
         .name(&name.try_into().map_err(|e| err(name, e))?)
@@ -227,7 +247,7 @@ impl<S: iceoryx2::service::Service> Services<S> {
 
 /// Removes what crashed processes left behind in iceoryx2's shared state.
 pub fn clean_dead_nodes<S: iceoryx2::service::Service>() -> usize {
-    let cfg = iceoryx2::config::Config::default();
+    let Ok(cfg) = config() else { return 0 };
     let mut cleaned = 0;
     let _ = Node::<S>::list(&cfg, |state| {
         if let NodeState::Dead(view) = state

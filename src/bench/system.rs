@@ -172,21 +172,71 @@ fn single_process(cfg: &Config, seconds: f64) -> Result<f64> {
     Ok((self_cpu_s()? - cpu0) * 1e6 / steps as f64)
 }
 
-fn system(cfg_path: &std::path::Path, name: &str, actors: usize, seconds: f64) -> Result<serde_json::Value> {
-    let tmp = std::env::temp_dir().join(format!("goalrl-bench-{}-{name}-{actors}", std::process::id()));
+/// A training run of `seconds` with `actors` local actor processes, or with `actors` remote ones
+/// (`remote`: a learner that listens on loopback and an actor group with its own iceoryx2
+/// root, so everything crosses Zenoh).
+fn system(
+    cfg_path: &std::path::Path,
+    name: &str,
+    actors: usize,
+    remote: bool,
+    seconds: f64,
+) -> Result<serde_json::Value> {
+    let tag = if remote { format!("remote.{actors}") } else { actors.to_string() };
+    let tmp = std::env::temp_dir().join(format!("goalrl-bench-{}-{name}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let exe = std::env::current_exe()?;
     let cpu0 = children_cpu_s()?;
-    let status = std::process::Command::new(exe)
+    let mut train = std::process::Command::new(&exe);
+    train
         .args(["train", "--config"])
         .arg(cfg_path)
-        .args(["--actors", &actors.to_string(), "--max-minutes", &format!("{}", seconds / 60.0), "--run-dir"])
+        .args(["--max-minutes", &format!("{}", seconds / 60.0), "--run-dir"])
         .arg(&tmp)
         .args(["--set", "run.report_every_s=5"])
         .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .status()
-        .context("running goalrl train")?;
+        .stderr(std::process::Stdio::null());
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let locator = format!("tcp/127.0.0.1:{port}");
+    if remote {
+        train.args(["--actors", "0", "--listen", &locator]);
+    } else {
+        train.args(["--actors", &actors.to_string()]);
+    }
+    let mut learner = train.spawn().context("running goalrl train")?;
+    let group_dir = tmp.with_extension("group");
+    let group = if remote {
+        let start = std::time::Instant::now();
+        while !tmp.join("secret").exists() {
+            anyhow::ensure!(start.elapsed().as_secs() < 30, "the listening learner wrote no secret");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        let child = std::process::Command::new(&exe)
+            .args(["actors", "--connect", &locator, "--count", &actors.to_string(), "--secret-file"])
+            .arg(tmp.join("secret"))
+            .arg("--run-dir")
+            .arg(&group_dir)
+            .env(goalrl_protocol::ipc::IPC_ROOT_ENV, format!("bench{}", std::process::id()))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .context("running goalrl actors")?;
+        Some(child)
+    } else {
+        None
+    };
+    let status = learner.wait()?;
+    let traffic = match group {
+        Some(mut g) => {
+            let s = g.wait()?;
+            anyhow::ensure!(s.success(), "the remote actor group failed: {s}");
+            let t = std::fs::read_to_string(group_dir.join("traffic.json"))
+                .context("the group's traffic.json")?;
+            let _ = std::fs::remove_dir_all(&group_dir);
+            Some(serde_json::from_str::<serde_json::Value>(&t)?)
+        }
+        None => None,
+    };
     let cpu = children_cpu_s()? - cpu0;
     anyhow::ensure!(status.success(), "training run failed: {status}");
     let ck = goalrl_learner::checkpoint::Checkpoint::load(&goalrl_learner::checkpoint::latest(
@@ -204,8 +254,8 @@ fn system(cfg_path: &std::path::Path, name: &str, actors: usize, seconds: f64) -
     let lag_mean = lags.iter().sum::<f64>() / lags.len().max(1) as f64;
     let c = ck.counters;
     let _ = std::fs::remove_dir_all(&tmp);
-    Ok(json!({
-        "bench": format!("system.{name}.{actors}"),
+    let mut row = json!({
+        "bench": format!("system.{name}.{tag}"),
         "steps_per_s": c.env_steps as f64 / ck.wall_s,
         "updates_per_s": c.version as f64 / ck.wall_s,
         "lag_mean": lag_mean,
@@ -215,7 +265,11 @@ fn system(cfg_path: &std::path::Path, name: &str, actors: usize, seconds: f64) -
         "fragments_trained": c.fragments_trained,
         "dropped_stale": c.dropped_stale,
         "dropped_mismatch": c.dropped_mismatch,
-    }))
+    });
+    if let Some(t) = traffic {
+        row["bytes_per_env_step"] = t["bytes_per_env_step"].clone();
+    }
+    Ok(row)
 }
 
 /// Every row, or those whose name contains `only` (e.g. `ant`, `pointmass_gather.2`).
@@ -227,9 +281,14 @@ pub fn run(scale: f64, only: Option<&str>) -> Result<Vec<serde_json::Value>> {
         ("halfcheetah_random_goals", "configs/halfcheetah_random_goals.toml"),
         ("ant_random_goals", "configs/ant_random_goals.toml"),
     ] {
-        let wanted: Vec<usize> = [1, 2]
+        // Remote actors (over Zenoh on loopback) only where they are asked for by name.
+        let wanted: Vec<(usize, bool)> = [(1, false), (2, false), (2, true)]
             .into_iter()
-            .filter(|a| only.is_none_or(|o| format!("system.{name}.{a}").contains(o)))
+            .filter(|&(a, remote)| {
+                let row =
+                    if remote { format!("system.{name}.remote.{a}") } else { format!("system.{name}.{a}") };
+                only.map_or(!remote, |o| row.contains(o))
+            })
             .collect();
         if wanted.is_empty() {
             continue;
@@ -237,8 +296,15 @@ pub fn run(scale: f64, only: Option<&str>) -> Result<Vec<serde_json::Value>> {
         let path = std::path::Path::new(path);
         let cfg = Config::load(path, &[])?;
         let single = single_process(&cfg, (seconds / 6.0).max(2.0))?;
-        for actors in wanted {
-            let mut row = system(path, name, actors, seconds)?;
+        let mut local_2 = None;
+        for (actors, remote) in wanted {
+            let mut row = system(path, name, actors, remote, seconds)?;
+            if actors == 2 && !remote {
+                local_2 = row["steps_per_s"].as_f64();
+            }
+            if let (true, Some(l)) = (remote, local_2) {
+                row["vs_local"] = json!(row["steps_per_s"].as_f64().unwrap_or(f64::NAN) / l);
+            }
             // Measured right after the run, so both see the same machine.
             let bare = bare_physics_cpu_us(cfg.env.body, (seconds / 6.0).max(2.0))?;
             let cpu = row["cpu_us_per_step"].as_f64().unwrap_or(f64::NAN);

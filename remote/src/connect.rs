@@ -1,0 +1,412 @@
+//! A remote host's gateway: joins a run over Zenoh, then plays the learner for the host's own
+//! actor processes (it creates the run's iceoryx2 services under the learner's run id and
+//! publishes its spec), relaying their fragments and episodes to the learner and the learner's
+//! parameters, acknowledgements and shutdown to them.
+
+use crate::wire::{self, Alive, JoinReply, JoinRequest, ParamsRequest, params_reply};
+use crate::{GatewayError, ipc_err, keys, zerr};
+use goalrl_protocol::ipc::{FragmentSubscriber, Services, Sizes, node};
+use goalrl_protocol::{CONTROL_SHUTDOWN, Control, EpisodeStats, PROTOCOL_VERSION, ParamHeader, RunSpec};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use std::time::{Duration, Instant};
+use zenoh::handlers::FifoChannel;
+use zenoh::qos::CongestionControl;
+use zenoh::{Session, Wait};
+
+/// Who this group is and where its learner is.
+#[derive(Clone, Debug)]
+pub struct ConnectArgs {
+    /// The learner's Zenoh locator, e.g. `tcp/HOST:7447`.
+    pub connect: String,
+    pub secret: String,
+    /// Names the group in the learner's log (host and process).
+    pub group: String,
+    pub actors: u32,
+    pub build: String,
+    /// How long to wait for the learner, and how long it may stay silent.
+    pub timeout: Duration,
+}
+
+/// An admitted group.
+#[derive(Clone, Debug)]
+pub struct Joined {
+    pub token: String,
+    pub first_actor: u32,
+    pub spec: RunSpec,
+    pub spec_bytes: Vec<u8>,
+}
+
+/// Asks the learner to admit this group, retrying while it does not answer. A refusal, or a
+/// learner of another build, is an error naming why.
+pub fn join(
+    session: &Session,
+    args: &ConnectArgs,
+    stop: &AtomicBool,
+) -> Result<Option<Joined>, GatewayError> {
+    let req = JoinRequest {
+        protocol: PROTOCOL_VERSION,
+        build: args.build.clone(),
+        secret: args.secret.clone(),
+        group: args.group.clone(),
+        actors: args.actors,
+    };
+    let payload = wire::encode(&req);
+    let start = Instant::now();
+    let mut said = false;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(None);
+        }
+        let replies = session
+            .get(keys::JOIN)
+            .payload(payload.clone())
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .map_err(zerr(keys::JOIN))?;
+        if let Ok(Some(reply)) = replies.recv_timeout(Duration::from_secs(3))
+            && let Ok(sample) = reply.result()
+        {
+            match wire::decode::<JoinReply>("join reply", &sample.payload().to_bytes())
+                .map_err(|e| GatewayError::Lost(e.to_string()))?
+            {
+                JoinReply::Refused(why) => return Err(GatewayError::Refused(why)),
+                JoinReply::Admitted { token, first_actor, spec } => {
+                    let s = RunSpec::decode(&spec).map_err(|e| GatewayError::Lost(e.to_string()))?;
+                    if s.build != args.build || s.protocol != PROTOCOL_VERSION {
+                        return Err(GatewayError::Refused(format!(
+                            "the learner runs build {} (protocol {}), this host {} (protocol {PROTOCOL_VERSION})",
+                            s.build, s.protocol, args.build
+                        )));
+                    }
+                    return Ok(Some(Joined { token, first_actor, spec: s, spec_bytes: spec }));
+                }
+            }
+        }
+        if !said {
+            tracing::info!(learner = %args.connect, "waiting for the learner to answer");
+            said = true;
+        }
+        if start.elapsed() > args.timeout {
+            return Err(GatewayError::Lost(format!(
+                "no learner answered at {} within {} s",
+                args.connect,
+                args.timeout.as_secs()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// Why [`relay`] returned.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RelayExit {
+    /// The learner ended the run (or this process was asked to stop).
+    Shutdown,
+    /// The learner no longer knows this group or went silent: join again.
+    Rejoin(String),
+}
+
+/// What a group has sent and received.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Traffic {
+    pub fragments: u64,
+    pub env_steps: u64,
+    pub snapshots: u64,
+    pub bytes_up: u64,
+    pub bytes_down: u64,
+}
+
+impl Traffic {
+    /// Bytes on the wire (both ways, payloads) per env step sent.
+    pub fn bytes_per_step(&self) -> f64 {
+        (self.bytes_up + self.bytes_down) as f64 / self.env_steps.max(1) as f64
+    }
+}
+
+/// What the parameter puller hands the relay loop.
+enum Pulled {
+    /// A parameter reply starting with [`params_reply::SNAPSHOT`].
+    Snapshot(Vec<u8>),
+    Rejoin(String),
+}
+
+/// Pulls parameter snapshots, one request at a time: a new one is asked for only once the relay
+/// loop has taken the last (the channel holds one), so a slow link or host is never flooded.
+fn pull_params(
+    session: Session,
+    token: String,
+    timeout: Duration,
+    tx: SyncSender<Pulled>,
+    stop: Arc<AtomicBool>,
+) {
+    let mut have = None;
+    let mut last_answer = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        let req = wire::encode(&ParamsRequest { token: token.clone(), have });
+        let answer = session
+            .get(keys::PARAMS)
+            .payload(req)
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .ok()
+            .and_then(|r| r.recv_timeout(Duration::from_secs(3)).ok().flatten())
+            .and_then(|reply| reply.result().ok().map(|s| s.payload().to_bytes().into_owned()));
+        let Some(bytes) = answer else {
+            if last_answer.elapsed() > timeout {
+                let why = format!("no parameters from the learner for {} s", timeout.as_secs());
+                let _ = tx.send(Pulled::Rejoin(why));
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+            continue;
+        };
+        last_answer = Instant::now();
+        match bytes.first().copied() {
+            Some(params_reply::SNAPSHOT) => {
+                have = wire::decode_params(&bytes[1..]).ok().map(|(h, _)| h.version);
+                if tx.send(Pulled::Snapshot(bytes)).is_err() {
+                    return;
+                }
+            }
+            Some(params_reply::UNKNOWN_GROUP) => {
+                let _ = tx.send(Pulled::Rejoin("the learner no longer knows this group".into()));
+                return;
+            }
+            _ => std::thread::sleep(Duration::from_millis(2)),
+        }
+    }
+}
+
+/// The group's ports: it creates the services, so it holds the learner's side of each.
+struct Ports<S: iceoryx2::service::Service> {
+    spec_pub: Publisher<S, [u8], ()>,
+    params_pub: Publisher<S, [f32], ParamHeader>,
+    control_pub: Publisher<S, Control, ()>,
+    acks_pub: Publisher<S, [u64], ()>,
+    reacher_sub: FragmentSubscriber<S>,
+    setter_sub: FragmentSubscriber<S>,
+    stats_sub: Subscriber<S, EpisodeStats, ()>,
+    listener: iceoryx2::port::listener::Listener<S>,
+    notifier: iceoryx2::port::notifier::Notifier<S>,
+}
+
+impl<S: iceoryx2::service::Service> Ports<S> {
+    fn open(
+        sv: &Services<S>,
+        spec_len: usize,
+        param_len: usize,
+        acks_len: usize,
+    ) -> Result<Self, GatewayError> {
+        Ok(Self {
+            spec_pub: sv
+                .spec
+                .publisher_builder()
+                .initial_max_slice_len(spec_len)
+                .create()
+                .map_err(ipc_err("spec"))?,
+            params_pub: sv
+                .params
+                .publisher_builder()
+                .initial_max_slice_len(param_len)
+                .create()
+                .map_err(ipc_err("params"))?,
+            control_pub: sv.control.publisher_builder().create().map_err(ipc_err("control"))?,
+            acks_pub: sv
+                .acks
+                .publisher_builder()
+                .initial_max_slice_len(acks_len)
+                .create()
+                .map_err(ipc_err("acks"))?,
+            reacher_sub: sv.reacher.subscriber_builder().create().map_err(ipc_err("fragments/reacher"))?,
+            setter_sub: sv.setter.subscriber_builder().create().map_err(ipc_err("fragments/setter"))?,
+            stats_sub: sv.stats.subscriber_builder().create().map_err(ipc_err("stats"))?,
+            listener: sv.to_learner.listener_builder().create().map_err(ipc_err("wake/learner"))?,
+            notifier: sv.to_actors.notifier_builder().create().map_err(ipc_err("wake/actors"))?,
+        })
+    }
+}
+
+/// Relays between this host's actors and the learner until the run ends or the group must
+/// join again. `sizes.actors` must cover the group's highest actor id + 1 (actors keep their
+/// run-wide ids, so acknowledgements need no translation).
+pub fn relay<S: iceoryx2::service::Service>(
+    session: &Session,
+    joined: &Joined,
+    sizes: Sizes,
+    timeout: Duration,
+    stop: &AtomicBool,
+    traffic: &mut Traffic,
+) -> Result<RelayExit, GatewayError> {
+    let spec = &joined.spec;
+    let node = node::<S>("goalrl-group-gateway")?;
+    let services = Services::create(&node, &spec.run_id, sizes)?;
+    let p = Ports::open(&services, joined.spec_bytes.len(), spec.param_len, sizes.actors)?;
+    let mut s = p.spec_pub.loan_slice(joined.spec_bytes.len()).map_err(ipc_err("spec"))?;
+    s.payload_mut().copy_from_slice(&joined.spec_bytes);
+    s.send().map_err(ipc_err("spec"))?;
+
+    let block = CongestionControl::Block;
+    let publisher = |what: &str| {
+        let key = keys::group(&joined.token, what);
+        session
+            .declare_publisher(key.clone())
+            .congestion_control(block)
+            .wait()
+            .map_err(|e| GatewayError::Zenoh(format!("{key}: {e}")))
+    };
+    let (reacher_out, setter_out, stats_out, alive_out) =
+        (publisher("reacher")?, publisher("setter")?, publisher("stats")?, publisher("alive")?);
+    let acks_in =
+        session.declare_subscriber(keys::ACKS).with(FifoChannel::new(64)).wait().map_err(zerr(keys::ACKS))?;
+    let control_in = session
+        .declare_subscriber(keys::CONTROL)
+        .with(FifoChannel::new(8))
+        .wait()
+        .map_err(zerr(keys::CONTROL))?;
+    let (tx, rx): (SyncSender<Pulled>, Receiver<Pulled>) = sync_channel(1);
+    let puller_stop = Arc::new(AtomicBool::new(false));
+    let puller = {
+        let (session, token, stop) = (session.clone(), joined.token.clone(), puller_stop.clone());
+        std::thread::spawn(move || pull_params(session, token, timeout, tx, stop))
+    };
+    let exit = relay_loop(
+        &p,
+        spec,
+        &rx,
+        &acks_in,
+        &control_in,
+        [&reacher_out, &setter_out, &stats_out, &alive_out],
+        sizes.actors,
+        stop,
+        traffic,
+    );
+    puller_stop.store(true, Ordering::Relaxed);
+    drop(rx);
+    let _ = puller.join();
+    if matches!(exit, Ok(RelayExit::Shutdown)) {
+        // Keep the shutdown visible while the actors see it; drain so blocked ones wake.
+        let _ = p.control_pub.send_copy(Control { command: CONTROL_SHUTDOWN });
+        let _ = p.notifier.notify();
+        let until = Instant::now() + Duration::from_millis(300);
+        while Instant::now() < until {
+            let _ = p.control_pub.update_connections();
+            while let Ok(Some(_)) = p.reacher_sub.receive() {}
+            while let Ok(Some(_)) = p.setter_sub.receive() {}
+            while let Ok(Some(_)) = p.stats_sub.receive() {}
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    exit
+}
+
+#[allow(clippy::too_many_arguments)]
+fn relay_loop<S: iceoryx2::service::Service>(
+    p: &Ports<S>,
+    spec: &RunSpec,
+    rx: &Receiver<Pulled>,
+    acks_in: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    control_in: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    [reacher_out, setter_out, stats_out, alive_out]: [&zenoh::pubsub::Publisher<'_>; 4],
+    acks_len: usize,
+    stop: &AtomicBool,
+    t: &mut Traffic,
+) -> Result<RelayExit, GatewayError> {
+    let (mut last_alive, mut last_refresh) = (Instant::now() - Duration::from_secs(1), Instant::now());
+    let mut acks = vec![0u64; acks_len];
+    loop {
+        let mut idle = true;
+        // ---- this host's actors → the learner
+        for (sub, out) in [(&p.reacher_sub, reacher_out), (&p.setter_sub, setter_out)] {
+            while let Some(s) = sub.receive().map_err(ipc_err("fragments"))? {
+                idle = false;
+                let bytes = wire::encode_fragment(s.user_header(), s.payload());
+                t.bytes_up += bytes.len() as u64;
+                t.fragments += 1;
+                if s.user_header().kind == goalrl_protocol::KIND_REACHER {
+                    t.env_steps += s.user_header().steps as u64;
+                }
+                out.put(bytes).wait().map_err(zerr("fragment"))?;
+            }
+        }
+        while let Some(s) = p.stats_sub.receive().map_err(ipc_err("stats"))? {
+            let bytes = wire::encode_stats(s.payload());
+            t.bytes_up += bytes.len() as u64;
+            stats_out.put(bytes).wait().map_err(zerr("stats"))?;
+        }
+        // ---- the learner → this host's actors
+        match rx.try_recv() {
+            Ok(Pulled::Snapshot(bytes)) => {
+                idle = false;
+                t.bytes_down += bytes.len() as u64;
+                let (h, body) =
+                    wire::decode_params(&bytes[1..]).map_err(|e| GatewayError::Lost(e.to_string()))?;
+                h.check(spec.layout_hash, spec.param_len, body.len() / 4)
+                    .map_err(|e| GatewayError::Lost(e.to_string()))?;
+                let mut s = p.params_pub.loan_slice(spec.param_len).map_err(ipc_err("params"))?;
+                *s.user_header_mut() = h;
+                wire::read_f32s(body, s.payload_mut());
+                s.send().map_err(ipc_err("params"))?;
+                t.snapshots += 1;
+                let _ = p.notifier.notify();
+            }
+            Ok(Pulled::Rejoin(why)) => return Ok(RelayExit::Rejoin(why)),
+            Err(TryRecvError::Empty) => {}
+            Err(TryRecvError::Disconnected) => {
+                return Ok(RelayExit::Rejoin("the parameter puller stopped".into()));
+            }
+        }
+        let mut newest = None;
+        while let Ok(Some(s)) = acks_in.try_recv() {
+            newest = Some(s.payload().to_bytes().into_owned());
+        }
+        if let Some(b) = newest
+            && let Ok(all) = wire::decode_u64s(&b)
+        {
+            t.bytes_down += b.len() as u64;
+            // This host's actors' ids are below `acks_len`; other hosts' entries do not matter.
+            for (a, x) in acks.iter_mut().zip(all) {
+                *a = x;
+            }
+            let mut s = p.acks_pub.loan_slice(acks.len()).map_err(ipc_err("acks"))?;
+            s.payload_mut().copy_from_slice(&acks);
+            s.send().map_err(ipc_err("acks"))?;
+            let _ = p.notifier.notify();
+        }
+        if let Ok(Some(c)) = control_in.try_recv()
+            && c.payload().to_bytes().as_ref() == CONTROL_SHUTDOWN.to_le_bytes()
+        {
+            tracing::info!("the learner ended the run");
+            return Ok(RelayExit::Shutdown);
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Ok(RelayExit::Shutdown);
+        }
+        // ---- heartbeat; late local subscribers get the spec and snapshot on a refresh
+        let now = Instant::now();
+        if now.duration_since(last_alive) > Duration::from_millis(500) {
+            let alive = Alive {
+                fragments_sent: t.fragments,
+                env_steps_sent: t.env_steps,
+                bytes_sent: t.bytes_up,
+                bytes_received: t.bytes_down,
+            };
+            alive_out.put(wire::encode(&alive)).wait().map_err(zerr("alive"))?;
+            last_alive = now;
+        }
+        if now.duration_since(last_refresh) > Duration::from_millis(100) {
+            let _ = p.spec_pub.update_connections();
+            let _ = p.params_pub.update_connections();
+            let _ = p.control_pub.update_connections();
+            let _ = p.acks_pub.update_connections();
+            last_refresh = now;
+        }
+        if idle {
+            let _ = p.listener.timed_wait(|_| {}, Duration::from_millis(1));
+        }
+    }
+}

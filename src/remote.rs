@@ -1,0 +1,232 @@
+//! Runs beyond one machine: the learner host's gateway process (`goalrl gateway`, started by
+//! `goalrl train --listen`) and a remote host's actor group (`goalrl actors --connect`), which
+//! joins the run, gets its spec and config from the learner and supervises its actor processes.
+
+use crate::config::Config;
+use crate::run::{self, Actors, BUILD, Spawner, exit};
+use anyhow::{Context, Result, bail};
+use goalrl_protocol::ipc::Sizes;
+use goalrl_remote::GatewayError;
+use goalrl_remote::connect::{ConnectArgs, Joined, RelayExit, Traffic};
+use goalrl_remote::listen::ListenArgs;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use tokio::signal::unix::SignalKind;
+
+type Ipc = iceoryx2::service::ipc::Service;
+
+/// The run's secret: made once (256 random bits, readable by its owner only), kept on resume.
+pub fn ensure_secret(run_dir: &Path) -> Result<PathBuf> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let path = run_dir.join("secret");
+    if path.exists() {
+        return Ok(path);
+    }
+    let secret =
+        format!("{}{}", goalrl_remote::admission::new_token(), goalrl_remote::admission::new_token());
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&path)
+        .with_context(|| format!("creating {}", path.display()))?;
+    writeln!(f, "{secret}")?;
+    Ok(path)
+}
+
+pub fn read_secret(path: &Path) -> Result<String> {
+    let s = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the secret file {}", path.display()))?;
+    let s = s.trim().to_string();
+    if s.is_empty() {
+        bail!("the secret file {} is empty", path.display());
+    }
+    Ok(s)
+}
+
+/// What `goalrl gateway` is given by the supervisor.
+#[derive(Clone, Debug)]
+pub struct GatewayArgs {
+    pub run_dir: PathBuf,
+    pub run_id: String,
+    pub listen: String,
+    pub first_remote_id: u32,
+    pub remote_slots: u32,
+}
+
+/// `goalrl gateway`: returns the process exit code.
+pub fn gateway_process(a: &GatewayArgs) -> Result<i32> {
+    let config = Config::load(&a.run_dir.join("config.toml"), &[])?;
+    let args = ListenArgs {
+        run_id: a.run_id.clone(),
+        listen: a.listen.clone(),
+        secret: read_secret(&a.run_dir.join("secret"))?,
+        build: BUILD.to_string(),
+        first_remote_id: a.first_remote_id,
+        remote_slots: a.remote_slots,
+        connect_timeout: Duration::from_secs_f64(config.run.connect_timeout_s),
+    };
+    let stop = run::stop_on_signals();
+    goalrl_remote::listen::serve::<Ipc>(&args, &stop)?;
+    Ok(exit::OK)
+}
+
+/// What `goalrl actors` is given.
+#[derive(Clone, Debug)]
+pub struct GroupArgs {
+    pub connect: String,
+    pub count: usize,
+    pub secret_file: PathBuf,
+    pub run_dir: PathBuf,
+    pub group: Option<String>,
+    /// How long to wait for the learner (and how long it may stay silent).
+    pub timeout: Duration,
+}
+
+/// `goalrl actors --connect`: joins the run, then relays and supervises until it ends.
+pub fn actor_group(a: &GroupArgs) -> Result<i32> {
+    if a.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    std::fs::create_dir_all(&a.run_dir).with_context(|| format!("creating {}", a.run_dir.display()))?;
+    let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
+    let args = ConnectArgs {
+        connect: a.connect.clone(),
+        secret: read_secret(&a.secret_file)?,
+        group: a.group.clone().unwrap_or_else(|| format!("{host}-{}", std::process::id())),
+        actors: a.count as u32,
+        build: BUILD.to_string(),
+        timeout: a.timeout,
+    };
+    // Zenoh runs on its own runtime and refuses to be driven from a current-thread tokio one:
+    // its session is opened here and used only from plain threads.
+    let session = goalrl_remote::session::connect(&args.connect, a.timeout)?;
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    rt.block_on(group_async(a, &args, &session))
+}
+
+async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session) -> Result<i32> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let signal = |kind| tokio::signal::unix::signal(kind).context("installing a signal handler");
+    let (mut sigint, mut sigterm) = (signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?);
+    let mut traffic = Traffic::default();
+    loop {
+        // ---- join (again): the learner's spec and config, and this group's actor ids
+        let joined = {
+            let (session, args, stop) = (session.clone(), args.clone(), stop.clone());
+            let (tx, rx) = tokio::sync::oneshot::channel();
+            // Only whether it was a refusal, and why, crosses back.
+            std::thread::spawn(move || {
+                let r = goalrl_remote::connect::join(&session, &args, &stop);
+                let _ = tx.send(r.map_err(|e| match e {
+                    GatewayError::Refused(why) => (true, why),
+                    e => (false, e.to_string()),
+                }));
+            });
+            rx.await.context("the join thread panicked")?
+        };
+        let joined = match joined {
+            Ok(Some(j)) => j,
+            Ok(None) => return Ok(exit::INTERRUPTED),
+            Err((true, why)) => {
+                tracing::error!("the learner refused this actor group: {why}");
+                return Ok(exit::REFUSED);
+            }
+            Err((false, why)) => bail!(why),
+        };
+        let sizes = group_sizes(a, &joined)?;
+        tracing::info!(run = %joined.spec.run_id, first_actor = joined.first_actor, actors = a.count, "joined the run");
+        // ---- relay on a thread of its own; actors as supervised processes
+        let (done_tx, mut done_rx) = tokio::sync::oneshot::channel();
+        let relay = {
+            let (session, joined, stop, timeout) = (session.clone(), joined.clone(), stop.clone(), a.timeout);
+            std::thread::spawn(move || {
+                let mut t = traffic;
+                let r =
+                    goalrl_remote::connect::relay::<Ipc>(&session, &joined, sizes, timeout, &stop, &mut t);
+                let _ = done_tx.send(r);
+                t
+            })
+        };
+        let spawner = Spawner {
+            exe: std::env::current_exe().context("locating the goalrl executable")?,
+            run_dir: &a.run_dir,
+            actors: a.count,
+            first_actor: joined.first_actor,
+            deterministic: false,
+        };
+        let mut crew = Actors::spawn(&spawner, &joined.spec.run_id)?;
+        let mut interrupted = false;
+        let exit = loop {
+            tokio::select! {
+                r = &mut done_rx => break r.unwrap_or_else(|_| Err(GatewayError::Lost("the relay thread panicked".into()))),
+                _ = async { tokio::select! { _ = sigint.recv() => {}, _ = sigterm.recv() => {} } }, if !interrupted => {
+                    tracing::info!("interrupted; stopping this host's actors");
+                    stop.store(true, Ordering::Relaxed);
+                    interrupted = true;
+                }
+                (i, status) = crew.next_exit() => {
+                    if !interrupted && crew.exited(i, status, &spawner, &joined.spec.run_id).await? {
+                        stop.store(true, Ordering::Relaxed);
+                        let _ = (&mut done_rx).await;
+                        bail!("every actor of this group has stopped:{}", run::gone_report(&crew.gone, &spawner));
+                    }
+                }
+            }
+        };
+        traffic = relay.join().unwrap_or(traffic);
+        write_traffic(&a.run_dir, &traffic);
+        match exit {
+            Ok(RelayExit::Shutdown) => {
+                crew.finish().await;
+                tracing::info!(
+                    fragments = traffic.fragments,
+                    env_steps = traffic.env_steps,
+                    bytes_per_env_step = format!("{:.1}", traffic.bytes_per_step()),
+                    "actor group done"
+                );
+                return Ok(if interrupted { exit::INTERRUPTED } else { exit::OK });
+            }
+            Ok(RelayExit::Rejoin(why)) => {
+                tracing::warn!("lost the run ({why}); joining again");
+                crew.kill().await;
+                goalrl_protocol::ipc::clean_dead_nodes::<Ipc>();
+            }
+            Err(e) => {
+                crew.kill().await;
+                return Err(e.into());
+            }
+        }
+    }
+}
+
+/// The services this host creates for its actors: sized like the learner's, with room in the
+/// acknowledgement table up to this group's highest actor id.
+fn group_sizes(a: &GroupArgs, joined: &Joined) -> Result<Sizes> {
+    let path = a.run_dir.join("config.toml");
+    std::fs::write(&path, &joined.spec.config_toml).with_context(|| format!("writing {}", path.display()))?;
+    let config = Config::load(&path, &[]).context("the learner's config does not load on this host")?;
+    Ok(Sizes {
+        actors: joined.first_actor as usize + a.count,
+        envs_per_actor: config.run.envs_per_actor,
+        reacher_len: joined.spec.reacher_len,
+        setter_len: joined.spec.setter_len,
+        param_len: joined.spec.param_len,
+    })
+}
+
+/// `traffic.json` in the group's directory: what crossed the network so far.
+fn write_traffic(dir: &Path, t: &Traffic) {
+    let v = serde_json::json!({
+        "fragments": t.fragments,
+        "env_steps": t.env_steps,
+        "snapshots": t.snapshots,
+        "bytes_up": t.bytes_up,
+        "bytes_down": t.bytes_down,
+        "bytes_per_env_step": t.bytes_per_step(),
+    });
+    let _ = std::fs::write(dir.join("traffic.json"), format!("{v}\n"));
+}
