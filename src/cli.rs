@@ -105,6 +105,11 @@ pub enum Command {
         /// joins again.
         #[arg(long, default_value_t = 60.0)]
         timeout_s: f64,
+        /// πR fragments each actor here may have on their way to the learner (default: 4 ×
+        /// the run's run.max_in_flight, which is sized for shared memory: the network's round
+        /// trip needs a deeper pipe to keep the learner fed).
+        #[arg(long)]
+        max_in_flight: Option<usize>,
     },
     /// The learner host's gateway for remote actors (started by `train --listen`).
     #[command(hide = true)]
@@ -132,6 +137,9 @@ pub enum Command {
         resume: bool,
         #[arg(long)]
         deterministic: bool,
+        /// Publish after every update (set when the run takes remote actors).
+        #[arg(long)]
+        publish_each_update: bool,
     },
     /// An actor process (started by `train`).
     Actor {
@@ -146,6 +154,9 @@ pub enum Command {
         config: Option<PathBuf>,
         #[arg(long)]
         deterministic: bool,
+        /// Overrides run.max_in_flight (a remote group's actors sit behind a longer pipe).
+        #[arg(long)]
+        max_in_flight: Option<usize>,
     },
     /// Evaluates a checkpoint with the mean policy on fixed evaluation seeds (or, with
     /// --oracle, the scripted gather policy on a config).
@@ -282,7 +293,7 @@ pub fn run(cli: Cli) -> Result<i32> {
                 println!("{}", p.display());
             }
         }
-        Command::Learner { run_dir, run_id, actors, resume, deterministic } => {
+        Command::Learner { run_dir, run_id, actors, resume, deterministic, publish_each_update } => {
             return run::learner_process(&run::RunArgs {
                 run_dir,
                 run_id,
@@ -291,16 +302,18 @@ pub fn run(cli: Cli) -> Result<i32> {
                 deterministic,
                 eval: None,
                 listen: None,
+                publish_each_update,
             });
         }
-        Command::Actor { run_dir, run_id, actor_id, config, deterministic } => {
-            return run::actor_process(&run_dir, &run_id, actor_id, config.as_deref(), deterministic);
+        Command::Actor { run_dir, run_id, actor_id, config, deterministic, max_in_flight } => {
+            let config = config.as_deref();
+            return run::actor_process(&run_dir, &run_id, actor_id, config, deterministic, max_in_flight);
         }
         Command::Gateway { run_dir, run_id, listen, first_remote_id, remote_slots } => {
             let a = crate::remote::GatewayArgs { run_dir, run_id, listen, first_remote_id, remote_slots };
             return crate::remote::gateway_process(&a);
         }
-        Command::Actors { connect, count, secret_file, run_dir, group, timeout_s } => {
+        Command::Actors { connect, count, secret_file, run_dir, group, timeout_s, max_in_flight } => {
             if !(timeout_s.is_finite() && timeout_s > 0.0) {
                 bail!("--timeout-s must be a positive number of seconds, got {timeout_s}");
             }
@@ -314,7 +327,15 @@ pub fn run(cli: Cli) -> Result<i32> {
                 }
             };
             let timeout = std::time::Duration::from_secs_f64(timeout_s);
-            let a = crate::remote::GroupArgs { connect, count, secret_file, run_dir, group, timeout };
+            let a = crate::remote::GroupArgs {
+                connect,
+                count,
+                secret_file,
+                run_dir,
+                group,
+                timeout,
+                max_in_flight,
+            };
             return crate::remote::actor_group(&a);
         }
         Command::Train {

@@ -84,7 +84,14 @@ pub struct GroupArgs {
     pub group: Option<String>,
     /// How long to wait for the learner (and how long it may stay silent).
     pub timeout: Duration,
+    /// Each actor's in-flight allowance (default: [`REMOTE_IN_FLIGHT`] × run.max_in_flight).
+    pub max_in_flight: Option<usize>,
 }
+
+/// A remote actor's in-flight allowance, in multiples of the run's: measured on loopback with
+/// point-mass gather, 2 remote actors trained 79 k steps/s at 1×, 91 k at 2×, 111 k at 4×
+/// (local ones: 99 k at 1×), the policy lag rising from 2.6 to 6.8 of run.max_policy_lag's 100.
+pub const REMOTE_IN_FLIGHT: usize = 4;
 
 /// `goalrl actors --connect`: joins the run, then relays and supervises until it ends.
 pub fn actor_group(a: &GroupArgs) -> Result<i32> {
@@ -137,7 +144,7 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
             }
             Err((false, why)) => bail!(why),
         };
-        let sizes = group_sizes(a, &joined)?;
+        let (sizes, config_in_flight) = group_sizes(a, &joined)?;
         tracing::info!(run = %joined.spec.run_id, first_actor = joined.first_actor, actors = a.count, "joined the run");
         // ---- relay on a thread of its own; actors as supervised processes
         let (done_tx, mut done_rx) = tokio::sync::oneshot::channel();
@@ -157,6 +164,7 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
             actors: a.count,
             first_actor: joined.first_actor,
             deterministic: false,
+            max_in_flight: Some(a.max_in_flight.unwrap_or(REMOTE_IN_FLIGHT * config_in_flight)),
         };
         let mut crew = Actors::spawn(&spawner, &joined.spec.run_id)?;
         let mut interrupted = false;
@@ -204,18 +212,19 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
 }
 
 /// The services this host creates for its actors: sized like the learner's, with room in the
-/// acknowledgement table up to this group's highest actor id.
-fn group_sizes(a: &GroupArgs, joined: &Joined) -> Result<Sizes> {
+/// acknowledgement table up to this group's highest actor id; and the run's in-flight allowance.
+fn group_sizes(a: &GroupArgs, joined: &Joined) -> Result<(Sizes, usize)> {
     let path = a.run_dir.join("config.toml");
     std::fs::write(&path, &joined.spec.config_toml).with_context(|| format!("writing {}", path.display()))?;
     let config = Config::load(&path, &[]).context("the learner's config does not load on this host")?;
-    Ok(Sizes {
+    let sizes = Sizes {
         actors: joined.first_actor as usize + a.count,
         envs_per_actor: config.run.envs_per_actor,
         reacher_len: joined.spec.reacher_len,
         setter_len: joined.spec.setter_len,
         param_len: joined.spec.param_len,
-    })
+    };
+    Ok((sizes, config.run.max_in_flight))
 }
 
 /// `traffic.json` in the group's directory: what crossed the network so far.

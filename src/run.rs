@@ -129,6 +129,7 @@ fn learner_args(
     actors: usize,
     deterministic: bool,
     wall: f64,
+    publish_each_update: bool,
 ) -> LearnerArgs {
     LearnerArgs {
         run_id: run_id.to_string(),
@@ -141,6 +142,7 @@ fn learner_args(
         max_time: config.run.max_minutes.map(|m| Duration::from_secs_f64(m * 60.0)),
         deterministic,
         wall_offset_s: wall,
+        publish_each_update,
     }
 }
 
@@ -179,6 +181,8 @@ pub struct RunArgs {
     pub eval: Option<(Duration, usize)>,
     /// Accept remote actor groups on this Zenoh locator, with this many actor ids for them.
     pub listen: Option<(String, usize)>,
+    /// The learner publishes after every update (remote actors; see `LearnerArgs`).
+    pub publish_each_update: bool,
 }
 
 /// `goalrl learner`: returns the process exit code.
@@ -193,7 +197,7 @@ pub fn learner_process(a: &RunArgs) -> Result<i32> {
         .with_context(|| format!("writing {}/learner.pid", run_dir.display()))?;
     let stop = stop_on_signals();
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-    let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall);
+    let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall, a.publish_each_update);
     let (exit, _) = goalrl_learner::worker::run::<iceoryx2::service::ipc::Service>(learner, &args, &stop)?;
     Ok(exit_code(exit))
 }
@@ -205,6 +209,7 @@ pub fn actor_process(
     actor_id: u32,
     config: Option<&Path>,
     deterministic: bool,
+    max_in_flight: Option<usize>,
 ) -> Result<i32> {
     // Fault injection for the supervisor's tests: an actor that can never start.
     if std::env::var_os(FAULT_ACTOR_START).is_some() {
@@ -215,7 +220,16 @@ pub fn actor_process(
     let s = setup(&config, run_id)?;
     let ro = rollout(&config, s.agent.clone(), actor_id)?;
     let stop = stop_on_signals();
-    let args = actor_args(&config, &s, run_id, actor_id, deterministic);
+    let mut args = actor_args(&config, &s, run_id, actor_id, deterministic);
+    if let Some(m) = max_in_flight {
+        if m < config.run.envs_per_actor {
+            bail!(
+                "--max-in-flight {m} is below run.envs_per_actor ({}): no round could start",
+                config.run.envs_per_actor
+            );
+        }
+        args.max_in_flight = m;
+    }
     match goalrl_actor::worker::run::<iceoryx2::service::ipc::Service>(ro, &args, &stop) {
         Ok(_) => Ok(exit::OK),
         Err(e @ ActorError::Mismatch(_)) => {
@@ -235,7 +249,7 @@ pub fn serial(config: &Config, a: &RunArgs) -> Result<i32> {
     let (learner, wall) = learner(config, &s, run_dir, resume)?;
     let ro = rollout(config, s.agent.clone(), 0)?;
     let stop = stop_on_signals();
-    let largs = learner_args(config, &s, run_dir, run_id, 1, deterministic, wall);
+    let largs = learner_args(config, &s, run_dir, run_id, 1, deterministic, wall, false);
     let aargs = actor_args(config, &s, run_id, 0, deterministic);
     let actor_stop = Arc::new(AtomicBool::new(false));
     let result = std::thread::scope(|scope| {
@@ -310,8 +324,17 @@ pub fn train(
         }
         None => None,
     };
-    let args =
-        RunArgs { run_dir: dir.clone(), run_id, actors: n, resume: resuming, deterministic, eval, listen };
+    let publish_each_update = listen.is_some();
+    let args = RunArgs {
+        run_dir: dir.clone(),
+        run_id,
+        actors: n,
+        resume: resuming,
+        deterministic,
+        eval,
+        listen,
+        publish_each_update,
+    };
     let code = if serial { self::serial(&cfg, &args)? } else { supervise(&args)? };
     Ok((code, dir))
 }
@@ -380,7 +403,7 @@ pub fn supervise(a: &RunArgs) -> Result<i32> {
 }
 
 async fn supervise_async(a: &RunArgs) -> Result<i32> {
-    let RunArgs { run_dir, run_id, actors, resume, deterministic, eval, listen } = a;
+    let RunArgs { run_dir, run_id, actors, resume, deterministic, eval, listen, .. } = a;
     let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
     let spawner = Spawner {
@@ -389,6 +412,7 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
         actors,
         first_actor: 0,
         deterministic,
+        max_in_flight: None,
     };
     let mut gateway = listen.as_ref().map(|(l, slots)| Gateway::new(l, *slots));
     // Each learner incarnation gets its own run id, so nothing of a dead one's shared memory
@@ -768,6 +792,8 @@ pub(crate) struct Spawner<'a> {
     pub(crate) actors: usize,
     pub(crate) first_actor: u32,
     pub(crate) deterministic: bool,
+    /// Passed to each actor as `--max-in-flight` (remote groups).
+    pub(crate) max_in_flight: Option<usize>,
 }
 
 impl Spawner<'_> {
@@ -799,6 +825,9 @@ impl Spawner<'_> {
         if resume {
             c.arg("--resume");
         }
+        if remote_slots > 0 {
+            c.arg("--publish-each-update");
+        }
         c.spawn().context("starting the learner")
     }
 
@@ -822,6 +851,9 @@ impl Spawner<'_> {
         };
         let mut c = self.command("actor", run_id);
         c.args(["--actor-id", &self.actor_id(i).to_string()]).stdout(log()?).stderr(log()?);
+        if let Some(m) = self.max_in_flight {
+            c.args(["--max-in-flight", &m.to_string()]);
+        }
         c.spawn().with_context(|| format!("starting actor {}", self.actor_id(i)))
     }
 }

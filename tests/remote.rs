@@ -67,15 +67,16 @@ fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_default()
 }
 
-/// A listening learner with `local` actors of its own.
-fn spawn_learner(dir: &Path, port: u16, local: usize, steps: u64) -> Guard {
+/// A learner with `local` actors of its own, listening on `host:port`.
+fn spawn_learner_on(dir: &Path, host: &str, port: u16, local: usize, steps: u64, extra: &[&str]) -> Guard {
     let child = goalrl()
         .arg("train")
         .arg("--run-dir")
         .arg(dir)
         .args(SMALL)
         .args(["--actors", &local.to_string(), "--max-env-steps", &steps.to_string()])
-        .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--listen", &format!("tcp/{host}:{port}")])
+        .args(extra)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -83,12 +84,35 @@ fn spawn_learner(dir: &Path, port: u16, local: usize, steps: u64) -> Guard {
     Guard(child)
 }
 
-/// An actor group with its own iceoryx2 root.
-fn spawn_group(dir: &Path, port: u16, count: usize, secret: &Path, root: &str) -> Guard {
+fn spawn_learner(dir: &Path, port: u16, local: usize, steps: u64) -> Guard {
+    spawn_learner_on(dir, "127.0.0.1", port, local, steps, &[])
+}
+
+/// An actor group with its own iceoryx2 root, started through `wrapper` (e.g. `ip netns exec`).
+fn spawn_group_via(
+    wrapper: &[&str],
+    dir: &Path,
+    host: &str,
+    port: u16,
+    count: usize,
+    secret: &Path,
+    root: &str,
+) -> Guard {
     let log = std::fs::File::create(dir.with_extension("log")).unwrap();
-    let child = goalrl()
+    let exe = env!("CARGO_BIN_EXE_goalrl");
+    let mut c = match wrapper.split_first() {
+        Some((first, rest)) => {
+            let mut c = Command::new(first);
+            c.args(rest).arg(exe);
+            c
+        }
+        None => Command::new(exe),
+    };
+    let child = c
+        .env("RUST_LOG", "info")
         .arg("actors")
-        .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--count", &count.to_string()])
+        .args(["--connect", &format!("tcp/{host}:{port}"), "--count", &count.to_string()])
+        .args(["--group", "test-group"])
         .arg("--secret-file")
         .arg(secret)
         .arg("--run-dir")
@@ -100,6 +124,17 @@ fn spawn_group(dir: &Path, port: u16, count: usize, secret: &Path, root: &str) -
         .spawn()
         .unwrap();
     Guard(child)
+}
+
+fn spawn_group(dir: &Path, port: u16, count: usize, secret: &Path, root: &str) -> Guard {
+    spawn_group_via(&[], dir, "127.0.0.1", port, count, secret, root)
+}
+
+fn trained_steps(dir: &Path) -> u64 {
+    let text = read(&dir.join("metrics.csv"));
+    let col = text.lines().next().and_then(|h| h.split(',').position(|c| c == "env_steps"));
+    let last = text.lines().skip(1).last().unwrap_or_default().to_string();
+    col.and_then(|i| last.split(',').nth(i).and_then(|v| v.parse().ok())).unwrap_or(0)
 }
 
 #[test]
@@ -180,4 +215,79 @@ fn a_wrong_secret_is_refused_and_rogue_messages_are_dropped() {
     assert!(dropped >= 3, "the gateway counted the rogue messages: {log}");
     let ck = Checkpoint::load(&checkpoint::latest(&dir.join("checkpoints")).unwrap()).unwrap();
     assert!(ck.counters.env_steps > 0 && ck.counters.dropped_mismatch == 0, "{:?}", ck.counters);
+}
+
+/// kill -9 of the learner while only a remote group feeds it: the supervisor restarts learner
+/// and gateway under a new run id, the group notices, joins again and the run finishes.
+#[test]
+fn a_remote_group_rejoins_a_restarted_learner() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
+    let port = free_port();
+    let extra = ["--set", "run.checkpoint_every_s=0.5"];
+    let mut learner = spawn_learner_on(&dir, "127.0.0.1", port, 0, 150_000, &extra);
+    wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
+    let mut group = spawn_group(&gdir, port, 1, &dir.join("secret"), &format!("k{}", std::process::id()));
+    wait_for("training and a checkpoint", Duration::from_secs(60), || {
+        trained_steps(&dir) > 10_000 && checkpoint::latest(&dir.join("checkpoints")).is_ok()
+    });
+    let pid: i32 = read(&dir.join("learner.pid")).trim().parse().unwrap();
+    // SAFETY: kill(2) on the learner the test's own run started.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    let status = learner.exit_within(Duration::from_secs(240), "the run did not finish after the restart");
+    assert!(status.success(), "train: {status}; group log:\n{}", read(&gdir.with_extension("log")));
+    let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
+    assert!(status.success(), "group: {status}");
+    let glog = read(&gdir.with_extension("log"));
+    assert!(glog.contains("joining again"), "the group noticed the restart: {glog}");
+    assert_eq!(glog.matches("joined the run").count(), 2, "{glog}");
+    let ck = Checkpoint::load(&checkpoint::latest(&dir.join("checkpoints")).unwrap()).unwrap();
+    assert!(ck.counters.env_steps >= 150_000, "{:?}", ck.counters);
+}
+
+/// Where this machine lets the test make a network namespace (root, iproute2): the group runs
+/// inside one and reaches the learner over a veth pair, as another host would.
+#[test]
+fn a_group_in_its_own_network_namespace_trains_the_run() {
+    let id = std::process::id();
+    let ns = format!("goalrl-t{id}");
+    let ip = |args: &[&str]| Command::new("ip").args(args).status().is_ok_and(|s| s.success());
+    if !ip(&["netns", "add", &ns]) {
+        eprintln!("skipped: cannot create a network namespace here (`ip netns add` failed)");
+        return;
+    }
+    struct Netns(String);
+    impl Drop for Netns {
+        fn drop(&mut self) {
+            let _ = Command::new("ip").args(["netns", "del", &self.0]).status();
+        }
+    }
+    let _netns = Netns(ns.clone());
+    let (a, b) = (format!("gra{}", id % 100_000), format!("grb{}", id % 100_000));
+    let subnet = format!("10.231.{}", id % 250);
+    let (host, peer) = (format!("{subnet}.1"), format!("{subnet}.2"));
+    for cmd in [
+        vec!["link", "add", &a, "type", "veth", "peer", "name", &b, "netns", &ns],
+        vec!["addr", "add", &format!("{host}/30"), "dev", &a],
+        vec!["link", "set", &a, "up"],
+        vec!["-n", &ns, "addr", "add", &format!("{peer}/30"), "dev", &b],
+        vec!["-n", &ns, "link", "set", &b, "up"],
+        vec!["-n", &ns, "link", "set", "lo", "up"],
+    ] {
+        assert!(ip(&cmd), "ip {cmd:?}");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
+    let port = free_port();
+    let mut learner = spawn_learner_on(&dir, &host, port, 0, 20_000, &[]);
+    wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
+    let wrapper = ["ip", "netns", "exec", &ns];
+    let root = format!("n{id}");
+    let mut group = spawn_group_via(&wrapper, &gdir, &host, port, 1, &dir.join("secret"), &root);
+    let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
+    assert!(status.success(), "train: {status}; group log:\n{}", read(&gdir.with_extension("log")));
+    let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
+    assert!(status.success(), "group: {status}");
+    let ck = Checkpoint::load(&checkpoint::latest(&dir.join("checkpoints")).unwrap()).unwrap();
+    assert!(ck.counters.env_steps >= 20_000, "{:?}", ck.counters);
 }

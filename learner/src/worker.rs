@@ -33,6 +33,13 @@ pub struct LearnerArgs {
     pub deterministic: bool,
     /// Wall time already spent (resume).
     pub wall_offset_s: f64,
+    /// Publish parameters and acknowledgements after every update, not once per drain of
+    /// everything waiting. Remote actors need it (their credits cross the network twice:
+    /// 2 remote actors trained 0.75× the local run's steps/s with one publication per drain,
+    /// 0.96× with this); oversubscribed local ones do better without it (6 actors on 2 cores:
+    /// 36–67 of 3,600 fragments stale with it, under 1% without: credits in one burst per
+    /// drain keep the actors in fair rounds).
+    pub publish_each_update: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -64,14 +71,17 @@ struct Drained {
     updated: bool,
 }
 
-/// Takes every waiting fragment of one level into `push` (an update runs when a batch fills),
-/// its updates' statistics into `window`, and counts each fragment for its actor in `acked`.
+/// Takes waiting fragments of one level into `push` (an update runs when a batch fills), its
+/// updates' statistics into `window`, and counts each fragment for its actor in `acked`. With
+/// `stop_at_update` it returns after the first update, so that the caller publishes parameters
+/// and acknowledgements at once (see [`LearnerArgs::publish_each_update`]).
 fn drain<S: iceoryx2::service::Service>(
     sub: &FragmentSubscriber<S>,
     service: &str,
     mut push: impl FnMut(&FragmentHeader, &[f32]) -> Result<Option<UpdateStats>, Dropped>,
     window: &mut Window,
     mut acked: Option<&mut [u64]>,
+    stop_at_update: bool,
 ) -> Result<Drained, TransportError> {
     let mut d = Drained::default();
     while let Some(s) = sub.receive().map_err(t(service))? {
@@ -83,6 +93,9 @@ fn drain<S: iceoryx2::service::Service>(
             Ok(Some(u)) => {
                 d.updated = true;
                 window.update(&u);
+                if stop_at_update {
+                    break;
+                }
             }
             Ok(None) => {}
             Err(e) => tracing::debug!("dropped a fragment of {service}: {e}"),
@@ -273,9 +286,13 @@ pub fn run<S: iceoryx2::service::Service>(
     let wall = |start: &Instant| args.wall_offset_s + start.elapsed().as_secs_f64();
     let (mut last_ckpt, mut last_refresh) = (Instant::now(), Instant::now());
     let mut mismatches_logged = 0u64;
+    let mut more = false;
     let exit = loop {
-        // ---- sleep until an actor says something (or a short timeout, for timers)
-        let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
+        // ---- sleep until an actor says something (or a short timeout, for timers), unless the
+        // last drain stopped at an update with fragments still waiting
+        if !more {
+            let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
+        }
         // ---- drain both fragment streams, then the episode statistics
         let r = drain(
             &reacher_sub,
@@ -283,6 +300,7 @@ pub fn run<S: iceoryx2::service::Service>(
             |h, b| learner.push_reacher(h, b),
             &mut reporter.window,
             Some(&mut acked),
+            args.publish_each_update,
         )?;
         let st = drain(
             &setter_sub,
@@ -290,6 +308,7 @@ pub fn run<S: iceoryx2::service::Service>(
             |h, b| learner.push_setter(h, b),
             &mut reporter.window,
             None,
+            args.publish_each_update,
         )?;
         while let Some(s) = stats_sub.receive().map_err(t("stats"))? {
             reporter.window.episode(s.payload());
@@ -301,6 +320,7 @@ pub fn run<S: iceoryx2::service::Service>(
             s.payload_mut().copy_from_slice(&acked);
             s.send().map_err(t("acks"))?;
         }
+        more = args.publish_each_update && (r.updated || st.updated);
         if r.updated || st.updated || (args.deterministic && (r.took || st.took)) {
             publish(&learner)?;
         } else if r.took {

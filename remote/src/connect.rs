@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannel;
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
 use zenoh::{Session, Wait};
 
 /// Who this group is and where its learner is.
@@ -136,7 +136,8 @@ enum Pulled {
 }
 
 /// Pulls parameter snapshots, one request at a time: a new one is asked for only once the relay
-/// loop has taken the last (the channel holds one), so a slow link or host is never flooded.
+/// loop has taken the last (the channel holds one), so a slow link or host is never flooded; the
+/// learner's side holds each request until it has something newer.
 fn pull_params(
     session: Session,
     token: String,
@@ -151,6 +152,9 @@ fn pull_params(
         let answer = session
             .get(keys::PARAMS)
             .payload(req)
+            // Replies take the query's priority: a 270 kB snapshot must not hold up the small
+            // acknowledgements behind it on the link (they pace every actor).
+            .priority(Priority::InteractiveLow)
             .timeout(Duration::from_secs(2))
             .wait()
             .ok()
@@ -177,7 +181,8 @@ fn pull_params(
                 let _ = tx.send(Pulled::Rejoin("the learner no longer knows this group".into()));
                 return;
             }
-            _ => std::thread::sleep(Duration::from_millis(2)),
+            // The learner held the request a second and had nothing newer: ask again.
+            _ => {}
         }
     }
 }
@@ -191,7 +196,6 @@ struct Ports<S: iceoryx2::service::Service> {
     reacher_sub: FragmentSubscriber<S>,
     setter_sub: FragmentSubscriber<S>,
     stats_sub: Subscriber<S, EpisodeStats, ()>,
-    listener: iceoryx2::port::listener::Listener<S>,
     notifier: iceoryx2::port::notifier::Notifier<S>,
 }
 
@@ -225,7 +229,6 @@ impl<S: iceoryx2::service::Service> Ports<S> {
             reacher_sub: sv.reacher.subscriber_builder().create().map_err(ipc_err("fragments/reacher"))?,
             setter_sub: sv.setter.subscriber_builder().create().map_err(ipc_err("fragments/setter"))?,
             stats_sub: sv.stats.subscriber_builder().create().map_err(ipc_err("stats"))?,
-            listener: sv.to_learner.listener_builder().create().map_err(ipc_err("wake/learner"))?,
             notifier: sv.to_actors.notifier_builder().create().map_err(ipc_err("wake/actors"))?,
         })
     }
@@ -256,6 +259,7 @@ pub fn relay<S: iceoryx2::service::Service>(
         session
             .declare_publisher(key.clone())
             .congestion_control(block)
+            .priority(Priority::Data)
             .wait()
             .map_err(|e| GatewayError::Zenoh(format!("{key}: {e}")))
     };
@@ -406,7 +410,7 @@ fn relay_loop<S: iceoryx2::service::Service>(
             last_refresh = now;
         }
         if idle {
-            let _ = p.listener.timed_wait(|_| {}, Duration::from_millis(1));
+            std::thread::sleep(crate::listen::IDLE);
         }
     }
 }

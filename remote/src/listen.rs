@@ -18,7 +18,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannel;
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
+
+/// How long a gateway sleeps when there was nothing to relay (a few % of a core at most).
+pub const IDLE: Duration = Duration::from_micros(200);
 
 /// What the learner-side gateway needs.
 #[derive(Clone, Debug)]
@@ -54,7 +57,6 @@ struct Ports<S: iceoryx2::service::Service> {
     params_sub: Subscriber<S, [f32], ParamHeader>,
     control_sub: Subscriber<S, Control, ()>,
     acks_sub: Subscriber<S, [u64], ()>,
-    listener: iceoryx2::port::listener::Listener<S>,
     notifier: iceoryx2::port::notifier::Notifier<S>,
     reacher_pub: FragmentPublisher<S>,
     setter_pub: FragmentPublisher<S>,
@@ -68,7 +70,6 @@ impl<S: iceoryx2::service::Service> Ports<S> {
             params_sub: sv.params.subscriber_builder().create().map_err(ipc_err("params"))?,
             control_sub: sv.control.subscriber_builder().create().map_err(ipc_err("control"))?,
             acks_sub: sv.acks.subscriber_builder().create().map_err(ipc_err("acks"))?,
-            listener: sv.to_actors.listener_builder().create().map_err(ipc_err("wake/actors"))?,
             notifier: sv.to_learner.notifier_builder().create().map_err(ipc_err("wake/learner"))?,
             reacher_pub: sv
                 .reacher
@@ -171,16 +172,15 @@ pub fn serve<S: iceoryx2::service::Service>(
     // A full queue holds the network reader back: TCP then slows the senders.
     let groups =
         session.declare_subscriber(keys::GROUPS).with(fifo(1024)).wait().map_err(zerr(keys::GROUPS))?;
-    let block = CongestionControl::Block;
-    let acks_out =
-        session.declare_publisher(keys::ACKS).congestion_control(block).wait().map_err(zerr(keys::ACKS))?;
-    let control_out = session
-        .declare_publisher(keys::CONTROL)
-        .congestion_control(block)
-        .wait()
-        .map_err(zerr(keys::CONTROL))?;
+    // Acknowledgements pace every remote actor: ahead of the parameter replies (DataLow).
+    let urgent = |key: &'static str| {
+        let p = session.declare_publisher(key).congestion_control(CongestionControl::Block);
+        p.priority(Priority::InteractiveHigh).express(true).wait().map_err(zerr(key))
+    };
+    let (acks_out, control_out) = (urgent(keys::ACKS)?, urgent(keys::CONTROL)?);
 
     let mut newest = Newest { params: vec![0.0; spec.param_len], ..Default::default() };
+    let mut waiting: Vec<(zenoh::query::Query, Option<u64>, Instant)> = Vec::new();
     let mut relayed = Relayed::default();
     let (mut last_expire, mut last_status, mut last_refresh) =
         (Instant::now(), Instant::now(), Instant::now());
@@ -220,25 +220,36 @@ pub fn serve<S: iceoryx2::service::Service>(
                 newest.header = Some(*s.user_header());
             }
         }
+        // A group's request waits here until there is a snapshot newer than the one it has
+        // (long polling: it leaves the moment it is published, and an idle run costs nothing).
         while let Ok(Some(q)) = param_queries.try_recv() {
             idle = false;
             let req = q.payload().map(|b| wire::decode::<ParamsRequest>("parameter request", &b.to_bytes()));
-            let known = match &req {
-                Some(Ok(r)) => admission.heard(&r.token, now).is_some(),
-                _ => false,
-            };
-            let reply: Vec<u8> = match (known, newest.bytes()) {
-                (false, _) => vec![params_reply::UNKNOWN_GROUP],
-                (true, Some((v, b)))
-                    if req.as_ref().is_some_and(|r| r.as_ref().is_ok_and(|r| r.have != Some(v))) =>
-                {
-                    relayed.snapshots_sent += 1;
-                    b.to_vec()
+            match req {
+                Some(Ok(r)) if admission.heard(&r.token, now).is_some() => waiting.push((q, r.have, now)),
+                _ => {
+                    relayed.bytes_out += 1;
+                    let _ = q.reply(q.key_expr().clone(), vec![params_reply::UNKNOWN_GROUP]).wait();
                 }
-                _ => vec![params_reply::NO_NEWS],
+            }
+        }
+        let fresh = newest.bytes();
+        let mut answered = Vec::new();
+        for (i, (q, have, since)) in waiting.iter().enumerate() {
+            let reply = match fresh {
+                Some((v, b)) if *have != Some(v) => b,
+                _ if now.duration_since(*since) > Duration::from_secs(1) => &[params_reply::NO_NEWS][..],
+                _ => continue,
             };
+            if reply.len() > 1 {
+                relayed.snapshots_sent += 1;
+            }
             relayed.bytes_out += reply.len() as u64;
-            let _ = q.reply(q.key_expr().clone(), reply).wait();
+            let _ = q.reply(q.key_expr().clone(), reply.to_vec()).wait();
+            answered.push(i);
+        }
+        for i in answered.into_iter().rev() {
+            waiting.swap_remove(i);
         }
         // ---- acknowledgements and shutdown, to every group
         let mut acks = None;
@@ -280,7 +291,9 @@ pub fn serve<S: iceoryx2::service::Service>(
             last_refresh = now;
         }
         if idle {
-            let _ = p.listener.timed_wait(|_| {}, Duration::from_millis(1));
+            // A short plain sleep, not the learner's event: iceoryx2's listener slept ~7 ms per
+            // 1 ms timed wait here, and the acknowledgements it delays pace every remote actor.
+            std::thread::sleep(IDLE);
         }
     }
 }
