@@ -1,6 +1,8 @@
 //! The iceoryx2 services of a run, defined once for both sides: the learner creates them sized
-//! for the actor count, actors open them. Keeping every service's quality of service here is the
-//! transport boundary: a second transport (e.g. Zenoh for many hosts) replaces this module.
+//! for the actor count, actors open them. They are the transport boundary: other hosts are
+//! bridged at this interface, not inside the workers (crate `goalrl-remote`: on the learner's
+//! host a gateway opens these services like an actor; on a remote host another creates them
+//! like a learner, for that host's actors).
 //!
 //! Sizing: fragments are never overwritten (safe overflow off, the publisher blocks while the
 //! learner's buffer is full), so every fragment is either trained on or dropped by the learner
