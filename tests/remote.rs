@@ -3,68 +3,16 @@
 //! the learner's run id, and creating them would fail in a shared root), the run's secret, and
 //! garbage from a rogue peer.
 
-use goalrl_learner::checkpoint::{self, Checkpoint};
+use goalrl_learner::checkpoint;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
-const SMALL: &[&str] = &[
-    "--set",
-    "run.envs_per_actor=4",
-    "--set",
-    "run.batch_fragments=4",
-    "--set",
-    "run.setter_batch_fragments=4",
-    "--set",
-    "run.t_max=20",
-    "--set",
-    "run.report_every_s=0.5",
-    "--set",
-    "reacher.hidden=16",
-];
-
-fn goalrl() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_goalrl"));
-    c.env("RUST_LOG", "info");
-    c
-}
-
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl Guard {
-    fn exit_within(&mut self, timeout: Duration, what: &str) -> std::process::ExitStatus {
-        let start = Instant::now();
-        loop {
-            if let Some(s) = self.0.try_wait().unwrap() {
-                return s;
-            }
-            assert!(start.elapsed() < timeout, "{what}");
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
+mod common;
+use common::{Guard, SMALL, goalrl, newest, read, wait_for};
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !f() {
-        assert!(start.elapsed() < timeout, "gave up waiting for {what}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-fn read(path: &Path) -> String {
-    std::fs::read_to_string(path).unwrap_or_default()
 }
 
 /// A learner with `local` actors of its own, listening on `host:port`.
@@ -131,7 +79,7 @@ fn spawn_group(dir: &Path, port: u16, count: usize, secret: &Path, root: &str) -
 }
 
 fn trained_steps(dir: &Path) -> u64 {
-    let text = read(&dir.join("metrics.csv"));
+    let text = read(dir.join("metrics.csv"));
     let col = text.lines().next().and_then(|h| h.split(',').position(|c| c == "env_steps"));
     let last = text.lines().skip(1).last().unwrap_or_default().to_string();
     col.and_then(|i| last.split(',').nth(i).and_then(|v| v.parse().ok())).unwrap_or(0)
@@ -148,19 +96,19 @@ fn remote_actors_alone_train_a_run_over_zenoh() {
     let mut group = spawn_group(&gdir, port, 2, &dir.join("secret"), &root);
 
     let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
-    assert!(status.success(), "train: {status}; gateway log:\n{}", read(&dir.join("gateway.log")));
+    assert!(status.success(), "train: {status}; gateway log:\n{}", read(dir.join("gateway.log")));
     let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
-    assert!(status.success(), "group: {status}; its log:\n{}", read(&gdir.with_extension("log")));
+    assert!(status.success(), "group: {status}; its log:\n{}", read(gdir.with_extension("log")));
 
-    let ck = Checkpoint::load(&checkpoint::latest(&dir.join("checkpoints")).unwrap()).unwrap();
+    let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 20_000, "{:?}", ck.counters);
     assert!(ck.counters.reacher_updates > 0 && ck.counters.setter_updates > 0, "{:?}", ck.counters);
     assert_eq!(ck.counters.dropped_mismatch, 0);
     // The group got its config from the learner and ran actors 0 and 1 (no local ones).
-    assert_eq!(read(&gdir.join("config.toml")), read(&dir.join("config.toml")));
+    assert_eq!(read(gdir.join("config.toml")), read(dir.join("config.toml")));
     assert!(gdir.join("actor-0.log").exists() && gdir.join("actor-1.log").exists());
-    assert!(read(&dir.join("gateway.log")).contains("remote actor group admitted"));
-    let traffic: serde_json::Value = serde_json::from_str(&read(&gdir.join("traffic.json"))).unwrap();
+    assert!(read(dir.join("gateway.log")).contains("remote actor group admitted"));
+    let traffic: serde_json::Value = serde_json::from_str(&read(gdir.join("traffic.json"))).unwrap();
     assert!(traffic["env_steps"].as_u64().unwrap() >= 20_000, "{traffic}");
     assert!(traffic["bytes_per_env_step"].as_f64().unwrap() > 0.0, "{traffic}");
     assert!(Path::new(&format!("/tmp/iceoryx2-{root}")).exists(), "the group used its own iceoryx2 root");
@@ -178,11 +126,11 @@ fn a_wrong_secret_is_refused_and_rogue_messages_are_dropped() {
     std::fs::write(&wrong, "not-the-secret\n").unwrap();
     let mut group = spawn_group(&gdir, port, 1, &wrong, &format!("w{}", std::process::id()));
     let status = group.exit_within(Duration::from_secs(60), "the refused group did not exit");
-    let log = read(&gdir.with_extension("log"));
+    let log = read(gdir.with_extension("log"));
     assert_eq!(status.code(), Some(3), "a refusal exits with code 3: {log}");
-    assert!(read(&gdir.with_extension("log")).contains("wrong secret"));
+    assert!(read(gdir.with_extension("log")).contains("wrong secret"));
     wait_for("the refusal in the gateway log", Duration::from_secs(10), || {
-        read(&dir.join("gateway.log")).contains("refused a remote actor group: wrong secret")
+        read(dir.join("gateway.log")).contains("refused a remote actor group: wrong secret")
     });
 
     // A rogue peer: fragments under a token nobody was given, a garbage join request.
@@ -205,7 +153,7 @@ fn a_wrong_secret_is_refused_and_rogue_messages_are_dropped() {
     unsafe { libc::kill(learner.0.id() as i32, libc::SIGINT) };
     let status = learner.exit_within(Duration::from_secs(60), "the run did not stop");
     assert_eq!(status.code(), Some(130), "an interrupted run");
-    let log = read(&dir.join("gateway.log"));
+    let log = read(dir.join("gateway.log"));
     let dropped: u64 = log
         .rsplit("dropped: ")
         .next()
@@ -213,7 +161,7 @@ fn a_wrong_secret_is_refused_and_rogue_messages_are_dropped() {
         .and_then(|n| n.parse().ok())
         .unwrap_or(0);
     assert!(dropped >= 3, "the gateway counted the rogue messages: {log}");
-    let ck = Checkpoint::load(&checkpoint::latest(&dir.join("checkpoints")).unwrap()).unwrap();
+    let ck = newest(&dir);
     assert!(ck.counters.env_steps > 0 && ck.counters.dropped_mismatch == 0, "{:?}", ck.counters);
 }
 
@@ -231,17 +179,17 @@ fn a_remote_group_rejoins_a_restarted_learner() {
     wait_for("training and a checkpoint", Duration::from_secs(60), || {
         trained_steps(&dir) > 10_000 && checkpoint::latest(&dir.join("checkpoints")).is_ok()
     });
-    let pid: i32 = read(&dir.join("learner.pid")).trim().parse().unwrap();
+    let pid: i32 = read(dir.join("learner.pid")).trim().parse().unwrap();
     // SAFETY: kill(2) on the learner the test's own run started.
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let status = learner.exit_within(Duration::from_secs(240), "the run did not finish after the restart");
-    assert!(status.success(), "train: {status}; group log:\n{}", read(&gdir.with_extension("log")));
+    assert!(status.success(), "train: {status}; group log:\n{}", read(gdir.with_extension("log")));
     let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
     assert!(status.success(), "group: {status}");
-    let glog = read(&gdir.with_extension("log"));
+    let glog = read(gdir.with_extension("log"));
     assert!(glog.contains("joining again"), "the group noticed the restart: {glog}");
     assert_eq!(glog.matches("joined the run").count(), 2, "{glog}");
-    let ck = Checkpoint::load(&checkpoint::latest(&dir.join("checkpoints")).unwrap()).unwrap();
+    let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 150_000, "{:?}", ck.counters);
 }
 
@@ -285,9 +233,9 @@ fn a_group_in_its_own_network_namespace_trains_the_run() {
     let root = format!("n{id}");
     let mut group = spawn_group_via(&wrapper, &gdir, &host, port, 1, &dir.join("secret"), &root);
     let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
-    assert!(status.success(), "train: {status}; group log:\n{}", read(&gdir.with_extension("log")));
+    assert!(status.success(), "train: {status}; group log:\n{}", read(gdir.with_extension("log")));
     let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
     assert!(status.success(), "group: {status}");
-    let ck = Checkpoint::load(&checkpoint::latest(&dir.join("checkpoints")).unwrap()).unwrap();
+    let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 20_000, "{:?}", ck.counters);
 }

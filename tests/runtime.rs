@@ -2,32 +2,13 @@
 //! learner and actor processes. Each test has its own run directory (and so its own run id
 //! and services); children are killed on drop; budgets are tiny; no test asserts a run time.
 
-use goalrl_learner::checkpoint::{self, Checkpoint};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use goalrl_learner::checkpoint;
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
 
-/// Tiny, quick settings for point-mass gather.
-const SMALL: &[&str] = &[
-    "--set",
-    "run.envs_per_actor=4",
-    "--set",
-    "run.batch_fragments=4",
-    "--set",
-    "run.setter_batch_fragments=4",
-    "--set",
-    "run.t_max=20",
-    "--set",
-    "run.report_every_s=0.5",
-    "--set",
-    "reacher.hidden=16",
-];
-
-fn goalrl() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_goalrl"));
-    c.env("RUST_LOG", "info");
-    c
-}
+mod common;
+use common::{Guard, SMALL, goalrl, newest, read, wait_for};
 
 fn train(dir: &Path, extra: &[&str]) -> Output {
     let out = goalrl()
@@ -44,37 +25,9 @@ fn train(dir: &Path, extra: &[&str]) -> Output {
     out
 }
 
-fn newest(dir: &Path) -> Checkpoint {
-    let path = checkpoint::latest(&dir.join("checkpoints")).expect("a checkpoint");
-    Checkpoint::load(&path).expect("a valid checkpoint")
-}
-
 fn metrics_rows(dir: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
     text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
-}
-
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl Guard {
-    /// The exit status, failing the test after `timeout`.
-    fn exit_within(&mut self, timeout: Duration, what: &str) -> std::process::ExitStatus {
-        let start = Instant::now();
-        loop {
-            if let Some(s) = self.0.try_wait().unwrap() {
-                return s;
-            }
-            assert!(start.elapsed() < timeout, "{what}");
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
 }
 
 /// `goalrl train` in the background with the small settings, one actor, and `extra`.
@@ -91,18 +44,6 @@ fn spawn_train(dir: &Path, extra: &[&str]) -> Guard {
         .spawn()
         .unwrap();
     Guard(child)
-}
-
-fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !f() {
-        assert!(start.elapsed() < timeout, "gave up waiting for {what}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-fn read(path: PathBuf) -> String {
-    std::fs::read_to_string(path).unwrap_or_default()
 }
 
 #[test]
