@@ -11,6 +11,10 @@ use std::time::Duration;
 mod common;
 use common::{Guard, SMALL, goalrl, newest, read, wait_for};
 
+/// The actor groups' iceoryx2 root: one for all tests (their run ids differ), so that runs
+/// leave no new files under /dev/shm (iceoryx2 keeps one small one per root).
+const GROUP_ROOT: &str = "goalrl-test-group";
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
@@ -36,7 +40,7 @@ fn spawn_learner(dir: &Path, port: u16, local: usize, steps: u64) -> Guard {
     spawn_learner_on(dir, "127.0.0.1", port, local, steps, &[])
 }
 
-/// An actor group with its own iceoryx2 root, started through `wrapper` (e.g. `ip netns exec`).
+/// An actor group under [`GROUP_ROOT`], started through `wrapper` (e.g. `ip netns exec`).
 fn spawn_group_via(
     wrapper: &[&str],
     dir: &Path,
@@ -44,7 +48,6 @@ fn spawn_group_via(
     port: u16,
     count: usize,
     secret: &Path,
-    root: &str,
 ) -> Guard {
     let log = std::fs::File::create(dir.with_extension("log")).unwrap();
     let exe = env!("CARGO_BIN_EXE_goalrl");
@@ -66,7 +69,7 @@ fn spawn_group_via(
         .arg("--run-dir")
         .arg(dir)
         .args(["--timeout-s", "30"])
-        .env(goalrl_protocol::ipc::IPC_ROOT_ENV, root)
+        .env(goalrl_protocol::ipc::IPC_ROOT_ENV, GROUP_ROOT)
         .stdout(log.try_clone().unwrap())
         .stderr(log)
         .spawn()
@@ -74,8 +77,8 @@ fn spawn_group_via(
     Guard(child)
 }
 
-fn spawn_group(dir: &Path, port: u16, count: usize, secret: &Path, root: &str) -> Guard {
-    spawn_group_via(&[], dir, "127.0.0.1", port, count, secret, root)
+fn spawn_group(dir: &Path, port: u16, count: usize, secret: &Path) -> Guard {
+    spawn_group_via(&[], dir, "127.0.0.1", port, count, secret)
 }
 
 fn trained_steps(dir: &Path) -> u64 {
@@ -92,8 +95,7 @@ fn remote_actors_alone_train_a_run_over_zenoh() {
     let port = free_port();
     let mut learner = spawn_learner(&dir, port, 0, 20_000);
     wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
-    let root = format!("t{}", std::process::id());
-    let mut group = spawn_group(&gdir, port, 2, &dir.join("secret"), &root);
+    let mut group = spawn_group(&gdir, port, 2, &dir.join("secret"));
 
     let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
     assert!(status.success(), "train: {status}; gateway log:\n{}", read(dir.join("gateway.log")));
@@ -111,7 +113,10 @@ fn remote_actors_alone_train_a_run_over_zenoh() {
     let traffic: serde_json::Value = serde_json::from_str(&read(gdir.join("traffic.json"))).unwrap();
     assert!(traffic["env_steps"].as_u64().unwrap() >= 20_000, "{traffic}");
     assert!(traffic["bytes_per_env_step"].as_f64().unwrap() > 0.0, "{traffic}");
-    assert!(Path::new(&format!("/tmp/iceoryx2-{root}")).exists(), "the group used its own iceoryx2 root");
+    assert!(
+        Path::new(&format!("/tmp/iceoryx2-{GROUP_ROOT}")).exists(),
+        "the group used its own iceoryx2 root"
+    );
 }
 
 #[test]
@@ -124,7 +129,7 @@ fn a_wrong_secret_is_refused_and_rogue_messages_are_dropped() {
     wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
     let wrong = tmp.path().join("wrong-secret");
     std::fs::write(&wrong, "not-the-secret\n").unwrap();
-    let mut group = spawn_group(&gdir, port, 1, &wrong, &format!("w{}", std::process::id()));
+    let mut group = spawn_group(&gdir, port, 1, &wrong);
     let status = group.exit_within(Duration::from_secs(60), "the refused group did not exit");
     let log = read(gdir.with_extension("log"));
     assert_eq!(status.code(), Some(3), "a refusal exits with code 3: {log}");
@@ -175,7 +180,7 @@ fn a_remote_group_rejoins_a_restarted_learner() {
     let extra = ["--set", "run.checkpoint_every_s=0.5"];
     let mut learner = spawn_learner_on(&dir, "127.0.0.1", port, 0, 150_000, &extra);
     wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
-    let mut group = spawn_group(&gdir, port, 1, &dir.join("secret"), &format!("k{}", std::process::id()));
+    let mut group = spawn_group(&gdir, port, 1, &dir.join("secret"));
     wait_for("training and a checkpoint", Duration::from_secs(60), || {
         trained_steps(&dir) > 10_000 && checkpoint::latest(&dir.join("checkpoints")).is_ok()
     });
@@ -230,8 +235,7 @@ fn a_group_in_its_own_network_namespace_trains_the_run() {
     let mut learner = spawn_learner_on(&dir, &host, port, 0, 20_000, &[]);
     wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
     let wrapper = ["ip", "netns", "exec", &ns];
-    let root = format!("n{id}");
-    let mut group = spawn_group_via(&wrapper, &gdir, &host, port, 1, &dir.join("secret"), &root);
+    let mut group = spawn_group_via(&wrapper, &gdir, &host, port, 1, &dir.join("secret"));
     let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
     assert!(status.success(), "train: {status}; group log:\n{}", read(gdir.with_extension("log")));
     let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");

@@ -216,7 +216,8 @@ fn system(
             .arg(tmp.join("secret"))
             .arg("--run-dir")
             .arg(&group_dir)
-            .env(goalrl_protocol::ipc::IPC_ROOT_ENV, format!("bench{}", std::process::id()))
+            // One root for every bench run (run ids differ): iceoryx2 keeps a file per root.
+            .env(goalrl_protocol::ipc::IPC_ROOT_ENV, "goalrl-bench-group")
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())
             .spawn()
