@@ -262,48 +262,10 @@ pub fn run(cli: Cli) -> Result<i32> {
             let c = Config::load(&file, &sets)?;
             print!("{}", c.to_toml());
         }
-        Command::Plot { runs, groups, trace, value_map, out } => {
-            let mut all: Vec<crate::plot::Group> =
-                groups.iter().map(|g| crate::plot::Group::parse(g)).collect::<Result<_>>()?;
-            for r in &runs {
-                let name = r.file_name().and_then(|n| n.to_str()).unwrap_or("run").to_string();
-                all.push(crate::plot::Group { name, runs: vec![r.clone()] });
-            }
-            let out = out
-                .or_else(|| all.first().and_then(|g| g.runs.first().cloned()))
-                .context("give a run directory or --out DIR")?;
-            let mut written = Vec::new();
-            if !all.is_empty() {
-                written.extend(crate::plot::learning_curves(&all, &out)?);
-            }
-            if let Some(t) = trace {
-                let t = crate::plot::read_trace(&t)?;
-                written.push(crate::plot::trajectory(&t, &out)?);
-                if !t.steps[0].weights.is_empty() {
-                    written.push(crate::plot::attention(&t, &out)?);
-                }
-            }
-            if let Some(c) = value_map {
-                written.push(crate::plot::value_map(&crate::eval::value_map(&c, 61)?, &out)?);
-            }
-            if written.is_empty() {
-                bail!("nothing to draw: give run directories, --group, --trace or --value-map");
-            }
-            for p in written {
-                println!("{}", p.display());
-            }
-        }
+        Command::Plot { runs, groups, trace, value_map, out } => plot(&runs, &groups, trace, value_map, out)?,
         Command::Learner { run_dir, run_id, actors, resume, deterministic, publish_each_update } => {
-            return run::learner_process(&run::RunArgs {
-                run_dir,
-                run_id,
-                actors,
-                resume,
-                deterministic,
-                eval: None,
-                listen: None,
-                publish_each_update,
-            });
+            let a = run::RunArgs { run_dir, run_id, actors, resume, deterministic, eval: None, listen: None };
+            return run::learner_process(&a, publish_each_update);
         }
         Command::Actor { run_dir, run_id, actor_id, config, deterministic, max_in_flight } => {
             let config = config.as_deref();
@@ -317,23 +279,13 @@ pub fn run(cli: Cli) -> Result<i32> {
             if !(timeout_s.is_finite() && timeout_s > 0.0) {
                 bail!("--timeout-s must be a positive number of seconds, got {timeout_s}");
             }
-            let run_dir = match run_dir {
-                Some(d) => d,
-                None => {
-                    let stamp = std::time::SystemTime::now()
-                        .duration_since(std::time::UNIX_EPOCH)
-                        .map_or(0, |d| d.as_secs());
-                    PathBuf::from("runs").join(format!("remote-{stamp}-{}", std::process::id()))
-                }
-            };
-            let timeout = std::time::Duration::from_secs_f64(timeout_s);
             let a = crate::remote::GroupArgs {
                 connect,
                 count,
                 secret_file,
-                run_dir,
+                run_dir: run_dir.unwrap_or_else(|| run::fresh_run_dir("remote-")),
                 group,
-                timeout,
+                timeout: std::time::Duration::from_secs_f64(timeout_s),
                 max_in_flight,
             };
             return crate::remote::actor_group(&a);
@@ -378,6 +330,47 @@ pub fn run(cli: Cli) -> Result<i32> {
         }
     }
     Ok(run::exit::OK)
+}
+
+/// `goalrl plot`: learning curves of runs and groups, a trace's trajectory (and attention), a
+/// value map; prints each file written.
+fn plot(
+    runs: &[PathBuf],
+    groups: &[String],
+    trace: Option<PathBuf>,
+    value_map: Option<PathBuf>,
+    out: Option<PathBuf>,
+) -> Result<()> {
+    let mut all: Vec<crate::plot::Group> =
+        groups.iter().map(|g| crate::plot::Group::parse(g)).collect::<Result<_>>()?;
+    for r in runs {
+        let name = r.file_name().and_then(|n| n.to_str()).unwrap_or("run").to_string();
+        all.push(crate::plot::Group { name, runs: vec![r.clone()] });
+    }
+    let out = out
+        .or_else(|| all.first().and_then(|g| g.runs.first().cloned()))
+        .context("give a run directory or --out DIR")?;
+    let mut written = Vec::new();
+    if !all.is_empty() {
+        written.extend(crate::plot::learning_curves(&all, &out)?);
+    }
+    if let Some(t) = trace {
+        let t = crate::plot::read_trace(&t)?;
+        written.push(crate::plot::trajectory(&t, &out)?);
+        if !t.steps[0].weights.is_empty() {
+            written.push(crate::plot::attention(&t, &out)?);
+        }
+    }
+    if let Some(c) = value_map {
+        written.push(crate::plot::value_map(&crate::eval::value_map(&c, 61)?, &out)?);
+    }
+    if written.is_empty() {
+        bail!("nothing to draw: give run directories, --group, --trace or --value-map");
+    }
+    for p in written {
+        println!("{}", p.display());
+    }
+    Ok(())
 }
 
 fn run_env(body: BodyKind, kind: TaskKind, steps: Option<usize>, seed: u64) -> Result<()> {

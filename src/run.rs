@@ -181,12 +181,11 @@ pub struct RunArgs {
     pub eval: Option<(Duration, usize)>,
     /// Accept remote actor groups on this Zenoh locator, with this many actor ids for them.
     pub listen: Option<(String, usize)>,
-    /// The learner publishes after every update (remote actors; see `LearnerArgs`).
-    pub publish_each_update: bool,
 }
 
-/// `goalrl learner`: returns the process exit code.
-pub fn learner_process(a: &RunArgs) -> Result<i32> {
+/// `goalrl learner`: returns the process exit code. `publish_each_update`: the run takes
+/// remote actors (see `LearnerArgs`).
+pub fn learner_process(a: &RunArgs, publish_each_update: bool) -> Result<i32> {
     let RunArgs { run_dir, run_id, actors, resume, deterministic, .. } = a;
     let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
     let config = Config::load(&run_dir.join("config.toml"), &[])?;
@@ -197,7 +196,7 @@ pub fn learner_process(a: &RunArgs) -> Result<i32> {
         .with_context(|| format!("writing {}/learner.pid", run_dir.display()))?;
     let stop = stop_on_signals();
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-    let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall, a.publish_each_update);
+    let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall, publish_each_update);
     let (exit, _) = goalrl_learner::worker::run::<iceoryx2::service::ipc::Service>(learner, &args, &stop)?;
     Ok(exit_code(exit))
 }
@@ -324,17 +323,8 @@ pub fn train(
         }
         None => None,
     };
-    let publish_each_update = listen.is_some();
-    let args = RunArgs {
-        run_dir: dir.clone(),
-        run_id,
-        actors: n,
-        resume: resuming,
-        deterministic,
-        eval,
-        listen,
-        publish_each_update,
-    };
+    let args =
+        RunArgs { run_dir: dir.clone(), run_id, actors: n, resume: resuming, deterministic, eval, listen };
     let code = if serial { self::serial(&cfg, &args)? } else { supervise(&args)? };
     Ok((code, dir))
 }
@@ -366,18 +356,15 @@ fn check_budget_left(cfg: &Config, dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// `runs/<prefix><time>-<pid>`: a new directory's name.
+pub fn fresh_run_dir(prefix: &str) -> PathBuf {
+    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    PathBuf::from("runs").join(format!("{prefix}{stamp}-{}", std::process::id()))
+}
+
 /// A fresh run directory under `runs/` (or the one asked for), with the resolved config.
 pub fn prepare_run_dir(config: &Config, run_dir: Option<PathBuf>) -> Result<PathBuf> {
-    let dir = match run_dir {
-        Some(d) => d,
-        None => {
-            let stamp = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0);
-            PathBuf::from("runs").join(format!("{}-{}", stamp, std::process::id()))
-        }
-    };
+    let dir = run_dir.unwrap_or_else(|| fresh_run_dir(""));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating run directory {}", dir.display()))?;
     std::fs::write(dir.join("config.toml"), config.to_toml())
         .with_context(|| format!("writing {}/config.toml", dir.display()))?;
@@ -403,7 +390,7 @@ pub fn supervise(a: &RunArgs) -> Result<i32> {
 }
 
 async fn supervise_async(a: &RunArgs) -> Result<i32> {
-    let RunArgs { run_dir, run_id, actors, resume, deterministic, eval, listen, .. } = a;
+    let RunArgs { run_dir, run_id, actors, resume, deterministic, eval, listen } = a;
     let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
     let spawner = Spawner {

@@ -5,11 +5,11 @@
 
 use goalrl_learner::checkpoint;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
 mod common;
-use common::{Guard, SMALL, goalrl, newest, read, wait_for};
+use common::{Guard, newest, read, spawn_train, wait_for};
 
 /// The actor groups' iceoryx2 root: one for all tests (their run ids differ), so that runs
 /// leave no new files under /dev/shm (iceoryx2 keeps one small one per root).
@@ -21,19 +21,8 @@ fn free_port() -> u16 {
 
 /// A learner with `local` actors of its own, listening on `host:port`.
 fn spawn_learner_on(dir: &Path, host: &str, port: u16, local: usize, steps: u64, extra: &[&str]) -> Guard {
-    let child = goalrl()
-        .arg("train")
-        .arg("--run-dir")
-        .arg(dir)
-        .args(SMALL)
-        .args(["--actors", &local.to_string(), "--max-env-steps", &steps.to_string()])
-        .args(["--listen", &format!("tcp/{host}:{port}")])
-        .args(extra)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    Guard(child)
+    let (steps, listen) = (steps.to_string(), format!("tcp/{host}:{port}"));
+    spawn_train(dir, local, &[&["--max-env-steps", &steps, "--listen", &listen], extra].concat())
 }
 
 fn spawn_learner(dir: &Path, port: u16, local: usize, steps: u64) -> Guard {

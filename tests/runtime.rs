@@ -4,11 +4,11 @@
 
 use goalrl_learner::checkpoint;
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::Duration;
 
 mod common;
-use common::{Guard, SMALL, goalrl, newest, read, wait_for};
+use common::{SMALL, goalrl, newest, read, spawn_train, wait_for};
 
 fn train(dir: &Path, extra: &[&str]) -> Output {
     let out = goalrl()
@@ -28,22 +28,6 @@ fn train(dir: &Path, extra: &[&str]) -> Output {
 fn metrics_rows(dir: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
     text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
-}
-
-/// `goalrl train` in the background with the small settings, one actor, and `extra`.
-fn spawn_train(dir: &Path, extra: &[&str]) -> Guard {
-    let child = goalrl()
-        .arg("train")
-        .arg("--run-dir")
-        .arg(dir)
-        .args(SMALL)
-        .args(["--actors", "1"])
-        .args(extra)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    Guard(child)
 }
 
 #[test]
@@ -112,7 +96,7 @@ fn deterministic_runs_give_identical_checkpoints() {
 fn a_killed_actor_is_restarted_and_training_goes_on() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("kill");
-    let mut sup = spawn_train(&dir, &["--max-env-steps", "120000"]);
+    let mut sup = spawn_train(&dir, 1, &["--max-env-steps", "120000"]);
     let log = dir.join("actor-0.log");
     wait_for("the actor to connect", Duration::from_secs(60), || read(log.clone()).contains("connected"));
     let pids =
@@ -131,7 +115,7 @@ fn a_killed_actor_is_restarted_and_training_goes_on() {
 fn sigterm_to_the_supervisor_alone_stops_the_run_with_a_final_checkpoint() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("term");
-    let mut sup = spawn_train(&dir, &["--max-minutes", "10"]);
+    let mut sup = spawn_train(&dir, 1, &["--max-minutes", "10"]);
     let log = dir.join("learner.log");
     wait_for("a progress report", Duration::from_secs(60), || read(log.clone()).contains("steps "));
     // Only the supervisor gets the signal, as from `kill` or a job scheduler.
@@ -150,7 +134,7 @@ fn sigterm_to_the_supervisor_alone_stops_the_run_with_a_final_checkpoint() {
 fn an_actor_with_another_config_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("refuse");
-    let _sup = spawn_train(&dir, &["--max-minutes", "5"]);
+    let _sup = spawn_train(&dir, 1, &["--max-minutes", "5"]);
     let llog = dir.join("learner.log");
     wait_for("the learner", Duration::from_secs(60), || read(llog.clone()).contains("learner up"));
     let text = read(llog);
@@ -180,7 +164,7 @@ fn two_runs_at_once_stay_apart() {
     let tmp = tempfile::tempdir().unwrap();
     let spawn = |name: &str| {
         let dir = tmp.path().join(name);
-        let guard = spawn_train(&dir, &["--max-env-steps", "16000"]);
+        let guard = spawn_train(&dir, 1, &["--max-env-steps", "16000"]);
         (dir, guard)
     };
     let (da, mut a) = spawn("one");
@@ -277,7 +261,7 @@ fn max_in_flight_below_one_round_is_refused_naming_the_key() {
 fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("learner-kill");
-    let mut run = spawn_train(&dir, &["--max-env-steps", "300000", "--set", "run.checkpoint_every_s=0.5"]);
+    let mut run = spawn_train(&dir, 1, &["--max-env-steps", "300000", "--set", "run.checkpoint_every_s=0.5"]);
     wait_for("a checkpoint", Duration::from_secs(120), || {
         checkpoint::latest(&dir.join("checkpoints")).is_ok()
     });
@@ -327,7 +311,7 @@ fn garbage_fragments_from_a_rogue_process_are_counted_and_dropped() {
     use iceoryx2::service::ipc::Service;
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("rogue");
-    let mut run = spawn_train(&dir, &["--max-env-steps", "150000"]);
+    let mut run = spawn_train(&dir, 1, &["--max-env-steps", "150000"]);
     let mut run_id = String::new();
     wait_for("the learner", Duration::from_secs(120), || {
         let log = read(dir.join("learner.log"));
@@ -398,7 +382,7 @@ fn processes_mentioning(needle: &str) -> Vec<u32> {
 fn killing_the_supervisor_ends_its_learner_and_actors() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("orphans");
-    let mut run = spawn_train(&dir, &["--max-minutes", "5"]);
+    let mut run = spawn_train(&dir, 1, &["--max-minutes", "5"]);
     wait_for("the learner", Duration::from_secs(60), || read(dir.join("learner.log")).contains("learner up"));
     let needle = dir.to_string_lossy().to_string();
     assert!(processes_mentioning(&needle).len() >= 3, "supervisor, learner and actor");

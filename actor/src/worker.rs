@@ -5,9 +5,9 @@
 
 use crate::rollout::{Rollout, Sink};
 use goalrl_protocol::ipc::{FragmentPublisher, Services, TransportError, node};
+use goalrl_protocol::ports::{ActorPorts, told_to_stop};
 use goalrl_protocol::{
-    CONTROL_SHUTDOWN, EpisodeStats, FragmentHeader, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION, ParamHeader,
-    RunSpec,
+    EpisodeStats, FragmentHeader, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION, ParamHeader, RunSpec,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
@@ -97,7 +97,7 @@ pub fn run<S: iceoryx2::service::Service>(
     let Some(services) = open_services(&node, args, stop)? else { return Ok(ActorExit::Shutdown) };
     let envs = rollout.envs();
     let (rl, sl) = (rollout.reacher_layout, rollout.setter_layout);
-    let Ports {
+    let ActorPorts {
         spec_sub,
         params_sub,
         control_sub,
@@ -107,7 +107,7 @@ pub fn run<S: iceoryx2::service::Service>(
         reacher_pub,
         setter_pub,
         stats_pub,
-    } = Ports::open(&services, envs, rl.len(), sl.len())?;
+    } = ActorPorts::open(&services, envs, rl.len(), sl.len())?;
 
     let wait_for = |what: &str, f: &mut dyn FnMut() -> Result<bool, ActorError>| {
         wait_until(&listener, stop, args.connect_timeout, what, f)
@@ -143,7 +143,7 @@ pub fn run<S: iceoryx2::service::Service>(
     let mut credits = Credits::default();
     credits.update(newest_ack(&acks_sub, args.actor_id)?, 0);
     let shutdown = || {
-        let told = matches!(control_sub.receive(), Ok(Some(c)) if c.payload().command == CONTROL_SHUTDOWN);
+        let told = told_to_stop(&control_sub);
         if told {
             tracing::info!(actor = args.actor_id, "learner asked to stop");
         }
@@ -386,56 +386,6 @@ fn open_services<S: iceoryx2::service::Service>(
                 std::thread::sleep(Duration::from_millis(50));
             }
         }
-    }
-}
-
-/// An actor's ports on the run's services.
-struct Ports<S: iceoryx2::service::Service> {
-    spec_sub: Subscriber<S, [u8], ()>,
-    params_sub: Subscriber<S, [f32], ParamHeader>,
-    control_sub: Subscriber<S, goalrl_protocol::Control, ()>,
-    acks_sub: Subscriber<S, [u64], ()>,
-    listener: iceoryx2::port::listener::Listener<S>,
-    notifier: iceoryx2::port::notifier::Notifier<S>,
-    reacher_pub: FragmentPublisher<S>,
-    setter_pub: FragmentPublisher<S>,
-    stats_pub: iceoryx2::port::publisher::Publisher<S, EpisodeStats, ()>,
-}
-
-impl<S: iceoryx2::service::Service> Ports<S> {
-    /// Publishers sized for `envs` environments' fragments of the given lengths.
-    fn open(
-        services: &Services<S>,
-        envs: usize,
-        reacher_len: usize,
-        setter_len: usize,
-    ) -> Result<Self, TransportError> {
-        fn port<E: std::fmt::Debug>(service: &'static str) -> impl Fn(E) -> TransportError {
-            move |e| TransportError { service: service.into(), reason: format!("actor port: {e:?}") }
-        }
-        Ok(Self {
-            spec_sub: services.spec.subscriber_builder().create().map_err(port("spec"))?,
-            params_sub: services.params.subscriber_builder().create().map_err(port("params"))?,
-            control_sub: services.control.subscriber_builder().create().map_err(port("control"))?,
-            acks_sub: services.acks.subscriber_builder().create().map_err(port("acks"))?,
-            listener: services.to_actors.listener_builder().create().map_err(port("wake/actors"))?,
-            notifier: services.to_learner.notifier_builder().create().map_err(port("wake/learner"))?,
-            reacher_pub: services
-                .reacher
-                .publisher_builder()
-                .initial_max_slice_len(reacher_len)
-                .max_loaned_samples(envs)
-                .create()
-                .map_err(port("fragments/reacher"))?,
-            setter_pub: services
-                .setter
-                .publisher_builder()
-                .initial_max_slice_len(setter_len.max(1))
-                .max_loaned_samples(envs + 1)
-                .create()
-                .map_err(port("fragments/setter"))?,
-            stats_pub: services.stats.publisher_builder().create().map_err(port("stats"))?,
-        })
     }
 }
 

@@ -7,13 +7,8 @@ use crate::checkpoint::Checkpoint;
 use crate::learner::{Counters, Dropped, Learner, UpdateStats};
 use crate::metrics::{MetricsWriter, Report, Window};
 use goalrl_protocol::ipc::{FragmentSubscriber, Services, Sizes, TransportError, node};
-use goalrl_protocol::{
-    CONTROL_SHUTDOWN, Control, EpisodeStats, FragmentHeader, PROTOCOL_VERSION, ParamHeader, RunSpec,
-};
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::port::update_connections::UpdateConnections;
+use goalrl_protocol::ports::LearnerPorts;
+use goalrl_protocol::{FragmentHeader, PROTOCOL_VERSION, ParamHeader, RunSpec};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -104,68 +99,6 @@ fn drain<S: iceoryx2::service::Service>(
     Ok(d)
 }
 
-/// The learner's ports on the run's services.
-struct LearnerPorts<S: iceoryx2::service::Service> {
-    spec_pub: Publisher<S, [u8], ()>,
-    params_pub: Publisher<S, [f32], ParamHeader>,
-    control_pub: Publisher<S, Control, ()>,
-    acks_pub: Publisher<S, [u64], ()>,
-    reacher_sub: FragmentSubscriber<S>,
-    setter_sub: FragmentSubscriber<S>,
-    stats_sub: Subscriber<S, EpisodeStats, ()>,
-    listener: iceoryx2::port::listener::Listener<S>,
-    notifier: iceoryx2::port::notifier::Notifier<S>,
-}
-
-impl<S: iceoryx2::service::Service> LearnerPorts<S> {
-    fn open(services: &Services<S>, param_len: usize, actors: usize) -> Result<Self, TransportError> {
-        Ok(Self {
-            spec_pub: services
-                .spec
-                .publisher_builder()
-                .initial_max_slice_len(64 * 1024)
-                .create()
-                .map_err(t("spec"))?,
-            params_pub: services
-                .params
-                .publisher_builder()
-                .initial_max_slice_len(param_len)
-                .create()
-                .map_err(t("params"))?,
-            control_pub: services.control.publisher_builder().create().map_err(t("control"))?,
-            acks_pub: services
-                .acks
-                .publisher_builder()
-                .initial_max_slice_len(actors)
-                .create()
-                .map_err(t("acks"))?,
-            reacher_sub: services.reacher.subscriber_builder().create().map_err(t("fragments/reacher"))?,
-            setter_sub: services.setter.subscriber_builder().create().map_err(t("fragments/setter"))?,
-            stats_sub: services.stats.subscriber_builder().create().map_err(t("stats"))?,
-            listener: services.to_learner.listener_builder().create().map_err(t("wake/learner"))?,
-            notifier: services.to_actors.notifier_builder().create().map_err(t("wake/actors"))?,
-        })
-    }
-}
-
-/// Keeps the shutdown sample alive briefly so every actor can see it, draining the fragment
-/// streams so that actors blocked on a full buffer reach their control check.
-fn linger<S: iceoryx2::service::Service>(
-    control_pub: &Publisher<S, Control, ()>,
-    reacher_sub: &FragmentSubscriber<S>,
-    setter_sub: &FragmentSubscriber<S>,
-    stats_sub: &Subscriber<S, EpisodeStats, ()>,
-) {
-    let until = Instant::now() + Duration::from_millis(300);
-    while Instant::now() < until {
-        let _ = control_pub.update_connections();
-        while let Ok(Some(_)) = reacher_sub.receive() {}
-        while let Ok(Some(_)) = setter_sub.receive() {}
-        while let Ok(Some(_)) = stats_sub.receive() {}
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 /// Writes the learner's state into the run's `checkpoints/` (temporary file, then renamed).
 fn save_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result<PathBuf, LearnerError> {
     let ck = Checkpoint {
@@ -180,26 +113,16 @@ fn save_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result
     Ok(ck.save(&args.run_dir.join("checkpoints"))?)
 }
 
-/// Publishes the learner's parameters (with its consumption counters) and wakes the actors.
-fn publish_params<S: iceoryx2::service::Service>(
-    params_pub: &Publisher<S, [f32], ParamHeader>,
-    notifier: &Notifier<S>,
-    learner: &Learner,
-    layout_hash: u64,
-) -> Result<(), TransportError> {
-    let mut s = params_pub.loan_slice(learner.params.len()).map_err(t("params"))?;
-    *s.user_header_mut() = ParamHeader {
+/// The header of the learner's snapshot: its version and consumption counters.
+fn param_header(learner: &Learner, layout_hash: u64) -> ParamHeader {
+    ParamHeader {
         protocol: PROTOCOL_VERSION,
         len: learner.params.len() as u32,
         layout_hash,
         version: learner.counters.version,
         consumed_reacher: learner.counters.consumed_reacher,
         consumed_setter: learner.counters.consumed_setter,
-    };
-    s.payload_mut().copy_from_slice(&learner.params);
-    s.send().map_err(t("params"))?;
-    let _ = notifier.notify();
-    Ok(())
+    }
 }
 
 /// The progress report: a metrics.csv row and a log line every `every`, over a window of
@@ -257,26 +180,15 @@ pub fn run<S: iceoryx2::service::Service>(
 ) -> Result<(LearnerExit, Counters), LearnerError> {
     let node = node::<S>("goalrl-learner")?;
     let services = Services::create(&node, &args.run_id, args.sizes)?;
-    let LearnerPorts {
-        spec_pub,
-        params_pub,
-        control_pub,
-        acks_pub,
-        reacher_sub,
-        setter_sub,
-        stats_sub,
-        listener,
-        notifier,
-    } = LearnerPorts::open(&services, learner.params.len(), args.sizes.actors.max(1))?;
+    let encoded = args.spec.encode();
+    let p = LearnerPorts::open(&services, args.sizes, encoded.len())?;
     // πR fragments taken per actor id, published after every drain that took any: an actor
     // produces a new round only while few enough of its fragments are untaken (flow control).
     let mut acked = vec![0u64; args.sizes.actors.max(1)];
-
-    let encoded = args.spec.encode();
-    let mut s = spec_pub.loan_slice(encoded.len()).map_err(t("spec"))?;
-    s.payload_mut().copy_from_slice(&encoded);
-    s.send().map_err(t("spec"))?;
-    let publish = |learner: &Learner| publish_params(&params_pub, &notifier, learner, args.spec.layout_hash);
+    p.publish_spec(&encoded)?;
+    let publish = |learner: &Learner| {
+        p.publish_params(param_header(learner, args.spec.layout_hash), |b| b.copy_from_slice(&learner.params))
+    };
     publish(&learner)?;
     tracing::info!(run = %args.run_id, params = learner.params.len(), version = learner.counters.version, "learner up");
 
@@ -291,11 +203,11 @@ pub fn run<S: iceoryx2::service::Service>(
         // ---- sleep until an actor says something (or a short timeout, for timers), unless the
         // last drain stopped at an update with fragments still waiting
         if !more {
-            let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
+            let _ = p.listener.timed_wait(|_| {}, Duration::from_millis(50));
         }
         // ---- drain both fragment streams, then the episode statistics
         let r = drain(
-            &reacher_sub,
+            &p.reacher_sub,
             "fragments/reacher",
             |h, b| learner.push_reacher(h, b),
             &mut reporter.window,
@@ -303,28 +215,26 @@ pub fn run<S: iceoryx2::service::Service>(
             args.publish_each_update,
         )?;
         let st = drain(
-            &setter_sub,
+            &p.setter_sub,
             "fragments/setter",
             |h, b| learner.push_setter(h, b),
             &mut reporter.window,
             None,
             args.publish_each_update,
         )?;
-        while let Some(s) = stats_sub.receive().map_err(t("stats"))? {
+        while let Some(s) = p.stats_sub.receive().map_err(t("stats"))? {
             reporter.window.episode(s.payload());
             learner.counters.episodes += 1;
         }
         // ---- tell the actors what was taken (flow control) and what changed
         if r.took {
-            let mut s = acks_pub.loan_slice(acked.len()).map_err(t("acks"))?;
-            s.payload_mut().copy_from_slice(&acked);
-            s.send().map_err(t("acks"))?;
+            p.publish_acks(&acked)?;
         }
         more = args.publish_each_update && (r.updated || st.updated);
         if r.updated || st.updated || (args.deterministic && (r.took || st.took)) {
             publish(&learner)?;
         } else if r.took {
-            let _ = notifier.notify();
+            let _ = p.notifier.notify();
         }
         let c = learner.counters;
         if c.dropped_mismatch > mismatches_logged {
@@ -337,10 +247,7 @@ pub fn run<S: iceoryx2::service::Service>(
         }
         // ---- late subscribers get the spec and the newest snapshot only on a refresh
         if last_refresh.elapsed() > Duration::from_millis(100) {
-            let _ = spec_pub.update_connections();
-            let _ = params_pub.update_connections();
-            let _ = control_pub.update_connections();
-            let _ = acks_pub.update_connections();
+            p.refresh();
             last_refresh = Instant::now();
         }
         // ---- report
@@ -360,10 +267,9 @@ pub fn run<S: iceoryx2::service::Service>(
         }
     };
     // ---- stop the actors, write the final checkpoint
-    let _ = control_pub.send_copy(Control { command: CONTROL_SHUTDOWN });
-    let _ = notifier.notify();
-    let p = save_checkpoint(&learner, args, wall(&start))?;
-    tracing::info!(path = %p.display(), ?exit, steps = learner.counters.env_steps, updates = learner.counters.version, "learner done");
-    linger(&control_pub, &reacher_sub, &setter_sub, &stats_sub);
+    p.shut_down();
+    let path = save_checkpoint(&learner, args, wall(&start))?;
+    tracing::info!(path = %path.display(), ?exit, steps = learner.counters.env_steps, updates = learner.counters.version, "learner done");
+    p.linger();
     Ok((exit, learner.counters))
 }

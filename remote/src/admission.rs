@@ -4,6 +4,7 @@
 //! one that rejoins under its name gets its ids back.
 
 use crate::wire::{JoinReply, JoinRequest};
+use goalrl_protocol::PROTOCOL_VERSION;
 use std::time::{Duration, Instant};
 
 /// An admitted actor group.
@@ -21,7 +22,6 @@ pub struct Group {
 pub struct Admission {
     secret: String,
     build: String,
-    protocol: u32,
     spec: Vec<u8>,
     /// Remote actor ids are `first_id .. first_id + slots`.
     first_id: u32,
@@ -32,16 +32,9 @@ pub struct Admission {
 }
 
 impl Admission {
-    pub fn new(
-        secret: String,
-        build: String,
-        protocol: u32,
-        spec: Vec<u8>,
-        first_id: u32,
-        slots: u32,
-    ) -> Self {
+    pub fn new(secret: String, build: String, spec: Vec<u8>, first_id: u32, slots: u32) -> Self {
         let silence = Duration::from_secs(5);
-        Self { secret, build, protocol, spec, first_id, slots, groups: Vec::new(), silence }
+        Self { secret, build, spec, first_id, slots, groups: Vec::new(), silence }
     }
 
     /// Answers a join request (and logs a refusal).
@@ -66,8 +59,8 @@ impl Admission {
         if !same {
             return Err(if req.secret.is_empty() { "no secret given" } else { "wrong secret" }.into());
         }
-        if req.protocol != self.protocol {
-            return Err(format!("protocol {} against the learner's {}", req.protocol, self.protocol));
+        if req.protocol != PROTOCOL_VERSION {
+            return Err(format!("protocol {} against the learner's {PROTOCOL_VERSION}", req.protocol));
         }
         if req.build != self.build {
             return Err(format!("build {} against the learner's {}", req.build, self.build));
@@ -170,7 +163,7 @@ mod tests {
 
     fn req(secret: &str, group: &str, actors: u32) -> JoinRequest {
         JoinRequest {
-            protocol: 2,
+            protocol: PROTOCOL_VERSION,
             build: "0.1.0-release".into(),
             secret: secret.into(),
             group: group.into(),
@@ -179,7 +172,7 @@ mod tests {
     }
 
     fn admission() -> Admission {
-        Admission::new("s3cret".into(), "0.1.0-release".into(), 2, vec![1, 2, 3], 2, 4)
+        Admission::new("s3cret".into(), "0.1.0-release".into(), vec![1, 2, 3], 2, 4)
     }
 
     #[test]

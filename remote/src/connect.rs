@@ -5,16 +5,14 @@
 
 use crate::wire::{self, Alive, JoinReply, JoinRequest, ParamsRequest, params_reply};
 use crate::{GatewayError, ipc_err, keys, zerr};
-use goalrl_protocol::ipc::{FragmentSubscriber, Services, Sizes, node};
-use goalrl_protocol::{CONTROL_SHUTDOWN, Control, EpisodeStats, PROTOCOL_VERSION, ParamHeader, RunSpec};
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::port::update_connections::UpdateConnections;
+use goalrl_protocol::ipc::{Services, Sizes, node};
+use goalrl_protocol::ports::LearnerPorts;
+use goalrl_protocol::{CONTROL_SHUTDOWN, PROTOCOL_VERSION, RunSpec};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 use std::time::{Duration, Instant};
-use zenoh::handlers::FifoChannel;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::{Session, Wait};
 
@@ -187,49 +185,33 @@ fn pull_params(
     }
 }
 
-/// The group's ports: it creates the services, so it holds the learner's side of each.
-struct Ports<S: iceoryx2::service::Service> {
-    spec_pub: Publisher<S, [u8], ()>,
-    params_pub: Publisher<S, [f32], ParamHeader>,
-    control_pub: Publisher<S, Control, ()>,
-    acks_pub: Publisher<S, [u64], ()>,
-    reacher_sub: FragmentSubscriber<S>,
-    setter_sub: FragmentSubscriber<S>,
-    stats_sub: Subscriber<S, EpisodeStats, ()>,
-    notifier: iceoryx2::port::notifier::Notifier<S>,
+/// The group's Zenoh endpoints.
+struct Links {
+    reacher_out: zenoh::pubsub::Publisher<'static>,
+    setter_out: zenoh::pubsub::Publisher<'static>,
+    stats_out: zenoh::pubsub::Publisher<'static>,
+    alive_out: zenoh::pubsub::Publisher<'static>,
+    acks_in: zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>,
+    control_in: zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>,
 }
 
-impl<S: iceoryx2::service::Service> Ports<S> {
-    fn open(
-        sv: &Services<S>,
-        spec_len: usize,
-        param_len: usize,
-        acks_len: usize,
-    ) -> Result<Self, GatewayError> {
+impl Links {
+    fn declare(session: &Session, token: &str) -> Result<Self, GatewayError> {
+        let publisher = |what: &str| {
+            let key = keys::group(token, what);
+            let p = session.declare_publisher(key.clone()).congestion_control(CongestionControl::Block);
+            p.wait().map_err(|e| GatewayError::Zenoh(format!("{key}: {e}")))
+        };
+        let subscriber = |key: &'static str, n| {
+            session.declare_subscriber(key).with(FifoChannel::new(n)).wait().map_err(zerr(key))
+        };
         Ok(Self {
-            spec_pub: sv
-                .spec
-                .publisher_builder()
-                .initial_max_slice_len(spec_len)
-                .create()
-                .map_err(ipc_err("spec"))?,
-            params_pub: sv
-                .params
-                .publisher_builder()
-                .initial_max_slice_len(param_len)
-                .create()
-                .map_err(ipc_err("params"))?,
-            control_pub: sv.control.publisher_builder().create().map_err(ipc_err("control"))?,
-            acks_pub: sv
-                .acks
-                .publisher_builder()
-                .initial_max_slice_len(acks_len)
-                .create()
-                .map_err(ipc_err("acks"))?,
-            reacher_sub: sv.reacher.subscriber_builder().create().map_err(ipc_err("fragments/reacher"))?,
-            setter_sub: sv.setter.subscriber_builder().create().map_err(ipc_err("fragments/setter"))?,
-            stats_sub: sv.stats.subscriber_builder().create().map_err(ipc_err("stats"))?,
-            notifier: sv.to_actors.notifier_builder().create().map_err(ipc_err("wake/actors"))?,
+            reacher_out: publisher("reacher")?,
+            setter_out: publisher("setter")?,
+            stats_out: publisher("stats")?,
+            alive_out: publisher("alive")?,
+            acks_in: subscriber(keys::ACKS, 64)?,
+            control_in: subscriber(keys::CONTROL, 8)?,
         })
     }
 }
@@ -245,87 +227,42 @@ pub fn relay<S: iceoryx2::service::Service>(
     stop: &AtomicBool,
     traffic: &mut Traffic,
 ) -> Result<RelayExit, GatewayError> {
-    let spec = &joined.spec;
     let node = node::<S>("goalrl-group-gateway")?;
-    let services = Services::create(&node, &spec.run_id, sizes)?;
-    let p = Ports::open(&services, joined.spec_bytes.len(), spec.param_len, sizes.actors)?;
-    let mut s = p.spec_pub.loan_slice(joined.spec_bytes.len()).map_err(ipc_err("spec"))?;
-    s.payload_mut().copy_from_slice(&joined.spec_bytes);
-    s.send().map_err(ipc_err("spec"))?;
-
-    let block = CongestionControl::Block;
-    let publisher = |what: &str| {
-        let key = keys::group(&joined.token, what);
-        session
-            .declare_publisher(key.clone())
-            .congestion_control(block)
-            .priority(Priority::Data)
-            .wait()
-            .map_err(|e| GatewayError::Zenoh(format!("{key}: {e}")))
-    };
-    let (reacher_out, setter_out, stats_out, alive_out) =
-        (publisher("reacher")?, publisher("setter")?, publisher("stats")?, publisher("alive")?);
-    let acks_in =
-        session.declare_subscriber(keys::ACKS).with(FifoChannel::new(64)).wait().map_err(zerr(keys::ACKS))?;
-    let control_in = session
-        .declare_subscriber(keys::CONTROL)
-        .with(FifoChannel::new(8))
-        .wait()
-        .map_err(zerr(keys::CONTROL))?;
+    let services = Services::create(&node, &joined.spec.run_id, sizes)?;
+    let p = LearnerPorts::open(&services, sizes, joined.spec_bytes.len())?;
+    p.publish_spec(&joined.spec_bytes)?;
+    let links = Links::declare(session, &joined.token)?;
     let (tx, rx): (SyncSender<Pulled>, Receiver<Pulled>) = sync_channel(1);
     let puller_stop = Arc::new(AtomicBool::new(false));
     let puller = {
         let (session, token, stop) = (session.clone(), joined.token.clone(), puller_stop.clone());
         std::thread::spawn(move || pull_params(session, token, timeout, tx, stop))
     };
-    let exit = relay_loop(
-        &p,
-        spec,
-        &rx,
-        &acks_in,
-        &control_in,
-        [&reacher_out, &setter_out, &stats_out, &alive_out],
-        sizes.actors,
-        stop,
-        traffic,
-    );
+    let exit = relay_loop(&p, &joined.spec, &rx, &links, sizes.actors, stop, traffic);
     puller_stop.store(true, Ordering::Relaxed);
     drop(rx);
     let _ = puller.join();
     if matches!(exit, Ok(RelayExit::Shutdown)) {
-        // Keep the shutdown visible while the actors see it; drain so blocked ones wake.
-        let _ = p.control_pub.send_copy(Control { command: CONTROL_SHUTDOWN });
-        let _ = p.notifier.notify();
-        let until = Instant::now() + Duration::from_millis(300);
-        while Instant::now() < until {
-            let _ = p.control_pub.update_connections();
-            while let Ok(Some(_)) = p.reacher_sub.receive() {}
-            while let Ok(Some(_)) = p.setter_sub.receive() {}
-            while let Ok(Some(_)) = p.stats_sub.receive() {}
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        p.shut_down();
+        p.linger();
     }
     exit
 }
 
-#[allow(clippy::too_many_arguments)]
 fn relay_loop<S: iceoryx2::service::Service>(
-    p: &Ports<S>,
+    p: &LearnerPorts<S>,
     spec: &RunSpec,
     rx: &Receiver<Pulled>,
-    acks_in: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    control_in: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    [reacher_out, setter_out, stats_out, alive_out]: [&zenoh::pubsub::Publisher<'_>; 4],
+    links: &Links,
     acks_len: usize,
     stop: &AtomicBool,
     t: &mut Traffic,
 ) -> Result<RelayExit, GatewayError> {
     let (mut last_alive, mut last_refresh) = (Instant::now() - Duration::from_secs(1), Instant::now());
-    let mut acks = vec![0u64; acks_len];
     loop {
         let mut idle = true;
         // ---- this host's actors → the learner
-        for (sub, out) in [(&p.reacher_sub, reacher_out), (&p.setter_sub, setter_out)] {
+        for (sub, out) in [(&p.reacher_sub, &links.reacher_out), (&p.setter_sub, &links.setter_out)] {
             while let Some(s) = sub.receive().map_err(ipc_err("fragments"))? {
                 idle = false;
                 let bytes = wire::encode_fragment(s.user_header(), s.payload());
@@ -340,23 +277,19 @@ fn relay_loop<S: iceoryx2::service::Service>(
         while let Some(s) = p.stats_sub.receive().map_err(ipc_err("stats"))? {
             let bytes = wire::encode_stats(s.payload());
             t.bytes_up += bytes.len() as u64;
-            stats_out.put(bytes).wait().map_err(zerr("stats"))?;
+            links.stats_out.put(bytes).wait().map_err(zerr("stats"))?;
         }
         // ---- the learner → this host's actors
         match rx.try_recv() {
             Ok(Pulled::Snapshot(bytes)) => {
                 idle = false;
                 t.bytes_down += bytes.len() as u64;
+                let lost = |e: goalrl_protocol::Mismatch| GatewayError::Lost(e.to_string());
                 let (h, body) =
                     wire::decode_params(&bytes[1..]).map_err(|e| GatewayError::Lost(e.to_string()))?;
-                h.check(spec.layout_hash, spec.param_len, body.len() / 4)
-                    .map_err(|e| GatewayError::Lost(e.to_string()))?;
-                let mut s = p.params_pub.loan_slice(spec.param_len).map_err(ipc_err("params"))?;
-                *s.user_header_mut() = h;
-                wire::read_f32s(body, s.payload_mut());
-                s.send().map_err(ipc_err("params"))?;
+                h.check(spec.layout_hash, spec.param_len, body.len() / 4).map_err(lost)?;
+                p.publish_params(h, |b| wire::read_f32s(body, b))?;
                 t.snapshots += 1;
-                let _ = p.notifier.notify();
             }
             Ok(Pulled::Rejoin(why)) => return Ok(RelayExit::Rejoin(why)),
             Err(TryRecvError::Empty) => {}
@@ -365,23 +298,19 @@ fn relay_loop<S: iceoryx2::service::Service>(
             }
         }
         let mut newest = None;
-        while let Ok(Some(s)) = acks_in.try_recv() {
+        while let Ok(Some(s)) = links.acks_in.try_recv() {
             newest = Some(s.payload().to_bytes().into_owned());
         }
         if let Some(b) = newest
-            && let Ok(all) = wire::decode_u64s(&b)
+            && let Ok(mut acks) = wire::decode_u64s(&b)
         {
             t.bytes_down += b.len() as u64;
             // This host's actors' ids are below `acks_len`; other hosts' entries do not matter.
-            for (a, x) in acks.iter_mut().zip(all) {
-                *a = x;
-            }
-            let mut s = p.acks_pub.loan_slice(acks.len()).map_err(ipc_err("acks"))?;
-            s.payload_mut().copy_from_slice(&acks);
-            s.send().map_err(ipc_err("acks"))?;
+            acks.resize(acks_len, 0);
+            p.publish_acks(&acks)?;
             let _ = p.notifier.notify();
         }
-        if let Ok(Some(c)) = control_in.try_recv()
+        if let Ok(Some(c)) = links.control_in.try_recv()
             && c.payload().to_bytes().as_ref() == CONTROL_SHUTDOWN.to_le_bytes()
         {
             tracing::info!("the learner ended the run");
@@ -399,14 +328,11 @@ fn relay_loop<S: iceoryx2::service::Service>(
                 bytes_sent: t.bytes_up,
                 bytes_received: t.bytes_down,
             };
-            alive_out.put(wire::encode(&alive)).wait().map_err(zerr("alive"))?;
+            links.alive_out.put(wire::encode(&alive)).wait().map_err(zerr("alive"))?;
             last_alive = now;
         }
         if now.duration_since(last_refresh) > Duration::from_millis(100) {
-            let _ = p.spec_pub.update_connections();
-            let _ = p.params_pub.update_connections();
-            let _ = p.control_pub.update_connections();
-            let _ = p.acks_pub.update_connections();
+            p.refresh();
             last_refresh = now;
         }
         if idle {

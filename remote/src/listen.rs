@@ -6,18 +6,13 @@
 use crate::admission::Admission;
 use crate::wire::{self, JoinReply, JoinRequest, ParamsRequest, params_reply};
 use crate::{GatewayError, ipc_err, keys, zerr};
-use goalrl_protocol::ipc::{FragmentPublisher, Services, node};
-use goalrl_protocol::{
-    CONTROL_SHUTDOWN, Control, EpisodeStats, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION, ParamHeader,
-    RunSpec,
-};
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::port::update_connections::UpdateConnections;
+use goalrl_protocol::ipc::{Services, node};
+use goalrl_protocol::ports::ActorPorts;
+use goalrl_protocol::{CONTROL_SHUTDOWN, KIND_REACHER, KIND_SETTER, ParamHeader, RunSpec};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
-use zenoh::handlers::FifoChannel;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::{CongestionControl, Priority};
 
 /// How long a gateway sleeps when there was nothing to relay (a few % of a core at most).
@@ -49,43 +44,6 @@ pub struct Relayed {
     pub bytes_out: u64,
     /// Messages under unknown or lost tokens, of the wrong size, or from outside a group's ids.
     pub dropped: u64,
-}
-
-/// The gateway's ports on the run's services.
-struct Ports<S: iceoryx2::service::Service> {
-    spec_sub: Subscriber<S, [u8], ()>,
-    params_sub: Subscriber<S, [f32], ParamHeader>,
-    control_sub: Subscriber<S, Control, ()>,
-    acks_sub: Subscriber<S, [u64], ()>,
-    notifier: iceoryx2::port::notifier::Notifier<S>,
-    reacher_pub: FragmentPublisher<S>,
-    setter_pub: FragmentPublisher<S>,
-    stats_pub: Publisher<S, EpisodeStats, ()>,
-}
-
-impl<S: iceoryx2::service::Service> Ports<S> {
-    fn open(sv: &Services<S>, spec: &RunSpec) -> Result<Self, GatewayError> {
-        Ok(Self {
-            spec_sub: sv.spec.subscriber_builder().create().map_err(ipc_err("spec"))?,
-            params_sub: sv.params.subscriber_builder().create().map_err(ipc_err("params"))?,
-            control_sub: sv.control.subscriber_builder().create().map_err(ipc_err("control"))?,
-            acks_sub: sv.acks.subscriber_builder().create().map_err(ipc_err("acks"))?,
-            notifier: sv.to_learner.notifier_builder().create().map_err(ipc_err("wake/learner"))?,
-            reacher_pub: sv
-                .reacher
-                .publisher_builder()
-                .initial_max_slice_len(spec.reacher_len)
-                .create()
-                .map_err(ipc_err("fragments/reacher"))?,
-            setter_pub: sv
-                .setter
-                .publisher_builder()
-                .initial_max_slice_len(spec.setter_len.max(1))
-                .create()
-                .map_err(ipc_err("fragments/setter"))?,
-            stats_pub: sv.stats.publisher_builder().create().map_err(ipc_err("stats"))?,
-        })
-    }
 }
 
 /// The newest snapshot, encoded for the wire only when a group asks for it.
@@ -145,6 +103,60 @@ fn open_run<S: iceoryx2::service::Service>(
     }
 }
 
+/// The gateway's Zenoh endpoints.
+struct Links {
+    joins: Queryable,
+    param_queries: Queryable,
+    groups: zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>,
+    acks_out: zenoh::pubsub::Publisher<'static>,
+    control_out: zenoh::pubsub::Publisher<'static>,
+}
+
+type Queryable = zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>;
+
+impl Links {
+    fn declare(session: &zenoh::Session) -> Result<Self, GatewayError> {
+        let fifo = |n| FifoChannel::new(n);
+        let queryable =
+            |key: &'static str, n| session.declare_queryable(key).with(fifo(n)).wait().map_err(zerr(key));
+        // Acknowledgements pace every remote actor: ahead of the parameter replies (their
+        // queries ask for InteractiveLow).
+        let urgent = |key: &'static str| {
+            let p = session.declare_publisher(key).congestion_control(CongestionControl::Block);
+            p.priority(Priority::InteractiveHigh).express(true).wait().map_err(zerr(key))
+        };
+        Ok(Self {
+            joins: queryable(keys::JOIN, 16)?,
+            param_queries: queryable(keys::PARAMS, 256)?,
+            // A full queue holds the network reader back: TCP then slows the senders.
+            groups: session
+                .declare_subscriber(keys::GROUPS)
+                .with(fifo(1024))
+                .wait()
+                .map_err(zerr(keys::GROUPS))?,
+            acks_out: urgent(keys::ACKS)?,
+            control_out: urgent(keys::CONTROL)?,
+        })
+    }
+}
+
+/// A group's parameter request, held until there is something newer than what it has.
+struct Waiting {
+    query: zenoh::query::Query,
+    have: Option<u64>,
+    since: Instant,
+}
+
+/// The gateway's state between its jobs.
+struct Gateway<S: iceoryx2::service::Service> {
+    p: ActorPorts<S>,
+    spec: RunSpec,
+    admission: Admission,
+    newest: Newest,
+    waiting: Vec<Waiting>,
+    relayed: Relayed,
+}
+
 /// Runs the gateway until the learner shuts the run down (or `stop` is set).
 pub fn serve<S: iceoryx2::service::Service>(
     args: &ListenArgs,
@@ -156,141 +168,50 @@ pub fn serve<S: iceoryx2::service::Service>(
     let Some((services, spec_bytes, spec)) = open_run(&node, args, stop)? else {
         return Ok(Relayed::default());
     };
-    let p = Ports::open(&services, &spec)?;
-    let mut admission = Admission::new(
-        args.secret.clone(),
-        args.build.clone(),
-        PROTOCOL_VERSION,
-        spec_bytes,
-        args.first_remote_id,
-        args.remote_slots,
-    );
-    let fifo = |n| FifoChannel::new(n);
-    let joins = session.declare_queryable(keys::JOIN).with(fifo(16)).wait().map_err(zerr(keys::JOIN))?;
-    let param_queries =
-        session.declare_queryable(keys::PARAMS).with(fifo(256)).wait().map_err(zerr(keys::PARAMS))?;
-    // A full queue holds the network reader back: TCP then slows the senders.
-    let groups =
-        session.declare_subscriber(keys::GROUPS).with(fifo(1024)).wait().map_err(zerr(keys::GROUPS))?;
-    // Acknowledgements pace every remote actor: ahead of the parameter replies (DataLow).
-    let urgent = |key: &'static str| {
-        let p = session.declare_publisher(key).congestion_control(CongestionControl::Block);
-        p.priority(Priority::InteractiveHigh).express(true).wait().map_err(zerr(key))
+    let links = Links::declare(&session)?;
+    let mut g = Gateway {
+        // Fragments are relayed one at a time: one environment's worth of loans.
+        p: ActorPorts::open(&services, 1, spec.reacher_len, spec.setter_len)?,
+        newest: Newest { params: vec![0.0; spec.param_len], ..Default::default() },
+        spec,
+        admission: Admission::new(
+            args.secret.clone(),
+            args.build.clone(),
+            spec_bytes,
+            args.first_remote_id,
+            args.remote_slots,
+        ),
+        waiting: Vec::new(),
+        relayed: Relayed::default(),
     };
-    let (acks_out, control_out) = (urgent(keys::ACKS)?, urgent(keys::CONTROL)?);
-
-    let mut newest = Newest { params: vec![0.0; spec.param_len], ..Default::default() };
-    let mut waiting: Vec<(zenoh::query::Query, Option<u64>, Instant)> = Vec::new();
-    let mut relayed = Relayed::default();
-    let (mut last_expire, mut last_status, mut last_refresh) =
-        (Instant::now(), Instant::now(), Instant::now());
+    let (mut last_expire, mut last_status) = (Instant::now(), Instant::now());
     loop {
-        let mut idle = true;
         let now = Instant::now();
-        // ---- remote groups → the learner's streams
-        let mut sent_any = false;
-        while let Ok(Some(sample)) = groups.try_recv() {
-            idle = false;
-            let bytes = sample.payload().to_bytes();
-            relayed.bytes_in += bytes.len() as u64;
-            let forwarded =
-                relay_in(&p, &spec, &mut admission, sample.key_expr().as_str(), &bytes, now, &mut relayed);
-            sent_any |= forwarded;
-            if !forwarded {
-                relayed.dropped += 1;
-            }
-        }
-        if sent_any {
-            let _ = p.notifier.notify();
-        }
-        while let Ok(Some(q)) = joins.try_recv() {
-            idle = false;
-            let reply = match q.payload().map(|b| wire::decode::<JoinRequest>("join request", &b.to_bytes()))
-            {
-                Some(Ok(req)) => admission.join(&req, now),
-                Some(Err(e)) => JoinReply::Refused(e.to_string()),
-                None => JoinReply::Refused("an empty join request".into()),
-            };
-            let _ = q.reply(q.key_expr().clone(), wire::encode(&reply)).wait();
-        }
-        // ---- the learner's newest snapshot, to each group that asks
-        while let Some(s) = p.params_sub.receive().map_err(ipc_err("params"))? {
-            if s.payload().len() == newest.params.len() {
-                newest.params.copy_from_slice(s.payload());
-                newest.header = Some(*s.user_header());
-            }
-        }
-        // A group's request waits here until there is a snapshot newer than the one it has
-        // (long polling: it leaves the moment it is published, and an idle run costs nothing).
-        while let Ok(Some(q)) = param_queries.try_recv() {
-            idle = false;
-            let req = q.payload().map(|b| wire::decode::<ParamsRequest>("parameter request", &b.to_bytes()));
-            match req {
-                Some(Ok(r)) if admission.heard(&r.token, now).is_some() => waiting.push((q, r.have, now)),
-                _ => {
-                    relayed.bytes_out += 1;
-                    let _ = q.reply(q.key_expr().clone(), vec![params_reply::UNKNOWN_GROUP]).wait();
-                }
-            }
-        }
-        let fresh = newest.bytes();
-        let mut answered = Vec::new();
-        for (i, (q, have, since)) in waiting.iter().enumerate() {
-            let reply = match fresh {
-                Some((v, b)) if *have != Some(v) => b,
-                _ if now.duration_since(*since) > Duration::from_secs(1) => &[params_reply::NO_NEWS][..],
-                _ => continue,
-            };
-            if reply.len() > 1 {
-                relayed.snapshots_sent += 1;
-            }
-            relayed.bytes_out += reply.len() as u64;
-            let _ = q.reply(q.key_expr().clone(), reply.to_vec()).wait();
-            answered.push(i);
-        }
-        for i in answered.into_iter().rev() {
-            waiting.swap_remove(i);
-        }
-        // ---- acknowledgements and shutdown, to every group
-        let mut acks = None;
-        while let Some(s) = p.acks_sub.receive().map_err(ipc_err("acks"))? {
-            acks = Some(wire::encode_u64s(s.payload()));
-        }
-        if let Some(a) = acks {
-            relayed.bytes_out += a.len() as u64;
-            acks_out.put(a).wait().map_err(zerr(keys::ACKS))?;
-        }
-        let shutdown =
-            matches!(p.control_sub.receive(), Ok(Some(c)) if c.payload().command == CONTROL_SHUTDOWN);
-        if shutdown || stop.load(Ordering::Relaxed) {
-            control_out.put(CONTROL_SHUTDOWN.to_le_bytes().to_vec()).wait().map_err(zerr(keys::CONTROL))?;
+        let busy =
+            g.relay_groups(&links, now) | g.answer_joins(&links, now) | g.answer_params(&links, now)?;
+        g.relay_acks(&links)?;
+        if g.p.told_to_stop() || stop.load(Ordering::Relaxed) {
+            let put = links.control_out.put(CONTROL_SHUTDOWN.to_le_bytes().to_vec()).wait();
+            put.map_err(zerr(keys::CONTROL))?;
             // Let the groups hear it before the session closes.
             std::thread::sleep(Duration::from_millis(500));
-            tracing::info!(?relayed, "gateway done");
+            tracing::info!(relayed = ?g.relayed, "gateway done");
             let _ = session.close().wait();
-            return Ok(relayed);
+            return Ok(g.relayed);
         }
         // ---- groups that fell silent; a status line
         if now.duration_since(last_expire) > Duration::from_secs(1) {
-            for name in admission.expire(now) {
-                tracing::warn!(group = %name, "remote actor group lost: nothing heard for {:?}", admission.silence);
+            for name in g.admission.expire(now) {
+                tracing::warn!(group = %name, "remote actor group lost: nothing heard for {:?}", g.admission.silence);
             }
             last_expire = now;
         }
         if now.duration_since(last_status) > Duration::from_secs(10) {
-            tracing::info!(
-                groups = admission.groups.len(),
-                live_actors = admission.live_actors(),
-                ?relayed,
-                "gateway"
-            );
+            let (groups, live_actors) = (g.admission.groups.len(), g.admission.live_actors());
+            tracing::info!(groups, live_actors, relayed = ?g.relayed, "gateway");
             last_status = now;
         }
-        if now.duration_since(last_refresh) > Duration::from_millis(100) {
-            let _ = p.spec_sub.update_connections();
-            last_refresh = now;
-        }
-        if idle {
+        if !busy {
             // A short plain sleep, not the learner's event: iceoryx2's listener slept ~7 ms per
             // 1 ms timed wait here, and the acknowledgements it delays pace every remote actor.
             std::thread::sleep(IDLE);
@@ -298,54 +219,145 @@ pub fn serve<S: iceoryx2::service::Service>(
     }
 }
 
-/// Relays one message from a group into the learner's streams; false when it was dropped.
-fn relay_in<S: iceoryx2::service::Service>(
-    p: &Ports<S>,
-    spec: &RunSpec,
-    admission: &mut Admission,
-    key: &str,
-    bytes: &[u8],
-    now: Instant,
-    relayed: &mut Relayed,
-) -> bool {
-    let Some((token, what)) = keys::parse_group(key) else { return false };
-    let Some(g) = admission.heard(token, now) else {
-        tracing::debug!(key, "a message under an unknown or lost token, dropped");
-        return false;
-    };
-    let ids = g.first_actor..g.first_actor + g.actors;
-    match what {
-        "reacher" | "setter" => {
-            let Ok((h, body)) = wire::decode_fragment(bytes) else { return false };
-            let (publisher, len, kind) = if what == "reacher" {
-                (&p.reacher_pub, spec.reacher_len, KIND_REACHER)
+impl<S: iceoryx2::service::Service> Gateway<S> {
+    /// Remote groups' messages into the learner's streams; true when there were any.
+    fn relay_groups(&mut self, links: &Links, now: Instant) -> bool {
+        let mut any = false;
+        let mut sent = false;
+        while let Ok(Some(sample)) = links.groups.try_recv() {
+            any = true;
+            let bytes = sample.payload().to_bytes();
+            self.relayed.bytes_in += bytes.len() as u64;
+            if self.relay_in(sample.key_expr().as_str(), &bytes, now) {
+                sent = true;
             } else {
-                (&p.setter_pub, spec.setter_len, KIND_SETTER)
-            };
-            // Whatever else is wrong (layout, NaN) the learner checks, drops and counts.
-            if !ids.contains(&h.actor) || h.len as usize != len || h.kind != kind {
-                return false;
+                self.relayed.dropped += 1;
             }
-            let Ok(mut s) = publisher.loan_slice(len) else { return false };
-            *s.user_header_mut() = h;
-            wire::read_f32s(body, s.payload_mut());
-            if s.send().is_err() {
-                return false;
-            }
-            relayed.fragments += 1;
-            if kind == KIND_REACHER {
-                relayed.env_steps += h.steps as u64;
-            }
-            true
         }
-        "stats" => match wire::decode_stats(bytes) {
-            Ok(st) if ids.contains(&st.actor) => {
-                relayed.episodes += 1;
-                p.stats_pub.send_copy(st).is_ok()
+        if sent {
+            let _ = self.p.notifier.notify();
+        }
+        any
+    }
+
+    /// Relays one message from a group into the learner's streams; false when it was dropped.
+    fn relay_in(&mut self, key: &str, bytes: &[u8], now: Instant) -> bool {
+        let Some((token, what)) = keys::parse_group(key) else { return false };
+        let Some(g) = self.admission.heard(token, now) else {
+            tracing::debug!(key, "a message under an unknown or lost token, dropped");
+            return false;
+        };
+        let ids = g.first_actor..g.first_actor + g.actors;
+        let (p, spec) = (&self.p, &self.spec);
+        match what {
+            "reacher" | "setter" => {
+                let Ok((h, body)) = wire::decode_fragment(bytes) else { return false };
+                let (publisher, len, kind) = if what == "reacher" {
+                    (&p.reacher_pub, spec.reacher_len, KIND_REACHER)
+                } else {
+                    (&p.setter_pub, spec.setter_len, KIND_SETTER)
+                };
+                // Whatever else is wrong (layout, NaN) the learner checks, drops and counts.
+                if !ids.contains(&h.actor) || h.len as usize != len || h.kind != kind {
+                    return false;
+                }
+                let Ok(mut s) = publisher.loan_slice(len) else { return false };
+                *s.user_header_mut() = h;
+                wire::read_f32s(body, s.payload_mut());
+                if s.send().is_err() {
+                    return false;
+                }
+                self.relayed.fragments += 1;
+                if kind == KIND_REACHER {
+                    self.relayed.env_steps += h.steps as u64;
+                }
+                true
             }
+            "stats" => match wire::decode_stats(bytes) {
+                Ok(st) if ids.contains(&st.actor) => {
+                    self.relayed.episodes += 1;
+                    p.stats_pub.send_copy(st).is_ok()
+                }
+                _ => false,
+            },
+            "alive" => true,
             _ => false,
-        },
-        "alive" => true,
-        _ => false,
+        }
+    }
+
+    /// Answers join requests; true when there were any.
+    fn answer_joins(&mut self, links: &Links, now: Instant) -> bool {
+        let mut any = false;
+        while let Ok(Some(q)) = links.joins.try_recv() {
+            any = true;
+            let reply = match q.payload().map(|b| wire::decode::<JoinRequest>("join request", &b.to_bytes()))
+            {
+                Some(Ok(req)) => self.admission.join(&req, now),
+                Some(Err(e)) => JoinReply::Refused(e.to_string()),
+                None => JoinReply::Refused("an empty join request".into()),
+            };
+            let _ = q.reply(q.key_expr().clone(), wire::encode(&reply)).wait();
+        }
+        any
+    }
+
+    /// A group's request waits until there is a snapshot newer than the one it has (long
+    /// polling: it leaves the moment one is published, and an idle run costs nothing). True
+    /// when requests arrived.
+    fn answer_params(&mut self, links: &Links, now: Instant) -> Result<bool, GatewayError> {
+        let mut any = false;
+        while let Ok(Some(query)) = links.param_queries.try_recv() {
+            any = true;
+            let req =
+                query.payload().map(|b| wire::decode::<ParamsRequest>("parameter request", &b.to_bytes()));
+            match req {
+                Some(Ok(r)) if self.admission.heard(&r.token, now).is_some() => {
+                    self.waiting.push(Waiting { query, have: r.have, since: now });
+                }
+                _ => {
+                    self.relayed.bytes_out += 1;
+                    let _ = query.reply(query.key_expr().clone(), vec![params_reply::UNKNOWN_GROUP]).wait();
+                }
+            }
+        }
+        if self.waiting.is_empty() {
+            return Ok(any);
+        }
+        // The learner's newest snapshot, taken only while someone waits for one.
+        while let Some(s) = self.p.params_sub.receive().map_err(ipc_err("params"))? {
+            if s.payload().len() == self.newest.params.len() {
+                self.newest.params.copy_from_slice(s.payload());
+                self.newest.header = Some(*s.user_header());
+            }
+        }
+        let fresh = self.newest.bytes();
+        let relayed = &mut self.relayed;
+        self.waiting.retain(|w| {
+            let reply = match fresh {
+                Some((v, b)) if w.have != Some(v) => b,
+                _ if now.duration_since(w.since) > Duration::from_secs(1) => &[params_reply::NO_NEWS][..],
+                _ => return true,
+            };
+            if reply.len() > 1 {
+                relayed.snapshots_sent += 1;
+            }
+            relayed.bytes_out += reply.len() as u64;
+            let _ = w.query.reply(w.query.key_expr().clone(), reply.to_vec()).wait();
+            false
+        });
+        Ok(any)
+    }
+
+    /// The learner's newest acknowledgements, to every group.
+    fn relay_acks(&mut self, links: &Links) -> Result<(), GatewayError> {
+        let mut acks = None;
+        while let Some(s) = self.p.acks_sub.receive().map_err(ipc_err("acks"))? {
+            acks = Some(wire::encode_u64s(s.payload()));
+        }
+        if let Some(a) = acks {
+            self.relayed.bytes_out += a.len() as u64;
+            links.acks_out.put(a).wait().map_err(zerr(keys::ACKS))?;
+        }
+        Ok(())
     }
 }

@@ -2,7 +2,7 @@
 
 use goalrl_learner::checkpoint::{self, Checkpoint};
 use std::path::Path;
-use std::process::{Child, Command};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Tiny, quick settings for point-mass gather.
@@ -49,6 +49,23 @@ impl Guard {
             std::thread::sleep(Duration::from_millis(100));
         }
     }
+}
+
+/// `goalrl train` in the background with the small settings, `actors` actor processes, and
+/// `extra`.
+pub fn spawn_train(dir: &Path, actors: usize, extra: &[&str]) -> Guard {
+    let child = goalrl()
+        .arg("train")
+        .arg("--run-dir")
+        .arg(dir)
+        .args(SMALL)
+        .args(["--actors", &actors.to_string()])
+        .args(extra)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    Guard(child)
 }
 
 pub fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
