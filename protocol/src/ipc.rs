@@ -15,6 +15,7 @@ use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::Builder as PubSubBuilder;
 use iceoryx2::service::port_factory::{event as ev, publish_subscribe as ps};
 
 /// Sizes the learner creates the services with.
@@ -92,18 +93,41 @@ pub fn node<S: iceoryx2::service::Service>(name: &str) -> Result<Node<S>, Transp
 
 impl<S: iceoryx2::service::Service> Services<S> {
     /// Creates the run's services (the learner).
-    pub fn create(node: &Node<S>, run_id: &str, z: Sizes) -> Result<Self, TransportError> {
+    pub fn create(node: &Node<S>, run_id: &str, sizes: Sizes) -> Result<Self, TransportError> {
+        Self::build(node, run_id, Some(sizes))
+    }
+
+    /// Opens a run's services (an actor); fails while the learner has not created them.
+    pub fn open(node: &Node<S>, run_id: &str) -> Result<Self, TransportError> {
+        Self::build(node, run_id, None)
+    }
+
+    /// Each service once: its name, its types and, where it is created (`sizes` given), its
+    /// sizing. An opener takes whatever the creator sized.
+    fn build(node: &Node<S>, run_id: &str, sizes: Option<Sizes>) -> Result<Self, TransportError> {
         // Restarted actors add publishers and nodes before the dead ones are cleaned up.
-        let (pubs, nodes) = (2 * z.actors + 2, 2 * z.actors + 4);
-        let frag_buffer = (z.actors * z.envs_per_actor * 4).max(8);
-        let name = |what: &str| service_name(run_id, what);
-        let sn = |n: &str| -> Result<ServiceName, TransportError> { n.try_into().map_err(|e| err(n, e)) };
+        let (pubs, nodes, frag_buffer, stats_buffer) = match sizes {
+            Some(z) => (
+                2 * z.actors + 2,
+                2 * z.actors + 4,
+                (z.actors * z.envs_per_actor * 4).max(8),
+                (z.actors * z.envs_per_actor * 8).max(64),
+            ),
+            None => (0, 0, 0, 0),
+        };
+        let create = sizes.is_some();
+        let builder = |what: &str| {
+            let n = service_name(run_id, what);
+            let sn: ServiceName = n.as_str().try_into().map_err(|e| err(&n, e))?;
+            Ok::<_, TransportError>((node.service_builder(&sn), n))
+        };
         let fragments = |what: &str| {
-            let n = name(what);
-            node.service_builder(&sn(&n)?)
-                .publish_subscribe::<[f32]>()
-                .user_header::<FragmentHeader>()
-                .max_publishers(pubs)
+            let (b, n) = builder(what)?;
+            let b = b.publish_subscribe::<[f32]>().user_header::<FragmentHeader>();
+            if !create {
+                return b.open().map_err(|e| err(&n, e));
+            }
+            b.max_publishers(pubs)
                 .max_subscribers(2)
                 .max_nodes(nodes)
                 .history_size(0)
@@ -113,70 +137,61 @@ impl<S: iceoryx2::service::Service> Services<S> {
                 .create()
                 .map_err(|e| err(&n, e))
         };
-        let n = name("spec");
-        let spec = node
-            .service_builder(&sn(&n)?)
-            .publish_subscribe::<[u8]>()
-            .max_publishers(1)
-            .max_subscribers(pubs + 2)
-            .max_nodes(nodes)
-            .history_size(1)
-            .subscriber_max_buffer_size(1)
-            .create()
-            .map_err(|e| err(&n, e))?;
-        let n = name("params");
-        let params = node
-            .service_builder(&sn(&n)?)
-            .publish_subscribe::<[f32]>()
-            .user_header::<ParamHeader>()
-            .max_publishers(1)
-            .max_subscribers(pubs + 2)
-            .max_nodes(nodes)
-            .history_size(1)
-            .subscriber_max_buffer_size(1)
-            .subscriber_max_borrowed_samples(1)
-            .enable_safe_overflow(true)
-            .create()
-            .map_err(|e| err(&n, e))?;
-        let n = name("stats");
-        let stats = node
-            .service_builder(&sn(&n)?)
-            .publish_subscribe::<EpisodeStats>()
-            .max_publishers(pubs)
-            .max_subscribers(2)
-            .max_nodes(nodes)
-            .subscriber_max_buffer_size((z.actors * z.envs_per_actor * 8).max(64))
-            .enable_safe_overflow(false)
-            .create()
-            .map_err(|e| err(&n, e))?;
-        let n = name("control");
-        let control = node
-            .service_builder(&sn(&n)?)
-            .publish_subscribe::<Control>()
-            .max_publishers(2)
-            .max_subscribers(pubs + 2)
-            .max_nodes(nodes)
-            .history_size(1)
-            .subscriber_max_buffer_size(1)
-            .create()
-            .map_err(|e| err(&n, e))?;
-        let n = name("acks");
-        let acks = node
-            .service_builder(&sn(&n)?)
-            .publish_subscribe::<[u64]>()
-            .max_publishers(1)
-            .max_subscribers(pubs + 2)
-            .max_nodes(nodes)
-            .history_size(1)
-            .subscriber_max_buffer_size(1)
-            .enable_safe_overflow(true)
-            .create()
-            .map_err(|e| err(&n, e))?;
+        let (b, n) = builder("spec")?;
+        let b = b.publish_subscribe::<[u8]>();
+        let spec = if create {
+            newest_only(b.max_publishers(1), pubs + 2, nodes).create().map_err(|e| err(&n, e))?
+        } else {
+            b.open().map_err(|e| err(&n, e))?
+        };
+        let (b, n) = builder("params")?;
+        let b = b.publish_subscribe::<[f32]>().user_header::<ParamHeader>();
+        let params = if create {
+            newest_only(b.max_publishers(1), pubs + 2, nodes)
+                .subscriber_max_borrowed_samples(1)
+                .enable_safe_overflow(true)
+                .create()
+                .map_err(|e| err(&n, e))?
+        } else {
+            b.open().map_err(|e| err(&n, e))?
+        };
+        let (b, n) = builder("stats")?;
+        let b = b.publish_subscribe::<EpisodeStats>();
+        let stats = if create {
+            b.max_publishers(pubs)
+                .max_subscribers(2)
+                .max_nodes(nodes)
+                .subscriber_max_buffer_size(stats_buffer)
+                .enable_safe_overflow(false)
+                .create()
+                .map_err(|e| err(&n, e))?
+        } else {
+            b.open().map_err(|e| err(&n, e))?
+        };
+        let (b, n) = builder("control")?;
+        let b = b.publish_subscribe::<Control>();
+        let control = if create {
+            newest_only(b.max_publishers(2), pubs + 2, nodes).create().map_err(|e| err(&n, e))?
+        } else {
+            b.open().map_err(|e| err(&n, e))?
+        };
+        let (b, n) = builder("acks")?;
+        let b = b.publish_subscribe::<[u64]>();
+        let acks = if create {
+            newest_only(b.max_publishers(1), pubs + 2, nodes)
+                .enable_safe_overflow(true)
+                .create()
+                .map_err(|e| err(&n, e))?
+        } else {
+            b.open().map_err(|e| err(&n, e))?
+        };
         let event = |what: &str| {
-            let n = name(what);
-            node.service_builder(&sn(&n)?)
-                .event()
-                .max_notifiers(pubs + 2)
+            let (b, n) = builder(what)?;
+            let b = b.event();
+            if !create {
+                return b.open().map_err(|e| err(&n, e));
+            }
+            b.max_notifiers(pubs + 2)
                 .max_listeners(pubs + 2)
                 .max_nodes(nodes)
                 .create()
@@ -194,57 +209,19 @@ impl<S: iceoryx2::service::Service> Services<S> {
             to_actors: event("wake/actors")?,
         })
     }
+}
 
-    /// Opens a run's services (an actor); fails while the learner has not created them.
-    pub fn open(node: &Node<S>, run_id: &str) -> Result<Self, TransportError> {
-        let name = |what: &str| service_name(run_id, what);
-        let sn = |n: &str| -> Result<ServiceName, TransportError> { n.try_into().map_err(|e| err(n, e)) };
-        let fragments = |what: &str| {
-            let n = name(what);
-            node.service_builder(&sn(&n)?)
-                .publish_subscribe::<[f32]>()
-                .user_header::<FragmentHeader>()
-                .open()
-                .map_err(|e| err(&n, e))
-        };
-        let n = name("spec");
-        let spec =
-            node.service_builder(&sn(&n)?).publish_subscribe::<[u8]>().open().map_err(|e| err(&n, e))?;
-        let n = name("params");
-        let params = node
-            .service_builder(&sn(&n)?)
-            .publish_subscribe::<[f32]>()
-            .user_header::<ParamHeader>()
-            .open()
-            .map_err(|e| err(&n, e))?;
-        let n = name("stats");
-        let stats = node
-            .service_builder(&sn(&n)?)
-            .publish_subscribe::<EpisodeStats>()
-            .open()
-            .map_err(|e| err(&n, e))?;
-        let n = name("control");
-        let control =
-            node.service_builder(&sn(&n)?).publish_subscribe::<Control>().open().map_err(|e| err(&n, e))?;
-        let n = name("acks");
-        let acks =
-            node.service_builder(&sn(&n)?).publish_subscribe::<[u64]>().open().map_err(|e| err(&n, e))?;
-        let event = |what: &str| {
-            let n = name(what);
-            node.service_builder(&sn(&n)?).event().open().map_err(|e| err(&n, e))
-        };
-        Ok(Self {
-            spec,
-            params,
-            reacher: fragments("fragments/reacher")?,
-            setter: fragments("fragments/setter")?,
-            stats,
-            control,
-            acks,
-            to_learner: event("wake/learner")?,
-            to_actors: event("wake/actors")?,
-        })
-    }
+/// A service whose subscribers see only the newest sample (also one published before they came).
+fn newest_only<
+    T: std::fmt::Debug + IceoryxSend + ?Sized,
+    H: std::fmt::Debug + ZeroCopySend,
+    S: iceoryx2::service::Service,
+>(
+    b: PubSubBuilder<T, H, S>,
+    subscribers: usize,
+    nodes: usize,
+) -> PubSubBuilder<T, H, S> {
+    b.max_subscribers(subscribers).max_nodes(nodes).history_size(1).subscriber_max_buffer_size(1)
 }
 
 /// Removes what crashed processes left behind in iceoryx2's shared state.
