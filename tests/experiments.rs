@@ -177,7 +177,7 @@ fn plot_draws_learning_curves_of_several_runs() {
 }
 
 /// Trains a few hundred steps of `config` and returns the newest checkpoint.
-fn tiny_checkpoint(dir: &Path, config: &str) -> PathBuf {
+fn tiny_checkpoint(dir: &Path, config: &str, sets: &[&str]) -> PathBuf {
     let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(config);
     let out = goalrl()
         .args(["train", "--serial", "--max-env-steps", "800", "--config"])
@@ -186,6 +186,7 @@ fn tiny_checkpoint(dir: &Path, config: &str) -> PathBuf {
         .arg(dir)
         .args(["--set", "run.envs_per_actor=2", "--set", "run.t_max=10", "--set", "run.batch_fragments=2"])
         .args(["--set", "run.setter_batch_fragments=1", "--set", "run.setter_t_max=1"])
+        .args(sets.iter().flat_map(|s| ["--set", s]))
         .output()
         .unwrap();
     assert!(out.status.success(), "{config}: {}", String::from_utf8_lossy(&out.stderr));
@@ -198,7 +199,7 @@ fn eval_trace_records_an_episode_and_plot_draws_it() {
     for (config, attends) in
         [("pointmass_gather_gated.toml", false), ("pointmass_gather_hard_attention.toml", true)]
     {
-        let ck = tiny_checkpoint(&tmp.path().join(config), config);
+        let ck = tiny_checkpoint(&tmp.path().join(config), config, &[]);
         let trace = tmp.path().join(format!("{config}.trace.json"));
         let out = goalrl()
             .arg("eval")
@@ -255,5 +256,32 @@ fn eval_trace_records_an_episode_and_plot_draws_it() {
         } else {
             assert_eq!(png_size(&figs.join("value_map.png")), (900, 760));
         }
+    }
+}
+
+/// `[reacher] obs_norm`: the learner's statistics reach the checkpoint, counting the steps
+/// trained on, with the observation's mean and spread; evaluation runs with them.
+#[test]
+fn observation_statistics_are_learned_and_checkpointed() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (config, tensor) in
+        [("pointmass_gather_flat.toml", "flat.obs_norm"), ("pointmass_gather_gated.toml", "reacher.obs_norm")]
+    {
+        let ck = tiny_checkpoint(&tmp.path().join(config), config, &["reacher.obs_norm=true"]);
+        let c = goalrl_learner::checkpoint::Checkpoint::load(&ck).unwrap();
+        let e = c.layout.find(tensor).unwrap_or_else(|| panic!("{config}: no {tensor}"));
+        assert!(!e.trainable, "{config}: the statistics are not the optimiser's");
+        let s = &c.params[e.slot.range()];
+        let dim = (s.len() - 1) / 2;
+        let count = s[2 * dim] as u64;
+        // Every update took its batch's steps: 2 fragments × 10 steps each.
+        assert_eq!(count, 20 * c.counters.reacher_updates, "{config}");
+        assert!(count > 0 && count <= c.counters.env_steps, "{config}: {count} of {}", c.counters.env_steps);
+        let (mean, var) = (&s[..dim], &s[dim..2 * dim]);
+        assert!(mean.iter().chain(var).all(|v| v.is_finite()) && var.iter().all(|&v| v >= 0.0));
+        assert!(mean.iter().any(|&m| m != 0.0) && var.iter().any(|&v| v != 1.0), "{config}: {s:?}");
+        let out =
+            goalrl().args(["eval", "--episodes", "2", "--json", "--checkpoint"]).arg(&ck).output().unwrap();
+        assert!(out.status.success(), "{config}: {}", String::from_utf8_lossy(&out.stderr));
     }
 }

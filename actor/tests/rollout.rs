@@ -87,7 +87,7 @@ fn fragments_episodes_and_lstm_state_line_up() {
         task_obs_dim: 2,
         act_dim: 2,
         goal_dim: 0,
-        reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1 },
+        reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
         setter: Default::default(),
         attention: None,
     });

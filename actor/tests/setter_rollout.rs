@@ -181,7 +181,7 @@ fn learned_setter_fragments_follow_the_goal_schedule() {
         task_obs_dim: 8,
         act_dim: 2,
         goal_dim: 2,
-        reacher: goalrl_agent::reacher::ReacherConfig { hidden: 4, max_var: 0.1 },
+        reacher: goalrl_agent::reacher::ReacherConfig { hidden: 4, max_var: 0.1, obs_norm: false },
         setter: SetterConfig {
             kind: SetterKind::Linear,
             update_rule: UpdateRule::Goals,
@@ -326,7 +326,7 @@ fn random_parts_give_reacher_the_attended_part_and_a_fixed_goal() {
         task_obs_dim: 8,
         act_dim: 2,
         goal_dim: 2,
-        reacher: goalrl_agent::reacher::ReacherConfig { hidden: 4, max_var: 0.1 },
+        reacher: goalrl_agent::reacher::ReacherConfig { hidden: 4, max_var: 0.1, obs_norm: false },
         setter: SetterConfig { kind: SetterKind::Random, ..Default::default() },
         attention: None,
     });

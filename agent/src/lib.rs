@@ -7,7 +7,8 @@
 //! - [`mat`], [`activation`], [`linear`], [`lstm`]: layers (forward + backward).
 //! - [`gaussian`], [`categorical`]: policy heads (log-probability, entropy, gradients).
 //! - [`recurrent`]: Linear + ELU → LSTM → Linear, the shape of πR's actor and critic.
-//! - [`reacher`] (πR and the flat baseline), [`setter`] (πS), [`attention`] (the learned
+//! - [`reacher`] (πR and the flat baseline; [`obs_norm`], its optional running normalisation
+//!   of the observation), [`setter`] (πS), [`attention`] (the learned
 //!   embedding's f_att and z = S·a), [`agent`] (all of them).
 //! - [`a3c`], [`returns`], [`rmsprop`], [`rewards`]: the learning math.
 pub mod a3c;
@@ -20,6 +21,7 @@ pub mod gemm;
 pub mod linear;
 pub mod lstm;
 pub mod mat;
+pub mod obs_norm;
 pub mod params;
 pub mod reacher;
 pub mod recurrent;

@@ -7,6 +7,7 @@
 use crate::a3c::{A3cConfig, LossStats, targets};
 use crate::gaussian::Spherical;
 use crate::mat::ensure;
+use crate::obs_norm::ObsNorm;
 use crate::params::{Layout, ParamError, check_finite};
 use crate::recurrent::{NetCache, NetScratch, RecurrentNet};
 use crate::returns::Steps;
@@ -23,11 +24,14 @@ pub struct ReacherConfig {
     pub hidden: usize,
     /// The largest variance the policy can output (table 5.1: 0.1).
     pub max_var: f32,
+    /// Not in the thesis (off): normalise the observation part of the input by running
+    /// statistics the learner keeps (`obs_norm.rs`); the goal input stays as it is.
+    pub obs_norm: bool,
 }
 
 impl Default for ReacherConfig {
     fn default() -> Self {
-        Self { hidden: 64, max_var: 0.1 }
+        Self { hidden: 64, max_var: 0.1, obs_norm: false }
     }
 }
 
@@ -41,6 +45,8 @@ pub struct Reacher {
     pub actor: RecurrentNet,
     pub critic: RecurrentNet,
     pub head: Spherical,
+    /// Running normalisation of the first `obs_dim` input rows (`[reacher] obs_norm`).
+    pub obs_norm: Option<ObsNorm>,
 }
 
 /// Per-environment recurrent state of both networks: hidden × B each, column = environment.
@@ -79,6 +85,8 @@ pub struct ActScratch {
     actor: NetScratch,
     critic: NetScratch,
     y: Vec<f32>,
+    /// The normalised inputs (with `obs_norm`).
+    x: Vec<f32>,
 }
 
 /// A batch of B fragments of T steps, time-major (index t·B + b).
@@ -104,6 +112,8 @@ pub struct ReacherBatch<'a> {
 /// Buffers of one loss evaluation, reused.
 #[derive(Clone, Debug, Default)]
 pub struct ReacherWorkspace {
+    /// The normalised inputs (with `obs_norm`).
+    inputs: Vec<f32>,
     keep: Vec<f32>,
     actor: NetCache,
     critic: NetCache,
@@ -136,6 +146,18 @@ impl Reacher {
             actor: RecurrentNet::new(layout, &format!("{name}.actor"), input, cfg.hidden, head.outputs()),
             critic: RecurrentNet::new(layout, &format!("{name}.critic"), input, cfg.hidden, 1),
             head,
+            obs_norm: cfg.obs_norm.then(|| ObsNorm::new(layout, name, obs_dim)),
+        }
+    }
+
+    /// The inputs the networks see: `inputs` itself, or its normalised copy in `buf`.
+    fn net_inputs<'a>(&self, p: &[f32], inputs: &'a [f32], buf: &'a mut Vec<f32>) -> &'a [f32] {
+        match &self.obs_norm {
+            Some(n) => {
+                n.apply(p, self.input_dim(), inputs, buf);
+                buf
+            }
+            None => inputs,
         }
     }
 
@@ -146,6 +168,9 @@ impl Reacher {
     pub fn init(&self, p: &mut [f32], rng: &mut impl Rng) {
         self.actor.init(p, rng);
         self.critic.init(p, rng);
+        if let Some(n) = &self.obs_norm {
+            n.init(p);
+        }
     }
 
     /// One step for B environments: inputs (input_dim × B) → actions, log π, V; the state
@@ -162,6 +187,8 @@ impl Reacher {
     ) {
         let b = inputs.len() / self.input_dim();
         let o = self.head.outputs();
+        let mut x = std::mem::take(&mut scratch.x);
+        let inputs = self.net_inputs(p, inputs, &mut x);
         scratch.y.resize(o * b, 0.0);
         out.actions.resize(self.act_dim * b, 0.0);
         out.logp.resize(b, 0.0);
@@ -186,6 +213,7 @@ impl Reacher {
             &mut scratch.critic,
             &mut out.values,
         );
+        scratch.x = x;
     }
 
     /// V of B states from the given critic state, without advancing it (for the bootstrap of
@@ -201,7 +229,9 @@ impl Reacher {
         let b = inputs.len() / self.input_dim();
         let (mut h, mut c) = (state.critic_h.clone(), state.critic_c.clone());
         out.resize(b, 0.0);
-        self.critic.step(p, inputs, &mut h, &mut c, &mut scratch.critic, out);
+        let mut x = std::mem::take(&mut scratch.x);
+        self.critic.step(p, self.net_inputs(p, inputs, &mut x), &mut h, &mut c, &mut scratch.critic, out);
+        scratch.x = x;
     }
 
     /// Checks a batch's shapes and finiteness, naming what is wrong.
@@ -252,11 +282,13 @@ impl Reacher {
             }
         }
         // ---- forward: critic over T + 1 steps (V_T bootstraps), actor over T
+        let mut x = std::mem::take(&mut ws.inputs);
+        let inputs = self.net_inputs(p, batch.inputs, &mut x);
         let s = batch.state;
-        self.critic.forward(p, batch.inputs, &ws.keep, &s.critic_h, &s.critic_c, &mut ws.critic);
+        self.critic.forward(p, inputs, &ws.keep, &s.critic_h, &s.critic_c, &mut ws.critic);
         ws.values.clear();
         ws.values.extend_from_slice(ws.critic.y.as_slice());
-        let actor_in = &batch.inputs[..n_in * tb];
+        let actor_in = &inputs[..n_in * tb];
         self.actor.forward(p, actor_in, &ws.keep[..tb], &s.actor_h, &s.actor_c, &mut ws.actor);
         let o = self.head.outputs();
         let y = ws.actor.y.as_slice();
@@ -307,7 +339,8 @@ impl Reacher {
         }
         // ---- backward through both networks
         self.actor.backward(p, actor_in, &ws.keep[..tb], ws.dy_actor.as_slice(), &mut ws.actor, g);
-        self.critic.backward(p, batch.inputs, &ws.keep, ws.dy_critic.as_slice(), &mut ws.critic, g);
+        self.critic.backward(p, inputs, &ws.keep, ws.dy_critic.as_slice(), &mut ws.critic, g);
+        ws.inputs = x;
         stats.average();
         Ok(stats)
     }

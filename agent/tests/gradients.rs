@@ -306,8 +306,18 @@ fn reference_unroll(
     j: usize,
 ) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
     let (n_in, h) = (r.input_dim(), r.hidden);
-    let xs: Vec<Vec<f64>> =
+    let mut xs: Vec<Vec<f64>> =
         (0..=t).map(|s| to64(&f.inputs[(s * b + j) * n_in..(s * b + j + 1) * n_in])).collect();
+    if let Some(n) = &r.obs_norm {
+        // x ← clip((x − μ)/√(σ² + ε), ±CLIP) on the observation rows.
+        let stats = &q[n.slot.range()];
+        for x in &mut xs {
+            for (k, v) in x[..n.dim].iter_mut().enumerate() {
+                let z = (*v - stats[k]) / (stats[n.dim + k] + goalrl_agent::obs_norm::EPSILON).sqrt();
+                *v = z.clamp(-goalrl_agent::obs_norm::CLIP as f64, goalrl_agent::obs_norm::CLIP as f64);
+            }
+        }
+    }
     let mut keep = vec![1.0; t + 1];
     for s in 0..t {
         if f.terminal[s * b + j] > 0.5 || f.truncated[s * b + j] > 0.5 {
@@ -347,13 +357,24 @@ fn reacher_reference(
     total / b as f64
 }
 
-fn check_reacher_loss(goal_dim: usize, cfg: A3cConfig, label: &str) {
+fn check_reacher_loss(goal_dim: usize, cfg: A3cConfig, label: &str, obs_norm: bool) {
     let (obs, act, t, b) = (5, 2, 5, 2);
     let mut layout = Layout::default();
-    let r =
-        Reacher::new(&mut layout, "reacher", obs, goal_dim, act, &ReacherConfig { hidden: 6, max_var: 0.1 });
+    let rc = ReacherConfig { hidden: 6, max_var: 0.1, obs_norm };
+    let r = Reacher::new(&mut layout, "reacher", obs, goal_dim, act, &rc);
     let mut p = vec![0.0f32; layout.len];
     r.init(&mut p, &mut rng());
+    // Statistics far from the identity; row 0's tiny variance drives some inputs into the clip.
+    let mut trainable = all(layout.len);
+    if let Some(n) = &r.obs_norm {
+        let s = &mut p[n.slot.range()];
+        for k in 0..obs {
+            s[k] = noise(600 + k, 0.5);
+            s[obs + k] = if k == 0 { 1e-3 } else { 0.3 + noise(700 + k, 0.2).abs() };
+        }
+        s[2 * obs] = 100.0;
+        trainable.retain(|i| !n.slot.range().contains(i));
+    }
     let f = fixture(&r, t, b);
     let mut g = vec![0.0f32; layout.len];
     let mut ws = ReacherWorkspace::default();
@@ -364,7 +385,10 @@ fn check_reacher_loss(goal_dim: usize, cfg: A3cConfig, label: &str) {
     let num = finite_diff(&p64, &all(layout.len), 1e-6, |q| {
         reacher_reference(q, &r, &f, t, b, &cfg, &targets, &adv)
     });
-    assert_grads(label, &g, &num, &all(layout.len), 2e-3, 2e-5);
+    assert_grads(label, &g, &num, &trainable, 2e-3, 2e-5);
+    if let Some(n) = &r.obs_norm {
+        assert!(g[n.slot.range()].iter().all(|&v| v == 0.0), "{label}: the statistics got a gradient");
+    }
 }
 
 /// Targets and advantages from the reference forward (V from the f64 critic, log π for V-trace).
@@ -424,6 +448,7 @@ fn reacher_loss_gradient_nstep() {
         2,
         A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() },
         "πR n-step",
+        false,
     );
 }
 
@@ -433,10 +458,11 @@ fn reacher_loss_gradient_gae_and_vtrace() {
         2,
         A3cConfig { gamma: 0.9, gae_lambda: Some(0.95), correction: Correction::None, ..Default::default() },
         "πR GAE",
+        false,
     );
     let vt =
         A3cConfig { gamma: 0.9, correction: goalrl_agent::a3c::Correction::Vtrace, ..Default::default() };
-    check_reacher_loss(2, vt, "πR V-trace");
+    check_reacher_loss(2, vt, "πR V-trace", false);
 }
 
 #[test]
@@ -445,5 +471,13 @@ fn flat_loss_gradient() {
         0,
         A3cConfig { entropy_beta: 0.05, correction: Correction::None, ..Default::default() },
         "flat A3C",
+        false,
     );
+}
+
+#[test]
+fn reacher_loss_gradient_with_obs_norm() {
+    let cfg = A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() };
+    check_reacher_loss(2, cfg, "πR, normalised observation", true);
+    check_reacher_loss(0, cfg, "flat A3C, normalised observation", true);
 }

@@ -21,7 +21,14 @@ const EPISODE: usize = 100;
 /// intrinsic reward per step of every update, and the final parameters.
 fn train_reacher(updates: usize, epsilon: f32, seed: u64) -> (Vec<f32>, Vec<f32>) {
     let mut layout = Layout::default();
-    let r = Reacher::new(&mut layout, "reacher", 1, 1, 1, &ReacherConfig { hidden: 16, max_var: 0.1 });
+    let r = Reacher::new(
+        &mut layout,
+        "reacher",
+        1,
+        1,
+        1,
+        &ReacherConfig { hidden: 16, max_var: 0.1, obs_norm: false },
+    );
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
     let mut p = vec![0.0; layout.len];
     r.init(&mut p, &mut rng);

@@ -240,6 +240,11 @@ impl Learner {
         else {
             return Ok(None);
         };
+        if let Some(n) = &self.agent.reacher.obs_norm {
+            // The statistics take this batch's steps (not the bootstrap column, which is the
+            // next fragment's first step) before it is trained on.
+            n.update(&mut self.params, l.n_in, &reacher_buf.inputs[..l.n_in * l.t * reacher_buf.b]);
+        }
         let batch = ReacherBatch {
             t: l.t,
             b: reacher_buf.b,

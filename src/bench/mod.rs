@@ -181,7 +181,14 @@ fn nn(scale: f64, only: Option<&str>) -> Vec<serde_json::Value> {
     let kernel = goalrl_agent::gemm::kernel().name;
     for hidden in [64, 128] {
         let mut layout = Layout::default();
-        let r = Reacher::new(&mut layout, "reacher", obs, goal, act, &ReacherConfig { hidden, max_var: 0.1 });
+        let r = Reacher::new(
+            &mut layout,
+            "reacher",
+            obs,
+            goal,
+            act,
+            &ReacherConfig { hidden, max_var: 0.1, obs_norm: false },
+        );
         let mut p = vec![0.0; layout.len];
         r.init(&mut p, &mut rng);
         let n_in = r.input_dim();
