@@ -23,10 +23,11 @@ pub struct Cli {
 pub enum Command {
     /// Runs one episode of a task with uniformly random actions and prints what happened.
     Env {
-        /// point_mass, half_cheetah or ant
+        /// point_mass, half_cheetah, ant or ant_rllab
         #[arg(long, default_value = "point_mass")]
         body: String,
-        /// random_goals or gather
+        /// random_goals, gather or sensor_gather, with [task]'s defaults (the thesis's; the
+        /// rllab protocol's are in configs/ant_gather_hiro.toml)
         #[arg(long, default_value = "gather")]
         task: String,
         /// Stop after this many steps even if the episode goes on.

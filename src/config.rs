@@ -38,6 +38,11 @@ pub struct AgentSection {
     /// goal space makes g − z small (a relative position ÷ 20); 20 gives πR world units again,
     /// as with a fixed embedding. Its reward and the threshold are unchanged.
     pub goal_input_scale: f32,
+    /// Not in the thesis (off): c_t of eq. 5.1 also takes the body's survival bonus
+    /// (Gymnasium's Ant: +1 per healthy step). Without it an Ant whose control costs outweigh
+    /// its progress learns to end its episodes by falling; random goals' extrinsic reward (the
+    /// flat baseline's) follows the same c_t.
+    pub survival_bonus: bool,
 }
 
 impl Default for AgentSection {
@@ -50,6 +55,7 @@ impl Default for AgentSection {
             reward_scale: 0.1,
             setter_reward_scale: 1.0,
             goal_input_scale: 1.0,
+            survival_bonus: false,
         }
     }
 }
@@ -270,6 +276,7 @@ impl Config {
         // The task judges random goals by the agent's rule (one name per concept).
         cfg.task.goal_threshold = cfg.agent.goal_threshold as f64;
         cfg.task.max_goal_steps = cfg.g_max();
+        cfg.task.survival_bonus = cfg.agent.survival_bonus;
         // Only random goals ever read them; they must agree with what replaced them.
         let random = cfg.task.kind == TaskKind::RandomGoals;
         for (key, now, old, new) in [
@@ -312,6 +319,7 @@ impl Config {
             ("run.setter_batch_fragments", r.setter_batch_fragments),
             ("reacher.hidden", self.reacher.hidden),
             ("setter.hidden", self.setter.hidden),
+            ("task.sensor_bins", self.task.sensor_bins),
         ] {
             if v == 0 {
                 bail!("{key} must be at least 1");
@@ -363,8 +371,12 @@ impl Config {
                 Embedding::Position if !random_task => {
                     bail!("agent.embedding = \"position\" is for random goals")
                 }
-                Embedding::ClosestApple if self.task.kind != TaskKind::Gather => {
-                    bail!("agent.embedding = \"closest_apple\" needs task.kind = \"gather\"")
+                Embedding::ClosestApple
+                    if !matches!(self.task.kind, TaskKind::Gather | TaskKind::SensorGather) =>
+                {
+                    bail!(
+                        "agent.embedding = \"closest_apple\" needs task.kind = \"gather\" or \"sensor_gather\""
+                    )
                 }
                 _ => {}
             }
@@ -384,6 +396,7 @@ impl Config {
             ("task.placement_range", t.placement_range, Distance),
             ("task.min_initial_distance", t.min_initial_distance, NonNegative),
             ("task.pickup_radius", t.pickup_radius, Distance),
+            ("task.sensor_range", t.sensor_range, Distance),
             ("agent.goal_threshold", a.goal_threshold as f64, Distance),
             ("agent.reward_scale", a.reward_scale as f64, Finite),
             ("agent.setter_reward_scale", a.setter_reward_scale as f64, Finite),
@@ -469,6 +482,7 @@ impl Config {
             setter_reward_scale: self.agent.setter_reward_scale,
             random_goal_var: self.setter.init_var,
             goal_input_scale: self.agent.goal_input_scale,
+            survival_bonus: self.agent.survival_bonus,
             phi: self.phi()?,
         })
     }

@@ -133,6 +133,7 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
         ("metrics.csv", "goals_reached_mean", "goals reached per episode", "curve_goals"),
         ("metrics.csv", "goals_reached_pct", "goals reached (% of goals set)", "curve_goals_pct"),
         ("eval.csv", "return_mean", "evaluation return (mean policy)", "curve_eval_return"),
+        ("eval.csv", "goals_reached_mean", "evaluation goals per episode (mean policy)", "curve_eval_goals"),
     ];
     let axes = [
         (["env_steps", "env_steps_trained"], 1.0, "environment steps", ""),

@@ -519,7 +519,7 @@ struct Evaluator {
 }
 
 /// `eval.csv`'s columns: fields of `goalrl eval --json`.
-pub const EVAL_COLUMNS: [&str; 9] = [
+pub const EVAL_COLUMNS: [&str; 10] = [
     "checkpoint_wall_s",
     "env_steps_trained",
     "checkpoint_version",
@@ -529,6 +529,7 @@ pub const EVAL_COLUMNS: [&str; 9] = [
     "goals_reached_pct",
     "apples_mean",
     "bombs_mean",
+    "goals_reached_mean",
 ];
 
 impl Evaluator {
@@ -575,19 +576,30 @@ impl Evaluator {
     }
 }
 
-/// Appends `goalrl eval --json`'s summary to `eval.csv` (writing the header first if new).
+/// Appends `goalrl eval --json`'s summary to `eval.csv`, writing the header first if new. A
+/// file an earlier version began (a resumed run) keeps its own columns.
 fn append_eval_row(csv: &Path, json: &[u8]) -> Result<()> {
     use std::io::Write;
     let v: serde_json::Value = serde_json::from_slice(json).context("reading goalrl eval's JSON")?;
     let cell = |c: &str| v[c].as_f64().map_or(String::new(), |x| x.to_string());
-    let row: Vec<String> = EVAL_COLUMNS.iter().map(|c| cell(c)).collect();
-    let fresh = !csv.exists();
+    let existing = std::fs::read_to_string(csv).ok();
+    let header = existing.as_deref().and_then(|t| t.lines().next()).map(str::to_owned);
+    let columns: Vec<String> = match &header {
+        Some(h) => h.split(',').map(str::to_owned).collect(),
+        None => EVAL_COLUMNS.iter().map(|c| c.to_string()).collect(),
+    };
+    let row: Vec<String> = columns.iter().map(|c| cell(c)).collect();
     let mut f = std::fs::OpenOptions::new().create(true).append(true).open(csv)?;
-    if fresh {
-        writeln!(f, "{}", EVAL_COLUMNS.join(","))?;
+    if header.is_none() {
+        writeln!(f, "{}", columns.join(","))?;
     }
     writeln!(f, "{}", row.join(","))?;
-    tracing::info!("evaluation at {} steps: return {} over {} episodes", row[1], row[4], row[3]);
+    tracing::info!(
+        "evaluation at {} steps: return {} over {} episodes",
+        cell("env_steps_trained"),
+        cell("return_mean"),
+        cell("episodes")
+    );
     Ok(())
 }
 
@@ -900,5 +912,28 @@ fn last_error(log: &Path) -> String {
         }
         Some(i) => lines[i].clone(),
         None => lines.last().cloned().unwrap_or_else(|| format!("nothing in {}", log.display())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A run resumed by a newer version goes on writing the columns its eval.csv began with.
+    #[test]
+    fn eval_rows_follow_the_header_the_file_began_with() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("eval.csv");
+        let json = br#"{"checkpoint_wall_s": 60.0, "env_steps_trained": 1000, "checkpoint_version": 7,
+            "episodes": 20, "return_mean": 1.5, "return_std": 0.5, "goals_reached_pct": 50.0,
+            "apples_mean": 0.0, "bombs_mean": 0.0, "goals_reached_mean": 3.0}"#;
+        append_eval_row(&csv, json).unwrap();
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines, [EVAL_COLUMNS.join(",").as_str(), "60,1000,7,20,1.5,0.5,50,0,0,3"]);
+        let old = "checkpoint_wall_s,env_steps_trained,return_mean\n";
+        std::fs::write(&csv, old).unwrap();
+        append_eval_row(&csv, json).unwrap();
+        assert_eq!(std::fs::read_to_string(&csv).unwrap(), format!("{old}60,1000,1.5\n"));
     }
 }

@@ -1,8 +1,10 @@
 //! The actor side of goalrl: environments, tasks, the rollout and the actor worker.
 //!
 //! # Layout
-//! - [`env`]: bodies behind the [`env::Body`] trait (point mass, HalfCheetah, Ant).
-//! - [`task`]: tasks that wrap a body (random goals, gather) behind [`task::Task`].
+//! - [`env`]: bodies behind the [`env::Body`] trait (point mass, HalfCheetah, Ant: Gymnasium's,
+//!   and rllab's for AntGather).
+//! - [`task`]: tasks that wrap a body (random goals, gather, rllab's sensor gather) behind
+//!   [`task::Task`].
 //! - [`embedding`]: φ, the goal embedding: fixed variants and the learned one's input.
 //! - [`rollout`]: stepping environments with the agent and writing fragments (pure).
 //! - [`trace`]: a recorded evaluation episode.

@@ -39,6 +39,8 @@ pub struct RolloutConfig {
     pub random_goal_var: f32,
     /// πR's goal input is (g − z)·this.
     pub goal_input_scale: f32,
+    /// c_t takes the body's survival bonus too (`agent.survival_bonus`).
+    pub survival_bonus: bool,
     pub phi: Phi,
 }
 
@@ -357,7 +359,7 @@ impl Rollout {
                         &z_next,
                         g,
                         self.alpha,
-                        step.body.control_terms() as f32,
+                        step.body.c_t(self.cfg.survival_bonus) as f32,
                         self.cfg.reward_scale,
                     )
                 } else {

@@ -2,7 +2,8 @@
 //! seeding and bad input.
 
 use goalrl_actor::env::{
-    Ant, Body, BodyConfig, BodyKind, EndReason, EnvError, HalfCheetah, PointMass, assets_dir, make_body,
+    Ant, AntVariant, Body, BodyConfig, BodyKind, EndReason, EnvError, HalfCheetah, PointMass, assets_dir,
+    make_body,
 };
 use goalrl_actor::task::{ObjectKind, TaskConfig, TaskKind, make_task};
 
@@ -26,10 +27,12 @@ fn dimensions_and_dt() {
     let hc = HalfCheetah::new(&assets_dir().join("half_cheetah.xml")).unwrap();
     assert_eq!((hc.obs_dim(), hc.act_dim(), hc.pos_dim()), (17, 6, 1));
     assert!((hc.dt() - 0.05).abs() < 1e-12);
-    let ant = Ant::new(&assets_dir().join("ant.xml"), true).unwrap();
+    let ant =
+        Ant::new(&assets_dir().join("ant.xml"), AntVariant::Gymnasium { contact_forces: true }).unwrap();
     assert_eq!((ant.obs_dim(), ant.act_dim(), ant.pos_dim()), (105, 8, 2));
     assert!((ant.dt() - 0.05).abs() < 1e-12);
-    let ant = Ant::new(&assets_dir().join("ant.xml"), false).unwrap();
+    let ant =
+        Ant::new(&assets_dir().join("ant.xml"), AntVariant::Gymnasium { contact_forces: false }).unwrap();
     assert_eq!(ant.obs_dim(), 27);
 
     let t = make_task(&body(BodyKind::PointMass), &task(TaskKind::Gather)).unwrap();
@@ -85,7 +88,8 @@ fn same_seed_same_episode_bit_for_bit_on_every_body_and_task() {
 
 #[test]
 fn mujoco_reset_noise_matches_gymnasium_scale() {
-    let mut ant = Ant::new(&assets_dir().join("ant.xml"), true).unwrap();
+    let mut ant =
+        Ant::new(&assets_dir().join("ant.xml"), AntVariant::Gymnasium { contact_forces: true }).unwrap();
     ant.reset(3);
     // qpos[2..] starts the observation: torso z = 0.75 ± 0.1, quaternion w = 1 ± 0.1.
     let o = ant.observation();
@@ -139,6 +143,25 @@ fn random_goals_follow_the_definition() {
     assert_eq!(t.stats().steps, 1000);
     assert!(discards >= 4, "{discards} discards");
     assert_eq!(t.stats().goals_discarded, discards);
+}
+
+/// `agent.survival_bonus`: the Ant's c_t takes Gymnasium's +1 per healthy step.
+#[test]
+fn random_goal_reward_takes_the_survival_bonus_when_asked() {
+    for survival in [false, true] {
+        let cfg = TaskConfig { survival_bonus: survival, ..task(TaskKind::RandomGoals) };
+        let mut t = make_task(&body(BodyKind::Ant), &cfg).unwrap();
+        t.reset(5);
+        let g = t.goal().unwrap().to_vec();
+        let d = |p: &[f64]| ((g[0] - p[0]).powi(2) + (g[1] - p[1]).powi(2)).sqrt();
+        let d0 = d(t.body().position());
+        let s = t.step(&action(0, 8)).unwrap();
+        let b = &s.body;
+        let want =
+            (d0 - d(t.body().position())) / 0.05 + b.control + b.contact + if survival { 1.0 } else { 0.0 };
+        assert!(b.healthy == 1.0 && b.control < 0.0 && b.contact <= 0.0, "{b:?}");
+        assert!((s.reward - want).abs() < 1e-9, "survival {survival}: {} vs {want}", s.reward);
+    }
 }
 
 #[test]
@@ -280,7 +303,8 @@ fn unstable_simulation_ends_the_episode_and_reset_recovers() {
     assert_eq!(s.end, None);
     assert!(hc.observation().iter().all(|v| v.is_finite()));
 
-    let mut ant = Ant::new(&assets_dir().join("ant.xml"), true).unwrap();
+    let mut ant =
+        Ant::new(&assets_dir().join("ant.xml"), AntVariant::Gymnasium { contact_forces: true }).unwrap();
     let mut qvel = vec![0.0; 14];
     qvel[6] = 1e12;
     let mut qpos = vec![0.0; 15];

@@ -1,7 +1,7 @@
 //! Replays rollouts recorded from Gymnasium 1.4.0 + MuJoCo 3.17.0 (see fixtures/gen_gymnasium.py)
 //! and checks observations, every reward term and termination within 1e-5.
 
-use goalrl_actor::env::{Ant, Body, HalfCheetah, assets_dir};
+use goalrl_actor::env::{Ant, AntVariant, Body, HalfCheetah, assets_dir};
 use serde_json::Value;
 
 const TOL: f64 = 1e-5;
@@ -33,7 +33,11 @@ fn replays_gymnasium_v5_rollouts() {
             }
             Some("Ant-v5") => {
                 let contact = case["kwargs"]["include_cfrc_ext_in_observation"].as_bool().unwrap_or(true);
-                let mut e = Ant::new(&assets_dir().join("ant.xml"), contact).unwrap();
+                let mut e = Ant::new(
+                    &assets_dir().join("ant.xml"),
+                    AntVariant::Gymnasium { contact_forces: contact },
+                )
+                .unwrap();
                 e.set_state(&qpos, &qvel).unwrap();
                 Box::new(e)
             }

@@ -101,6 +101,7 @@ fn fragments_episodes_and_lstm_state_line_up() {
         setter_reward_scale: 1.0,
         random_goal_var: 0.0,
         goal_input_scale: 1.0,
+        survival_bonus: false,
         phi: Phi::fixed(Embedding::Position),
     };
     let mut ro = Rollout::new(agent.clone(), cfg, tasks, 0, 9);

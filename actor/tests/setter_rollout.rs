@@ -207,6 +207,7 @@ fn learned_setter_fragments_follow_the_goal_schedule() {
         setter_reward_scale: SETTER_SCALE,
         random_goal_var: 0.0,
         goal_input_scale: 1.0,
+        survival_bonus: false,
         phi,
     };
     let tasks: Vec<Box<dyn Task>> = (0..2).map(|_| Box::new(Scripted::new()) as Box<dyn Task>).collect();
@@ -341,6 +342,7 @@ fn random_parts_give_reacher_the_attended_part_and_a_fixed_goal() {
         setter_reward_scale: SETTER_SCALE,
         random_goal_var: 0.04,
         goal_input_scale: 20.0,
+        survival_bonus: false,
         phi,
     };
     let mut ro = Rollout::new(agent, cfg, vec![Box::new(Scripted::new())], 0, 3);

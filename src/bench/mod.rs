@@ -5,7 +5,7 @@ pub mod ipc;
 pub mod system;
 
 use anyhow::{Result, bail};
-use goalrl_actor::env::{Ant, Body, HalfCheetah, MujocoBody, PointMass, assets_dir};
+use goalrl_actor::env::{Ant, AntVariant, Body, HalfCheetah, MujocoBody, PointMass, assets_dir};
 use goalrl_actor::env::{BodyConfig, BodyKind};
 use goalrl_actor::task::{TaskConfig, TaskKind, make_task};
 use rand::{Rng, SeedableRng};
@@ -81,8 +81,10 @@ fn envs(scale: f64) -> Result<Vec<serde_json::Value>> {
     let dir = assets_dir();
     let mut cheetah = HalfCheetah::new(&dir.join("half_cheetah.xml"))?;
     rows.push(mujoco_row("env.half_cheetah", &mut cheetah, budget, |e| e.sim_mut()));
-    let mut ant = Ant::new(&dir.join("ant.xml"), true)?;
+    let mut ant = Ant::new(&dir.join("ant.xml"), AntVariant::Gymnasium { contact_forces: true })?;
     rows.push(mujoco_row("env.ant", &mut ant, budget, |e| e.sim_mut()));
+    let mut ant = Ant::new(&dir.join("ant.xml"), AntVariant::Rllab)?;
+    rows.push(mujoco_row("env.ant_rllab", &mut ant, budget, |e| e.sim_mut()));
     Ok(rows)
 }
 

@@ -38,7 +38,9 @@ fn thread_cpu_s() -> f64 {
 /// CPU µs per env step of the body's physics alone, random actions in [−1, 1], a reset every
 /// 1000 steps (and whenever the Ant falls, as an episode would).
 fn bare_physics_cpu_us(body: BodyKind, seconds: f64) -> Result<f64> {
-    use goalrl_actor::env::{Ant, Body, FRAME_SKIP, HalfCheetah, MujocoBody, PointMass, assets_dir};
+    use goalrl_actor::env::{
+        Ant, AntVariant, Body, FRAME_SKIP, HalfCheetah, MujocoBody, PointMass, assets_dir,
+    };
     use rand::{Rng, SeedableRng};
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
     let mut run = |step: &mut dyn FnMut(&[f32], u64), act: usize| {
@@ -91,16 +93,21 @@ fn bare_physics_cpu_us(body: BodyKind, seconds: f64) -> Result<f64> {
                 act,
             )
         }
-        BodyKind::Ant => {
-            let mut env = Ant::new(&assets_dir().join("ant.xml"), true)?;
+        BodyKind::Ant | BodyKind::AntRllab => {
+            let rllab = body == BodyKind::AntRllab;
+            // The observation's contact forces are not physics: the bare loop never reads them.
+            let variant =
+                if rllab { AntVariant::Rllab } else { AntVariant::Gymnasium { contact_forces: false } };
+            let mut env = Ant::new(&assets_dir().join("ant.xml"), variant)?;
             env.reset(0);
             let act = env.act_dim();
             run(
                 &mut |a, n| {
                     physics(env.sim_mut(), a);
-                    // The torso's height (qpos[2]) outside Gymnasium's healthy range ends an episode.
+                    // The torso's height (qpos[2]) outside Gymnasium's healthy range ends an
+                    // episode (rllab's Ant never ends).
                     let z = env.sim_mut().data().qpos()[2];
-                    if n % 1000 == 999 || !(0.2..=1.0).contains(&z) {
+                    if n % 1000 == 999 || (!rllab && !(0.2..=1.0).contains(&z)) {
                         env.reset(n);
                     }
                 },

@@ -2,10 +2,58 @@
 //! clip(cfrc_ext[1..], −1, 1) (27 or 105); reward x_velocity of the torso body + 1 while
 //! healthy − 0.5·Σa² − 5e-4·Σ clip(cfrc_ext)²; terminates when the torso height qpos[2] leaves
 //! [0.2, 1.0] or the state is not finite.
+//!
+//! The rllab variant (`body = "ant_rllab"`) is the Ant that rllab's AntGather, and so SNN4HRL,
+//! HIRO and HRAC, score on (HRAC's `envs/ant.py`, `envs/gather_env.py`): one step is 0.1 s
+//! (timestep 0.02 × 5), it never terminates, it observes qpos[..15] ⧺ qvel (29, x-y
+//! included, no contact forces), its motors give at most 30 (rllab's ctrlrange ±30, gear 1)
+//! and walls stand at ±11. Everything else is Gymnasium's ant.xml: its geometry, joints,
+//! contact defaults and RK4 integrator. Reward terms: −0.5·Σa² and rllab's survive reward 1
+//! (the gather task uses neither; πR's c_t takes the control cost).
 
 use super::mujoco::MujocoBody;
 use super::{Body, BodyStep, EndReason, EnvError, RewardTerms, check_action};
 use std::path::Path;
+
+/// Which Ant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AntVariant {
+    /// Gymnasium's Ant-v5; `contact_forces` adds the 78 clipped contact forces to the
+    /// observation (Gymnasium's default).
+    Gymnasium { contact_forces: bool },
+    /// The Ant of rllab's AntGather.
+    Rllab,
+}
+
+/// rllab's gather arena: walls at ±(activity range 10 + 1).
+pub const RLLAB_WALLS: f64 = 11.0;
+/// rllab's motors: ctrlrange ±30 with gear 1, i.e. Gymnasium's ±1 with gear 30.
+const RLLAB_GEAR: &str = "30";
+
+/// Gymnasium's ant.xml made into rllab's: timestep 0.02, motor gear 30, the arena's walls.
+fn rllab_xml(xml: &str) -> Result<String, String> {
+    let edit = |xml: String, from: &str, to: &str| {
+        if xml.contains(from) {
+            Ok(xml.replace(from, to))
+        } else {
+            Err(format!("no `{from}` to edit for ant_rllab"))
+        }
+    };
+    let w = RLLAB_WALLS;
+    let walls = [(0.0, -w, w + 0.5, 0.5), (0.0, w, w + 0.5, 0.5), (-w, 0.0, 0.5, w + 0.5), (w, 0.0, 0.5, w + 0.5)]
+        .iter()
+        .enumerate()
+        .map(|(i, (x, y, sx, sy))| {
+            format!(
+                r#"<geom name="wall{}" type="box" pos="{x} {y} 0" size="{sx} {sy} 1" conaffinity="1" condim="3" rgba="0.8 0.9 0.8 1"/>"#,
+                i + 1
+            )
+        })
+        .collect::<String>();
+    let xml = edit(xml.to_string(), r#"timestep="0.01""#, r#"timestep="0.02""#)?;
+    let xml = edit(xml, r#"gear="150""#, &format!(r#"gear="{RLLAB_GEAR}""#))?;
+    edit(xml, "</worldbody>", &format!("{walls}</worldbody>"))
+}
 
 const CTRL_COST_WEIGHT: f64 = 0.5;
 const CONTACT_COST_WEIGHT: f64 = 5e-4;
@@ -21,16 +69,20 @@ const TORSO: usize = 1;
 /// The Ant body.
 pub struct Ant {
     sim: MujocoBody,
-    contact_forces: bool,
+    variant: AntVariant,
     obs: Vec<f64>,
     xy: [f64; 2],
 }
 
 impl Ant {
-    /// Loads `ant.xml` from `path`; `contact_forces` adds the 78 clipped contact forces to the
-    /// observation (Gymnasium v5's default).
-    pub fn new(path: &Path, contact_forces: bool) -> Result<Self, EnvError> {
-        let sim = MujocoBody::load(path)?;
+    /// Loads Gymnasium's `ant.xml` from `path` (for the rllab variant, edited).
+    pub fn new(path: &Path, variant: AntVariant) -> Result<Self, EnvError> {
+        let sim = match variant {
+            AntVariant::Gymnasium { .. } => MujocoBody::load(path)?,
+            AntVariant::Rllab => {
+                MujocoBody::load_edited(&path.with_extension("rllab.xml"), path, Some(rllab_xml))?
+            }
+        };
         let d = sim.data();
         let (nq, nv, nu, nbody) = (d.qpos().len(), d.qvel().len(), d.ctrl().len(), d.xpos().len());
         if (nq, nv, nu, nbody) != (NQ, NV, NU, NBODY) {
@@ -39,8 +91,13 @@ impl Ant {
                 reason: format!("expected Ant's nq/nv/nu/nbody = 15/14/8/14, found {nq}/{nv}/{nu}/{nbody}"),
             });
         }
-        let obs_dim = NQ - 2 + NV + if contact_forces { (NBODY - 1) * 6 } else { 0 };
-        let mut env = Self { sim, contact_forces, obs: vec![0.0; obs_dim], xy: [0.0; 2] };
+        let obs_dim = match variant {
+            AntVariant::Gymnasium { contact_forces } => {
+                NQ - 2 + NV + if contact_forces { (NBODY - 1) * 6 } else { 0 }
+            }
+            AntVariant::Rllab => NQ + NV,
+        };
+        let mut env = Self { sim, variant, obs: vec![0.0; obs_dim], xy: [0.0; 2] };
         env.refresh();
         Ok(env)
     }
@@ -60,9 +117,15 @@ impl Ant {
     fn refresh(&mut self) {
         let d = self.sim.data();
         let (qpos, qvel) = (d.qpos(), d.qvel());
+        self.xy = [qpos[0], qpos[1]];
+        if self.variant == AntVariant::Rllab {
+            self.obs[..NQ].copy_from_slice(qpos);
+            self.obs[NQ..].copy_from_slice(qvel);
+            return;
+        }
         self.obs[..NQ - 2].copy_from_slice(&qpos[2..]);
         self.obs[NQ - 2..NQ - 2 + NV].copy_from_slice(qvel);
-        if self.contact_forces {
+        if self.variant == (AntVariant::Gymnasium { contact_forces: true }) {
             let rest = &mut self.obs[NQ - 2 + NV..];
             for (chunk, f) in rest.chunks_exact_mut(6).zip(&d.cfrc_ext()[1..]) {
                 for (o, v) in chunk.iter_mut().zip(f) {
@@ -70,7 +133,6 @@ impl Ant {
                 }
             }
         }
-        self.xy = [qpos[0], qpos[1]];
     }
 
     fn healthy(&self) -> bool {
@@ -82,7 +144,10 @@ impl Ant {
 
 impl Body for Ant {
     fn name(&self) -> &'static str {
-        "ant"
+        match self.variant {
+            AntVariant::Gymnasium { .. } => "ant",
+            AntVariant::Rllab => "ant_rllab",
+        }
     }
     fn obs_dim(&self) -> usize {
         self.obs.len()
@@ -101,7 +166,19 @@ impl Body for Ant {
         self.refresh();
     }
     fn step(&mut self, action: &[f32]) -> Result<BodyStep, EnvError> {
-        check_action("ant", action, NU)?;
+        check_action(self.name(), action, NU)?;
+        let control = -CTRL_COST_WEIGHT * action.iter().map(|&a| (a as f64) * (a as f64)).sum::<f64>();
+        if self.variant == AntVariant::Rllab {
+            // No contact cost, so no cfrc_ext to compute; no health check.
+            let x_before = self.sim.data().xpos()[TORSO][0];
+            let unstable = self.sim.simulate(action, false);
+            let forward = (self.sim.data().xpos()[TORSO][0] - x_before) / self.sim.dt();
+            self.refresh();
+            return Ok(BodyStep {
+                reward: RewardTerms { forward, control, contact: 0.0, healthy: HEALTHY_REWARD },
+                end: unstable.map(EndReason::Unstable),
+            });
+        }
         // Ant-v5 measures forward velocity on the torso body's xpos, which trails qpos by one
         // substep; kept as Gymnasium has it.
         let x_before = self.sim.data().xpos()[TORSO][0];
@@ -110,7 +187,6 @@ impl Body for Ant {
         let d = self.sim.data();
         let forward = (d.xpos()[TORSO][0] - x_before) / self.sim.dt();
         let contact_sq: f64 = d.cfrc_ext().iter().flatten().map(|v| v.clamp(-1.0, 1.0).powi(2)).sum();
-        let control = -CTRL_COST_WEIGHT * action.iter().map(|&a| (a as f64) * (a as f64)).sum::<f64>();
         self.refresh();
         let healthy = self.healthy();
         let end = match unstable {
@@ -133,5 +209,11 @@ impl Body for Ant {
     }
     fn position(&self) -> &[f64] {
         &self.xy
+    }
+    /// The torso's x axis rotated by its quaternion and projected onto x-y (rllab's `get_ori`).
+    fn heading(&self) -> Option<f64> {
+        let q = &self.sim.data().qpos()[3..7];
+        let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
+        Some((2.0 * (x * y + w * z)).atan2(1.0 - 2.0 * (y * y + z * z)))
     }
 }

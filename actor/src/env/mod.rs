@@ -10,7 +10,7 @@ mod half_cheetah;
 mod mujoco;
 pub mod point_mass;
 
-pub use ant::Ant;
+pub use ant::{Ant, AntVariant, RLLAB_WALLS};
 pub use half_cheetah::HalfCheetah;
 pub use mujoco::{FRAME_SKIP, MujocoBody, assets_dir};
 pub use point_mass::PointMass;
@@ -36,9 +36,10 @@ impl RewardTerms {
     pub fn total(&self) -> f64 {
         self.forward + self.control + self.contact + self.healthy
     }
-    /// The control-based terms ("c_t" of thesis eq. 5.1): action and contact costs.
-    pub fn control_terms(&self) -> f64 {
-        self.control + self.contact
+    /// The control-based terms ("c_t" of thesis eq. 5.1): action and contact costs, and with
+    /// `survival` the survival bonus (`agent.survival_bonus`).
+    pub fn c_t(&self, survival: bool) -> f64 {
+        self.control + self.contact + if survival { self.healthy } else { 0.0 }
     }
 }
 
@@ -109,6 +110,10 @@ pub trait Body: Send {
     fn observation(&self) -> &[f64];
     /// The agent's position in the plane (`pos_dim` values).
     fn position(&self) -> &[f64];
+    /// Where the body faces in the plane (radians from +x), for bodies that have a front.
+    fn heading(&self) -> Option<f64> {
+        None
+    }
 }
 
 impl<E: Body + ?Sized> Body for Box<E> {
@@ -142,6 +147,9 @@ impl<E: Body + ?Sized> Body for Box<E> {
     fn position(&self) -> &[f64] {
         (**self).position()
     }
+    fn heading(&self) -> Option<f64> {
+        (**self).heading()
+    }
 }
 
 /// Checks an action's length and finiteness; every body calls it before touching its state.
@@ -162,6 +170,8 @@ pub enum BodyKind {
     PointMass,
     HalfCheetah,
     Ant,
+    /// The Ant of rllab's AntGather (SNN4HRL, HIRO, HRAC): see `ant.rs`.
+    AntRllab,
 }
 
 /// The `[env]` section of a config.
@@ -187,6 +197,10 @@ pub fn make_body(cfg: &BodyConfig) -> Result<Box<dyn Body>, EnvError> {
     Ok(match cfg.body {
         BodyKind::PointMass => Box::new(PointMass::new()),
         BodyKind::HalfCheetah => Box::new(HalfCheetah::new(&dir.join("half_cheetah.xml"))?),
-        BodyKind::Ant => Box::new(Ant::new(&dir.join("ant.xml"), cfg.ant_contact_forces)?),
+        BodyKind::Ant => Box::new(Ant::new(
+            &dir.join("ant.xml"),
+            AntVariant::Gymnasium { contact_forces: cfg.ant_contact_forces },
+        )?),
+        BodyKind::AntRllab => Box::new(Ant::new(&dir.join("ant.xml"), AntVariant::Rllab)?),
     })
 }

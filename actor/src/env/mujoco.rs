@@ -29,23 +29,34 @@ pub fn assets_dir() -> PathBuf {
 static MODELS: Mutex<Option<HashMap<PathBuf, Arc<MjModel>>>> = Mutex::new(None);
 static LOG_HOOK: Once = Once::new();
 
-fn load_model(path: &Path) -> Result<Arc<MjModel>, EnvError> {
+/// Makes a model variant from a model file's text, or says why it cannot.
+pub type XmlEdit = fn(&str) -> Result<String, String>;
+
+/// The model `key` names, compiled once per process: from the file at `path`, edited by
+/// `edit` when one is given (a variant of a Gymnasium model; `key` then names the variant).
+fn load_model(key: &Path, path: &Path, edit: Option<XmlEdit>) -> Result<Arc<MjModel>, EnvError> {
     // MuJoCo's messages go to `log` (and so to tracing) instead of stderr + MUJOCO_LOG.TXT in
     // the working directory. SAFETY: every use of MuJoCo in goalrl goes through this function,
     // so no other thread can be inside MuJoCo while the hook is installed.
     LOG_HOOK.call_once(|| unsafe { install_logging_hook() });
     let mut cache = MODELS.lock().unwrap_or_else(|e| e.into_inner());
     let cache = cache.get_or_insert_with(HashMap::new);
-    if let Some(model) = cache.get(path) {
+    if let Some(model) = cache.get(key) {
         return Ok(model.clone());
     }
+    let bad = |reason: String| EnvError::Model { path: path.into(), reason };
     if !path.is_file() {
-        return Err(EnvError::Model { path: path.into(), reason: "no such file".into() });
+        return Err(bad("no such file".into()));
     }
-    let model =
-        MjModel::from_xml(path).map_err(|e| EnvError::Model { path: path.into(), reason: e.to_string() })?;
+    let model = match edit {
+        None => MjModel::from_xml(path).map_err(|e| bad(e.to_string()))?,
+        Some(edit) => {
+            let xml = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+            MjModel::from_xml_string(&edit(&xml).map_err(bad)?).map_err(|e| bad(e.to_string()))?
+        }
+    };
     let model = Arc::new(model);
-    cache.insert(path.into(), model.clone());
+    cache.insert(key.into(), model.clone());
     Ok(model)
 }
 
@@ -59,7 +70,13 @@ pub struct MujocoBody {
 impl MujocoBody {
     /// Loads (or reuses) the model at `path` and makes a fresh simulation state for it.
     pub fn load(path: &Path) -> Result<Self, EnvError> {
-        let model = load_model(path)?;
+        Self::load_edited(path, path, None)
+    }
+
+    /// Like [`MujocoBody::load`], for the model `edit` makes of the file's text; `key` names
+    /// the edited model (models are shared per process by name).
+    pub fn load_edited(key: &Path, path: &Path, edit: Option<XmlEdit>) -> Result<Self, EnvError> {
+        let model = load_model(key, path, edit)?;
         let init_qpos = model.qpos0().to_vec();
         let dt = model.opt().timestep * FRAME_SKIP as f64;
         let data = MjData::try_new(model)

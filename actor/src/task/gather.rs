@@ -6,7 +6,7 @@
 //! Observation: body observation ⧺ each object's position relative to the agent (apples first,
 //! then bombs, x then y). Extrinsic reward: +1 per apple, −1 per bomb, nothing else.
 
-use super::{EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
+use super::{EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, pick_up, task_rng};
 use crate::env::{Body, EnvError};
 use rand::Rng;
 
@@ -107,19 +107,8 @@ impl<E: Body> Task for Gather<E> {
     fn step(&mut self, action: &[f32]) -> Result<TaskStep, EnvError> {
         let body = self.env.step(action)?;
         self.stats.steps += 1;
-        let (x, y) = (self.env.position()[0], self.env.position()[1]);
-        let r_sq = self.pickup_radius * self.pickup_radius;
         let mut step = TaskStep { body: body.reward, ..Default::default() };
-        for o in self.objects.iter_mut().filter(|o| !o.collected) {
-            if (o.pos[0] - x).powi(2) + (o.pos[1] - y).powi(2) <= r_sq {
-                o.collected = true;
-                match o.kind {
-                    ObjectKind::Apple => step.apples += 1,
-                    ObjectKind::Bomb => step.bombs += 1,
-                }
-            }
-        }
-        step.reward = step.apples as f64 - step.bombs as f64;
+        pick_up(&mut self.objects, self.env.position(), self.pickup_radius, &mut step);
         step.terminal = body.end.is_some();
         step.truncated = !step.terminal && self.stats.steps >= self.spec.episode_len;
         step.end = body.end;

@@ -4,9 +4,11 @@
 
 mod gather;
 mod random_goals;
+mod sensor_gather;
 
 pub use gather::Gather;
 pub use random_goals::RandomGoals;
+pub use sensor_gather::SensorGather;
 
 use crate::env::{Body, BodyConfig, BodyKind, EndReason, EnvError, RewardTerms, make_body};
 use serde::{Deserialize, Serialize};
@@ -17,6 +19,8 @@ use serde::{Deserialize, Serialize};
 pub enum TaskKind {
     RandomGoals,
     Gather,
+    /// rllab's gather (the AntGather of SNN4HRL, HIRO, HRAC): grid layout, sensors.
+    SensorGather,
 }
 
 /// The `[task]` section of a config; defaults are thesis tables 5.1 and 5.2.
@@ -35,16 +39,25 @@ pub struct TaskConfig {
     pub goal_threshold: f64,
     #[serde(skip)]
     pub max_goal_steps: usize,
+    /// Random goals: c_t of the reward takes the survival bonus (from `agent.survival_bonus`).
+    #[serde(skip)]
+    pub survival_bonus: bool,
     /// Gather: number of apples (+1 each).
     pub apples: usize,
     /// Gather: number of bombs (−1 each).
     pub bombs: usize,
-    /// Gather: objects are placed uniformly in [−range, range)².
+    /// Gather: objects are placed uniformly in [−range, range)² (sensor gather: on the even
+    /// grid points of [−range, range − 2]², so an even number).
     pub placement_range: f64,
-    /// Gather: every object starts at least this far from the agent.
+    /// Gather: every object starts at least this far from the agent (sensor gather: from the
+    /// origin).
     pub min_initial_distance: f64,
     /// Gather: an object is picked up within this distance.
     pub pickup_radius: f64,
+    /// Sensor gather: sectors of the apple and of the bomb sensor (rllab: 10).
+    pub sensor_bins: usize,
+    /// Sensor gather: how far the sensors see (rllab: 6).
+    pub sensor_range: f64,
 }
 
 impl Default for TaskConfig {
@@ -55,11 +68,14 @@ impl Default for TaskConfig {
             goal_distance: 5.0,
             goal_threshold: 0.1,
             max_goal_steps: 200,
+            survival_bonus: false,
             apples: 5,
             bombs: 5,
             placement_range: 10.0,
             min_initial_distance: 3.0,
             pickup_radius: 0.1,
+            sensor_bins: 10,
+            sensor_range: 6.0,
         }
     }
 }
@@ -69,6 +85,7 @@ impl TaskConfig {
     pub fn episode_len_for(&self, body: BodyKind) -> usize {
         self.episode_len.unwrap_or(match (self.kind, body) {
             (TaskKind::Gather, BodyKind::PointMass) => 400,
+            (TaskKind::SensorGather, _) => 500,
             _ => 1000,
         })
     }
@@ -91,7 +108,7 @@ impl TaskConfig {
                     return bad("max_goal_steps", "must be at least 1");
                 }
             }
-            TaskKind::Gather => {
+            TaskKind::Gather | TaskKind::SensorGather => {
                 if !(self.pickup_radius > 0.0 && self.pickup_radius.is_finite()) {
                     return bad("pickup_radius", "must be positive and finite");
                 }
@@ -104,7 +121,45 @@ impl TaskConfig {
                 if self.apples == 0 {
                     return bad("apples", "must be at least 1");
                 }
+                if self.kind == TaskKind::SensorGather {
+                    self.validate_sensor_gather()?;
+                }
             }
+        }
+        Ok(())
+    }
+
+    fn validate_sensor_gather(&self) -> Result<(), EnvError> {
+        let bad = |key: &str, why: String| Err(EnvError::Config(format!("task.{key}: {why}")));
+        let r = self.placement_range;
+        if r.fract() != 0.0 || r % 2.0 != 0.0 || r > 1000.0 {
+            return bad(
+                "placement_range",
+                format!(
+                    "sensor_gather places objects on even grid points: give an even whole number up to 1000, not {r}"
+                ),
+            );
+        }
+        let cells = (r / 2.0) as i64;
+        let min_sq = self.min_initial_distance.powi(2);
+        let free = (-cells..cells)
+            .flat_map(|i| (-cells..cells).map(move |j| (2 * i, 2 * j)))
+            .filter(|&(x, y)| (x * x + y * y) as f64 >= min_sq)
+            .count();
+        if self.apples + self.bombs > free {
+            return bad(
+                "apples",
+                format!(
+                    "{} apples and {} bombs do not fit on the {free} free grid points",
+                    self.apples, self.bombs
+                ),
+            );
+        }
+        if self.sensor_bins == 0 || self.sensor_bins > 360 {
+            return bad("sensor_bins", format!("must be in 1..=360, not {}", self.sensor_bins));
+        }
+        if !(self.sensor_range > 0.0 && self.sensor_range.is_finite()) {
+            return bad("sensor_range", "must be positive and finite".into());
         }
         Ok(())
     }
@@ -194,6 +249,23 @@ pub fn closest_apple(objects: &[Object], pos: &[f64]) -> Option<usize> {
         .map(|(i, _)| i)
 }
 
+/// Picks up every uncollected object within `radius` of `pos` (the boundary counts; rllab's
+/// strict `<` differs from it only where a distance is exactly the radius) and counts it into
+/// `step`, whose reward becomes apples − bombs.
+pub(crate) fn pick_up(objects: &mut [Object], pos: &[f64], radius: f64, step: &mut TaskStep) {
+    let r_sq = radius * radius;
+    for o in objects.iter_mut().filter(|o| !o.collected) {
+        if (o.pos[0] - pos[0]).powi(2) + (o.pos[1] - pos[1]).powi(2) <= r_sq {
+            o.collected = true;
+            match o.kind {
+                ObjectKind::Apple => step.apples += 1,
+                ObjectKind::Bomb => step.bombs += 1,
+            }
+        }
+    }
+    step.reward = step.apples as f64 - step.bombs as f64;
+}
+
 /// A task: a body plus what it is asked to do.
 pub trait Task: Send {
     fn spec(&self) -> &TaskSpec;
@@ -223,6 +295,7 @@ pub fn make_task(body: &BodyConfig, task: &TaskConfig) -> Result<Box<dyn Task>, 
     Ok(match task.kind {
         TaskKind::RandomGoals => Box::new(RandomGoals::new(env, task, episode_len)),
         TaskKind::Gather => Box::new(Gather::new(env, task, episode_len)?),
+        TaskKind::SensorGather => Box::new(SensorGather::new(env, task, episode_len)?),
     })
 }
 

@@ -3,7 +3,7 @@
 //! `max_goal_steps`; a new goal at the start and after each reach or discard.
 //!
 //! Observation: body observation ⧺ (g − position). Extrinsic reward, so that the flat baseline
-//! learns the same thing πR does: α·(d(x_t, g) − d(x_{t+1}, g)) + control terms, α = 1/dt,
+//! learns the same thing πR does: α·(d(x_t, g) − d(x_{t+1}, g)) + c_t, α = 1/dt,
 //! measured against the goal that was active during the step.
 
 use super::{EpisodeCounters, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
@@ -18,6 +18,7 @@ pub struct RandomGoals<E: Body> {
     distance: f64,
     threshold: f64,
     max_goal_steps: usize,
+    survival_bonus: bool,
     rng: Pcg64Mcg,
     goal: [f64; 2],
     goal_steps: usize,
@@ -45,6 +46,7 @@ impl<E: Body> RandomGoals<E> {
             distance: cfg.goal_distance,
             threshold: cfg.goal_threshold,
             max_goal_steps: cfg.max_goal_steps,
+            survival_bonus: cfg.survival_bonus,
             rng: task_rng(0),
             goal: [0.0; 2],
             goal_steps: 0,
@@ -100,7 +102,7 @@ impl<E: Body> Task for RandomGoals<E> {
         let d_after = self.distance_to_goal();
         self.goal_steps += 1;
         self.stats.steps += 1;
-        let reward = (d_before - d_after) / self.spec.dt + body.reward.control_terms();
+        let reward = (d_before - d_after) / self.spec.dt + body.reward.c_t(self.survival_bonus);
         let mut step = TaskStep {
             reward,
             body: body.reward,
