@@ -26,7 +26,7 @@ pub enum AntVariant {
 }
 
 /// rllab's gather arena: walls at ±(activity range 10 + 1).
-pub const RLLAB_WALLS: f64 = 11.0;
+const RLLAB_WALLS: f64 = 11.0;
 /// rllab's motors: ctrlrange ±30 with gear 1, i.e. Gymnasium's ±1 with gear 30.
 const RLLAB_GEAR: &str = "30";
 

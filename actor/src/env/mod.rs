@@ -10,7 +10,7 @@ mod half_cheetah;
 mod mujoco;
 pub mod point_mass;
 
-pub use ant::{Ant, AntVariant, RLLAB_WALLS};
+pub use ant::{Ant, AntVariant};
 pub use half_cheetah::HalfCheetah;
 pub use mujoco::{FRAME_SKIP, MujocoBody, assets_dir};
 pub use point_mass::PointMass;
