@@ -51,9 +51,10 @@ impl ObsNorm {
         let (mean, var) = (&s[..self.dim], &s[self.dim..2 * self.dim]);
         out.clear();
         out.extend_from_slice(inputs);
-        for col in out.chunks_exact_mut(n_in) {
-            for ((x, &m), &v) in col[..self.dim].iter_mut().zip(mean).zip(var) {
-                let inv = (1.0 / (v as f64 + EPSILON).sqrt()) as f32;
+        // Row by row, so that each row's 1/σ is computed once per call, not once per column.
+        for (r, (&m, &v)) in mean.iter().zip(var).enumerate() {
+            let inv = (1.0 / (v as f64 + EPSILON).sqrt()) as f32;
+            for x in out[r..].iter_mut().step_by(n_in) {
                 *x = ((*x - m) * inv).clamp(-CLIP, CLIP);
             }
         }

@@ -6,7 +6,9 @@
 //! Observation: body observation ⧺ each object's position relative to the agent (apples first,
 //! then bombs, x then y). Extrinsic reward: +1 per apple, −1 per bomb, nothing else.
 
-use super::{EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, pick_up, task_rng};
+use super::{
+    EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, gather_step, task_rng,
+};
 use crate::env::{Body, EnvError};
 use rand::Rng;
 
@@ -105,16 +107,9 @@ impl<E: Body> Task for Gather<E> {
 
     #[inline]
     fn step(&mut self, action: &[f32]) -> Result<TaskStep, EnvError> {
-        let body = self.env.step(action)?;
-        self.stats.steps += 1;
-        let mut step = TaskStep { body: body.reward, ..Default::default() };
-        pick_up(&mut self.objects, self.env.position(), self.pickup_radius, &mut step);
-        step.terminal = body.end.is_some();
-        step.truncated = !step.terminal && self.stats.steps >= self.spec.episode_len;
-        step.end = body.end;
-        self.stats.apples += step.apples;
-        self.stats.bombs += step.bombs;
-        self.stats.ret += step.reward;
+        let (len, radius) = (self.spec.episode_len, self.pickup_radius);
+        let step =
+            gather_step(&mut self.env, action, &mut self.objects, radius, &mut self.stats, len, false)?;
         self.refresh_obs();
         Ok(step)
     }

@@ -252,7 +252,7 @@ pub fn closest_apple(objects: &[Object], pos: &[f64]) -> Option<usize> {
 /// Picks up every uncollected object within `radius` of `pos` (the boundary counts; rllab's
 /// strict `<` differs from it only where a distance is exactly the radius) and counts it into
 /// `step`, whose reward becomes apples − bombs.
-pub(crate) fn pick_up(objects: &mut [Object], pos: &[f64], radius: f64, step: &mut TaskStep) {
+fn pick_up(objects: &mut [Object], pos: &[f64], radius: f64, step: &mut TaskStep) {
     let r_sq = radius * radius;
     for o in objects.iter_mut().filter(|o| !o.collected) {
         if (o.pos[0] - pos[0]).powi(2) + (o.pos[1] - pos[1]).powi(2) <= r_sq {
@@ -264,6 +264,32 @@ pub(crate) fn pick_up(objects: &mut [Object], pos: &[f64], radius: f64, step: &m
         }
     }
     step.reward = step.apples as f64 - step.bombs as f64;
+}
+
+/// One step of either gather: the body moves, what it reaches is picked up and counted, and
+/// the episode ends when the body ends it, when every object is taken (`end_when_cleared`), or
+/// at `episode_len` (a cut).
+pub(crate) fn gather_step<E: Body>(
+    env: &mut E,
+    action: &[f32],
+    objects: &mut [Object],
+    pickup_radius: f64,
+    stats: &mut EpisodeCounters,
+    episode_len: usize,
+    end_when_cleared: bool,
+) -> Result<TaskStep, EnvError> {
+    let body = env.step(action)?;
+    stats.steps += 1;
+    let mut step = TaskStep { body: body.reward, ..Default::default() };
+    pick_up(objects, env.position(), pickup_radius, &mut step);
+    let cleared = end_when_cleared && objects.iter().all(|o| o.collected);
+    step.terminal = body.end.is_some() || cleared;
+    step.truncated = !step.terminal && stats.steps >= episode_len;
+    step.end = body.end;
+    stats.apples += step.apples;
+    stats.bombs += step.bombs;
+    stats.ret += step.reward;
+    Ok(step)
 }
 
 /// A task: a body plus what it is asked to do.

@@ -9,7 +9,9 @@
 //! an object within `sensor_range` lights its sector with 1 − distance/range, the closest
 //! object of a kind in a sector winning. Extrinsic reward: +1 per apple, −1 per bomb.
 
-use super::{EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, pick_up, task_rng};
+use super::{
+    EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, gather_step, task_rng,
+};
 use crate::env::{Body, EnvError};
 use rand::Rng;
 use std::f64::consts::{PI, TAU};
@@ -148,17 +150,8 @@ impl<E: Body> Task for SensorGather<E> {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<TaskStep, EnvError> {
-        let body = self.env.step(action)?;
-        self.stats.steps += 1;
-        let mut step = TaskStep { body: body.reward, ..Default::default() };
-        pick_up(&mut self.objects, self.env.position(), self.pickup_radius, &mut step);
-        let cleared = self.objects.iter().all(|o| o.collected);
-        step.terminal = body.end.is_some() || cleared;
-        step.truncated = !step.terminal && self.stats.steps >= self.spec.episode_len;
-        step.end = body.end;
-        self.stats.apples += step.apples;
-        self.stats.bombs += step.bombs;
-        self.stats.ret += step.reward;
+        let (len, radius) = (self.spec.episode_len, self.pickup_radius);
+        let step = gather_step(&mut self.env, action, &mut self.objects, radius, &mut self.stats, len, true)?;
         self.refresh_obs();
         Ok(step)
     }
