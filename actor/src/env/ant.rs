@@ -83,14 +83,7 @@ impl Ant {
                 MujocoBody::load_edited(&path.with_extension("rllab.xml"), path, Some(rllab_xml))?
             }
         };
-        let d = sim.data();
-        let (nq, nv, nu, nbody) = (d.qpos().len(), d.qvel().len(), d.ctrl().len(), d.xpos().len());
-        if (nq, nv, nu, nbody) != (NQ, NV, NU, NBODY) {
-            return Err(EnvError::Model {
-                path: path.into(),
-                reason: format!("expected Ant's nq/nv/nu/nbody = 15/14/8/14, found {nq}/{nv}/{nu}/{nbody}"),
-            });
-        }
+        sim.check_sizes(path, "Ant", [NQ, NV, NU, NBODY])?;
         let obs_dim = match variant {
             AntVariant::Gymnasium { contact_forces } => {
                 NQ - 2 + NV + if contact_forces { (NBODY - 1) * 6 } else { 0 }

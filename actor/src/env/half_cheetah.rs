@@ -9,6 +9,8 @@ const CTRL_COST_WEIGHT: f64 = 0.1;
 const NQ: usize = 9;
 const NV: usize = 9;
 const NU: usize = 6;
+/// The world, the torso and six limb segments.
+const NBODY: usize = 8;
 
 /// The HalfCheetah body.
 pub struct HalfCheetah {
@@ -21,13 +23,7 @@ impl HalfCheetah {
     /// Loads `half_cheetah.xml` from `path`.
     pub fn new(path: &Path) -> Result<Self, EnvError> {
         let sim = MujocoBody::load(path)?;
-        let (nq, nv, nu) = (sim.data().qpos().len(), sim.data().qvel().len(), sim.data().ctrl().len());
-        if (nq, nv, nu) != (NQ, NV, NU) {
-            return Err(EnvError::Model {
-                path: path.into(),
-                reason: format!("expected HalfCheetah's nq/nv/nu = 9/9/6, found {nq}/{nv}/{nu}"),
-            });
-        }
+        sim.check_sizes(path, "HalfCheetah", [NQ, NV, NU, NBODY])?;
         let mut env = Self { sim, obs: [0.0; NQ - 1 + NV], x: [0.0] };
         env.refresh();
         Ok(env)

@@ -84,6 +84,20 @@ impl MujocoBody {
         Ok(Self { data, init_qpos, dt })
     }
 
+    /// Refuses a model whose nq/nv/nu/nbody are not the `expected` of the body `name`.
+    pub fn check_sizes(&self, path: &Path, name: &str, expected: [usize; 4]) -> Result<(), EnvError> {
+        let d = &self.data;
+        let found = [d.qpos().len(), d.qvel().len(), d.ctrl().len(), d.xpos().len()];
+        if found == expected {
+            return Ok(());
+        }
+        let join = |v: [usize; 4]| v.map(|n| n.to_string()).join("/");
+        Err(EnvError::Model {
+            path: path.into(),
+            reason: format!("expected {name}'s nq/nv/nu/nbody = {}, found {}", join(expected), join(found)),
+        })
+    }
+
     pub fn dt(&self) -> f64 {
         self.dt
     }

@@ -6,9 +6,7 @@
 //! Observation: body observation ⧺ each object's position relative to the agent (apples first,
 //! then bombs, x then y). Extrinsic reward: +1 per apple, −1 per bomb, nothing else.
 
-use super::{
-    EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, gather_step, task_rng,
-};
+use super::{EpisodeCounters, Object, Task, TaskConfig, TaskSpec, TaskStep, gather_step, task_rng};
 use crate::env::{Body, EnvError};
 use rand::Rng;
 
@@ -32,25 +30,7 @@ impl<E: Body> Gather<E> {
                 env.name()
             )));
         }
-        let n = cfg.apples + cfg.bombs;
-        let body_obs_dim = env.obs_dim();
-        let spec = TaskSpec {
-            obs_dim: body_obs_dim + 2 * n,
-            body_obs_dim,
-            act_dim: env.act_dim(),
-            pos_dim: 2,
-            episode_len,
-            dt: env.dt(),
-            apples: cfg.apples,
-            bombs: cfg.bombs,
-        };
-        let objects = (0..n)
-            .map(|i| Object {
-                kind: if i < cfg.apples { ObjectKind::Apple } else { ObjectKind::Bomb },
-                pos: [0.0; 2],
-                collected: false,
-            })
-            .collect();
+        let spec = TaskSpec::of_body(&env, 2 * (cfg.apples + cfg.bombs), episode_len, cfg.apples, cfg.bombs);
         let mut task = Self {
             env,
             obs: vec![0.0; spec.obs_dim],
@@ -58,7 +38,7 @@ impl<E: Body> Gather<E> {
             range: cfg.placement_range,
             min_distance: cfg.min_initial_distance,
             pickup_radius: cfg.pickup_radius,
-            objects,
+            objects: Object::apples_then_bombs(cfg.apples, cfg.bombs),
             stats: EpisodeCounters::default(),
         };
         task.reset(0);

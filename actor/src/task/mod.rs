@@ -180,6 +180,29 @@ pub struct TaskSpec {
     pub bombs: usize,
 }
 
+impl TaskSpec {
+    /// The sizes of a task on `body` whose observation adds `task_obs` values to the body's.
+    pub fn of_body(
+        body: &dyn Body,
+        task_obs: usize,
+        episode_len: usize,
+        apples: usize,
+        bombs: usize,
+    ) -> Self {
+        let body_obs_dim = body.obs_dim();
+        Self {
+            obs_dim: body_obs_dim + task_obs,
+            body_obs_dim,
+            act_dim: body.act_dim(),
+            pos_dim: body.pos_dim(),
+            episode_len,
+            dt: body.dt(),
+            apples,
+            bombs,
+        }
+    }
+}
+
 /// What one task step produced.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TaskStep {
@@ -235,6 +258,19 @@ pub struct Object {
     pub kind: ObjectKind,
     pub pos: [f64; 2],
     pub collected: bool,
+}
+
+impl Object {
+    /// A gather's objects before the first reset: `apples` apples, then `bombs` bombs.
+    pub fn apples_then_bombs(apples: usize, bombs: usize) -> Vec<Object> {
+        (0..apples + bombs)
+            .map(|i| Object {
+                kind: if i < apples { ObjectKind::Apple } else { ObjectKind::Bomb },
+                pos: [0.0; 2],
+                collected: false,
+            })
+            .collect()
+    }
 }
 
 /// The index of the uncollected apple nearest to `pos` (the closest-apple embedding's, and the

@@ -28,17 +28,7 @@ pub struct RandomGoals<E: Body> {
 
 impl<E: Body> RandomGoals<E> {
     pub fn new(env: E, cfg: &TaskConfig, episode_len: usize) -> Self {
-        let (body_obs_dim, pos_dim) = (env.obs_dim(), env.pos_dim());
-        let spec = TaskSpec {
-            obs_dim: body_obs_dim + pos_dim,
-            body_obs_dim,
-            act_dim: env.act_dim(),
-            pos_dim,
-            episode_len,
-            dt: env.dt(),
-            apples: 0,
-            bombs: 0,
-        };
+        let spec = TaskSpec::of_body(&env, env.pos_dim(), episode_len, 0, 0);
         let mut task = Self {
             env,
             obs: vec![0.0; spec.obs_dim],

@@ -44,25 +44,8 @@ impl<E: Body> SensorGather<E> {
                 env.name()
             )));
         }
-        let n = cfg.apples + cfg.bombs;
-        let body_obs_dim = env.obs_dim();
-        let spec = TaskSpec {
-            obs_dim: body_obs_dim + 2 * cfg.sensor_bins + 1,
-            body_obs_dim,
-            act_dim: env.act_dim(),
-            pos_dim: 2,
-            episode_len,
-            dt: env.dt(),
-            apples: cfg.apples,
-            bombs: cfg.bombs,
-        };
-        let objects = (0..n)
-            .map(|i| Object {
-                kind: if i < cfg.apples { ObjectKind::Apple } else { ObjectKind::Bomb },
-                pos: [0.0; 2],
-                collected: false,
-            })
-            .collect();
+        let spec = TaskSpec::of_body(&env, 2 * cfg.sensor_bins + 1, episode_len, cfg.apples, cfg.bombs);
+        let objects = Object::apples_then_bombs(cfg.apples, cfg.bombs);
         let mut task = Self {
             env,
             obs: vec![0.0; spec.obs_dim],
@@ -72,8 +55,8 @@ impl<E: Body> SensorGather<E> {
             pickup_radius: cfg.pickup_radius,
             bins: cfg.sensor_bins,
             sensor_range: cfg.sensor_range,
+            order: Vec::with_capacity(objects.len()),
             objects,
-            order: Vec::with_capacity(n),
             stats: EpisodeCounters::default(),
         };
         task.reset(0);
