@@ -130,6 +130,14 @@ pub fn init_uniform(p: &mut [f32], slot: Slot, fan_in: usize, rng: &mut impl Rng
     }
 }
 
+/// Checks each input's length, `(name, length, expected)`, naming the first that is wrong.
+pub fn check_lengths(lengths: &[(&'static str, usize, usize)]) -> Result<(), ParamError> {
+    match lengths.iter().find(|(_, got, expected)| got != expected) {
+        Some(&(what, got, expected)) => Err(ParamError::InputShape { what, got, expected }),
+        None => Ok(()),
+    }
+}
+
 /// Checks that an input is finite, naming it.
 pub fn check_finite(what: &'static str, x: &[f32]) -> Result<(), ParamError> {
     match x.iter().position(|v| !v.is_finite()) {

@@ -8,9 +8,9 @@ use crate::a3c::{A3cConfig, LossStats, targets};
 use crate::gaussian::Spherical;
 use crate::mat::ensure;
 use crate::obs_norm::ObsNorm;
-use crate::params::{Layout, ParamError, check_finite};
+use crate::params::{Layout, ParamError, check_finite, check_lengths};
 use crate::recurrent::{NetCache, NetScratch, RecurrentNet};
-use crate::returns::Steps;
+use crate::returns::StepColumns;
 use nalgebra::DMatrix;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -92,19 +92,11 @@ pub struct ActScratch {
 /// A batch of B fragments of T steps, time-major (index t·B + b).
 #[derive(Clone, Copy, Debug)]
 pub struct ReacherBatch<'a> {
-    pub t: usize,
-    pub b: usize,
+    pub steps: StepColumns<'a>,
     /// Inputs of steps 0..=T: (obs_dim + goal_dim) × (T + 1)·B; step T is the bootstrap state.
     pub inputs: &'a [f32],
     /// act × T·B.
     pub actions: &'a [f32],
-    pub rewards: &'a [f32],
-    pub terminal: &'a [f32],
-    pub truncated: &'a [f32],
-    /// Value of the state a time-limit cut left behind (read where `truncated`).
-    pub boot: &'a [f32],
-    /// log μ(a_t) of the behaviour policy.
-    pub behaviour_logp: &'a [f32],
     /// Recurrent state at step 0 (hidden × B each).
     pub state: &'a ReacherState,
 }
@@ -236,28 +228,17 @@ impl Reacher {
 
     /// Checks a batch's shapes and finiteness, naming what is wrong.
     pub fn check_batch(&self, batch: &ReacherBatch) -> Result<(), ParamError> {
-        let (tb, b, h) = (batch.t * batch.b, batch.b, self.hidden);
+        batch.steps.check()?;
+        let (tb, b, h) = (batch.steps.t * batch.steps.b, batch.steps.b, self.hidden);
         let shapes = [
             ("inputs", batch.inputs.len(), self.input_dim() * (tb + b)),
             ("actions", batch.actions.len(), self.act_dim * tb),
-            ("rewards", batch.rewards.len(), tb),
-            ("terminal", batch.terminal.len(), tb),
-            ("truncated", batch.truncated.len(), tb),
-            ("boot", batch.boot.len(), tb),
-            ("behaviour_logp", batch.behaviour_logp.len(), tb),
             ("actor_h", batch.state.actor_h.len(), h * b),
             ("critic_h", batch.state.critic_h.len(), h * b),
         ];
-        for (what, got, expected) in shapes {
-            if got != expected {
-                return Err(ParamError::InputShape { what, got, expected });
-            }
-        }
+        check_lengths(&shapes)?;
         check_finite("inputs", batch.inputs)?;
-        check_finite("actions", batch.actions)?;
-        check_finite("rewards", batch.rewards)?;
-        check_finite("boot", batch.boot)?;
-        Ok(())
+        check_finite("actions", batch.actions)
     }
 
     /// The A3C loss of a batch (mean over fragments of the sum over steps) and its gradient,
@@ -271,13 +252,13 @@ impl Reacher {
         ws: &mut ReacherWorkspace,
     ) -> Result<LossStats, ParamError> {
         self.check_batch(batch)?;
-        let (t_len, b) = (batch.t, batch.b);
+        let (t_len, b) = (batch.steps.t, batch.steps.b);
         let (tb, n_in) = (t_len * b, self.input_dim());
         // ---- keep masks: the state flowing into step t + 1 is zeroed after an episode end
         ws.keep.clear();
         ws.keep.resize(tb + b, 1.0);
         for i in 0..tb {
-            if batch.terminal[i] > 0.5 || batch.truncated[i] > 0.5 {
+            if batch.steps.ended(i) {
                 ws.keep[i + b] = 0.0;
             }
         }
@@ -298,21 +279,12 @@ impl Reacher {
         for i in 0..tb {
             let a = &batch.actions[i * self.act_dim..(i + 1) * self.act_dim];
             ws.logp[i] = self.head.log_prob(&y[i * o..(i + 1) * o], a);
-            ws.log_rho[i] = ws.logp[i] - batch.behaviour_logp[i];
+            ws.log_rho[i] = ws.logp[i] - batch.steps.behaviour_logp[i];
             stats.log_ratio += ws.log_rho[i].abs();
             stats.entropy += self.head.entropy(&y[i * o..(i + 1) * o]);
         }
         // ---- targets and advantages
-        let steps = Steps {
-            t: t_len,
-            b,
-            rewards: batch.rewards,
-            terminal: batch.terminal,
-            truncated: batch.truncated,
-            boot: batch.boot,
-            values: &ws.values,
-            gamma: cfg.gamma,
-        };
+        let steps = batch.steps.with_values(&ws.values, cfg.gamma);
         targets(cfg, &steps, &ws.log_rho, &mut ws.targets, &mut ws.adv);
         // ---- output gradients, scaled by 1/B (mean over fragments)
         let scale = 1.0 / b as f32;

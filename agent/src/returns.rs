@@ -1,4 +1,5 @@
-//! Return targets and advantages over time-major fragments (index t·B + b, t < T).
+//! The step columns every A3C batch carries ([`StepColumns`]), and return targets and advantages
+//! over them (time-major fragments, index t·B + b, t < T).
 //!
 //! Every function takes, per step, the reward r_t, `terminal_t` (the episode ended in a true
 //! terminal: bootstrap with 0), `truncated_t` (cut by a time limit: bootstrap with `boot_t`, the
@@ -9,21 +10,44 @@
 //! next_t = 0 if terminal_t;  boot_t if truncated_t;  otherwise the quantity at t + 1.
 //! ```
 
-/// The per-step inputs shared by every estimator.
+use crate::params::{ParamError, check_finite, check_lengths};
+
+/// The per-step columns every A3C batch carries beside its network inputs: B fragments of T
+/// steps, time-major (index t·B + b), T·B values each.
 #[derive(Clone, Copy, Debug)]
-pub struct Steps<'a> {
+pub struct StepColumns<'a> {
     pub t: usize,
     pub b: usize,
     pub rewards: &'a [f32],
     pub terminal: &'a [f32],
     pub truncated: &'a [f32],
+    /// Value of the state a time-limit cut left behind (read where `truncated`).
     pub boot: &'a [f32],
-    /// V_0..V_T: (T + 1)·B values.
-    pub values: &'a [f32],
-    pub gamma: f32,
+    /// log μ(a_t) of the behaviour policy.
+    pub behaviour_logp: &'a [f32],
 }
 
-impl Steps<'_> {
+impl<'a> StepColumns<'a> {
+    /// Every column's length against T·B, and the finiteness of rewards and boot, naming the column.
+    pub fn check(&self) -> Result<(), ParamError> {
+        let tb = self.t * self.b;
+        check_lengths(&[
+            ("rewards", self.rewards.len(), tb),
+            ("terminal", self.terminal.len(), tb),
+            ("truncated", self.truncated.len(), tb),
+            ("boot", self.boot.len(), tb),
+            ("behaviour_logp", self.behaviour_logp.len(), tb),
+        ])?;
+        check_finite("rewards", self.rewards)?;
+        check_finite("boot", self.boot)
+    }
+
+    /// The episode ended at step `i` (terminal or cut): no state flows into step i + B.
+    #[inline]
+    pub fn ended(&self, i: usize) -> bool {
+        self.terminal[i] > 0.5 || self.truncated[i] > 0.5
+    }
+
     /// What follows step `i` (= t·B + b) when the episode ended there, or `cont` otherwise.
     #[inline]
     fn next(&self, i: usize, cont: f32) -> f32 {
@@ -35,16 +59,30 @@ impl Steps<'_> {
             cont
         }
     }
+
+    /// The estimators' input: these columns with the values V_0..V_T and γ.
+    pub fn with_values(&self, values: &'a [f32], gamma: f32) -> Steps<'a> {
+        Steps { cols: *self, values, gamma }
+    }
+}
+
+/// What every estimator reads: the step columns, V_0..V_T ((T + 1)·B values) and γ.
+#[derive(Clone, Copy, Debug)]
+pub struct Steps<'a> {
+    pub cols: StepColumns<'a>,
+    pub values: &'a [f32],
+    pub gamma: f32,
 }
 
 /// n-step returns (A3C): R_t = r_t + γ·next_t with next = R_{t+1} inside an episode and
 /// R_T = V_T. Writes T·B returns.
 pub fn nstep(s: &Steps, out: &mut [f32]) {
-    for b in 0..s.b {
-        let mut r = s.values[s.t * s.b + b];
-        for t in (0..s.t).rev() {
-            let i = t * s.b + b;
-            r = s.rewards[i] + s.gamma * s.next(i, r);
+    let (c, v) = (&s.cols, s.values);
+    for b in 0..c.b {
+        let mut r = v[c.t * c.b + b];
+        for t in (0..c.t).rev() {
+            let i = t * c.b + b;
+            r = c.rewards[i] + s.gamma * c.next(i, r);
             out[i] = r;
         }
     }
@@ -53,16 +91,15 @@ pub fn nstep(s: &Steps, out: &mut [f32]) {
 /// GAE(λ): δ_t = r_t + γ·next_t(V_{t+1}) − V_t, A_t = δ_t + γλ·A_{t+1} inside an episode.
 /// Writes advantages and value targets A_t + V_t.
 pub fn gae(s: &Steps, lambda: f32, adv: &mut [f32], targets: &mut [f32]) {
-    for b in 0..s.b {
+    let (c, v) = (&s.cols, s.values);
+    for b in 0..c.b {
         let mut a = 0.0;
-        for t in (0..s.t).rev() {
-            let i = t * s.b + b;
-            let v_next = s.values[i + s.b];
-            let ended = s.terminal[i] > 0.5 || s.truncated[i] > 0.5;
-            let delta = s.rewards[i] + s.gamma * s.next(i, v_next) - s.values[i];
-            a = delta + if ended { 0.0 } else { s.gamma * lambda * a };
+        for t in (0..c.t).rev() {
+            let i = t * c.b + b;
+            let delta = c.rewards[i] + s.gamma * c.next(i, v[i + c.b]) - v[i];
+            a = delta + if c.ended(i) { 0.0 } else { s.gamma * lambda * a };
             adv[i] = a;
-            targets[i] = a + s.values[i];
+            targets[i] = a + v[i];
         }
     }
 }
@@ -72,19 +109,19 @@ pub fn gae(s: &Steps, lambda: f32, adv: &mut [f32], targets: &mut [f32]) {
 /// v_t = V_t + δ_t + γ·c_t·(v_{t+1} − V_{t+1}) inside an episode, v_T = V_T.
 /// Writes the value targets v_t and the policy-gradient advantages ρ_t·(r_t + γ·next_t(v_{t+1}) − V_t).
 pub fn vtrace(s: &Steps, log_rho: &[f32], rho_bar: f32, c_bar: f32, vs: &mut [f32], pg_adv: &mut [f32]) {
-    for b in 0..s.b {
+    let (cols, v) = (&s.cols, s.values);
+    for b in 0..cols.b {
         let mut acc = 0.0; // v_{t+1} − V_{t+1}
-        let mut v_next_target = s.values[s.t * s.b + b];
-        for t in (0..s.t).rev() {
-            let i = t * s.b + b;
+        let mut v_next_target = v[cols.t * cols.b + b];
+        for t in (0..cols.t).rev() {
+            let i = t * cols.b + b;
             let ratio = log_rho[i].exp();
             let (rho, c) = (ratio.min(rho_bar), ratio.min(c_bar));
-            let ended = s.terminal[i] > 0.5 || s.truncated[i] > 0.5;
-            let v_next = s.values[i + s.b];
-            let delta = rho * (s.rewards[i] + s.gamma * s.next(i, v_next) - s.values[i]);
-            acc = delta + if ended { 0.0 } else { s.gamma * c * acc };
-            vs[i] = s.values[i] + acc;
-            pg_adv[i] = rho * (s.rewards[i] + s.gamma * s.next(i, v_next_target) - s.values[i]);
+            let r = cols.rewards[i];
+            let delta = rho * (r + s.gamma * cols.next(i, v[i + cols.b]) - v[i]);
+            acc = delta + if cols.ended(i) { 0.0 } else { s.gamma * c * acc };
+            vs[i] = v[i] + acc;
+            pg_adv[i] = rho * (r + s.gamma * cols.next(i, v_next_target) - v[i]);
             v_next_target = vs[i];
         }
     }

@@ -21,8 +21,8 @@ use crate::categorical;
 use crate::gaussian::log_prob_fixed;
 use crate::linear::Linear;
 use crate::mat::ensure;
-use crate::params::{Layout, ParamError, Slot, check_finite};
-use crate::returns::Steps;
+use crate::params::{Layout, ParamError, Slot, check_finite, check_lengths};
+use crate::returns::StepColumns;
 use nalgebra::DMatrix;
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -122,8 +122,8 @@ pub struct SetterAction {
 /// (T+1)·B are the states the fragments end in (bootstrap).
 #[derive(Clone, Copy, Debug)]
 pub struct SetterBatch<'a> {
-    pub t: usize,
-    pub b: usize,
+    /// Rewards: Σ extrinsic reward while the goal was active (eq. 4.1), scaled.
+    pub steps: StepColumns<'a>,
     /// Fixed embedding: z_t, k × (T+1)·B. Learned: unused (may be empty).
     pub z: &'a [f32],
     /// Learned: f_att inputs (S_t flattened ⧺ indicator), input × (T+1)·B.
@@ -133,12 +133,6 @@ pub struct SetterBatch<'a> {
     /// The goals set, k × T·B, and the embedding reached when each ended, k × T·B.
     pub goals: &'a [f32],
     pub reached: &'a [f32],
-    /// Σ extrinsic reward while the goal was active (eq. 4.1), scaled.
-    pub rewards: &'a [f32],
-    pub terminal: &'a [f32],
-    pub truncated: &'a [f32],
-    pub boot: &'a [f32],
-    pub behaviour_logp: &'a [f32],
 }
 
 /// Buffers of one loss evaluation, reused.
@@ -326,7 +320,7 @@ impl Setter {
         ws: &mut SetterWorkspace,
     ) -> Result<LossStats, ParamError> {
         self.check_batch(batch)?;
-        let (t_len, b) = (batch.t, batch.b);
+        let (t_len, b) = (batch.steps.t, batch.steps.b);
         let tb = t_len * b;
         let var = p[self.var.offset];
         // ---- forward: z, then μ and V for every column (the last B are the bootstrap states)
@@ -336,20 +330,11 @@ impl Setter {
         let mut stats = LossStats { samples: tb, ..Default::default() };
         ws.log_rho.resize(tb, 0.0);
         for i in 0..tb {
-            ws.log_rho[i] = self.log_prob(batch, ws, var, i) - batch.behaviour_logp[i];
+            ws.log_rho[i] = self.log_prob(batch, ws, var, i) - batch.steps.behaviour_logp[i];
             stats.log_ratio += ws.log_rho[i].abs();
         }
         // ---- targets and advantages
-        let steps = Steps {
-            t: t_len,
-            b,
-            rewards: batch.rewards,
-            terminal: batch.terminal,
-            truncated: batch.truncated,
-            boot: batch.boot,
-            values: &ws.values,
-            gamma: cfg.gamma,
-        };
+        let steps = batch.steps.with_values(&ws.values, cfg.gamma);
         targets(cfg, &steps, &ws.log_rho, &mut ws.targets, &mut ws.adv);
         // ---- backward, every output gradient scaled by 1/B (mean over fragments)
         self.output_grads(batch, cfg, var, ws, &mut stats);
@@ -366,16 +351,9 @@ impl Setter {
 
     /// Every field's length against the batch's T and B, and finiteness, naming the field.
     fn check_batch(&self, batch: &SetterBatch) -> Result<(), ParamError> {
-        let (k, tb, n) = (self.goal_dim, batch.t * batch.b, (batch.t + 1) * batch.b);
-        let mut sizes = vec![
-            ("goals", batch.goals.len(), k * tb),
-            ("reached", batch.reached.len(), k * tb),
-            ("rewards", batch.rewards.len(), tb),
-            ("terminal", batch.terminal.len(), tb),
-            ("truncated", batch.truncated.len(), tb),
-            ("boot", batch.boot.len(), tb),
-            ("behaviour_logp", batch.behaviour_logp.len(), tb),
-        ];
+        batch.steps.check()?;
+        let (k, tb, n) = (self.goal_dim, batch.steps.t * batch.steps.b, (batch.steps.t + 1) * batch.steps.b);
+        let mut sizes = vec![("goals", batch.goals.len(), k * tb), ("reached", batch.reached.len(), k * tb)];
         match &self.attention {
             None => sizes.push(("z", batch.z.len(), k * n)),
             Some(att) => {
@@ -385,12 +363,7 @@ impl Setter {
                 }
             }
         }
-        for (what, got, expected) in sizes {
-            if got != expected {
-                return Err(ParamError::InputShape { what, got, expected });
-            }
-        }
-        check_finite("rewards", batch.rewards)?;
+        check_lengths(&sizes)?;
         check_finite("goals", batch.goals)?;
         match &self.attention {
             None => check_finite("z", batch.z)?,
@@ -412,7 +385,7 @@ impl Setter {
 
     /// z (k × N) for every column: the batch's own, or the attention's (weights in `ws.probs`).
     fn embed_batch(&self, p: &[f32], batch: &SetterBatch, ws: &mut SetterWorkspace) {
-        let (k, n) = (self.goal_dim, (batch.t + 1) * batch.b);
+        let (k, n) = (self.goal_dim, (batch.steps.t + 1) * batch.steps.b);
         ensure(&mut ws.z, k, n);
         let Some(att) = &self.attention else {
             ws.z.as_mut_slice().copy_from_slice(batch.z);
@@ -457,8 +430,8 @@ impl Setter {
         ws: &mut SetterWorkspace,
         stats: &mut LossStats,
     ) {
-        let (k, tb, n) = (self.goal_dim, batch.t * batch.b, (batch.t + 1) * batch.b);
-        let scale = 1.0 / batch.b as f32;
+        let (k, tb, n) = (self.goal_dim, batch.steps.t * batch.steps.b, (batch.steps.t + 1) * batch.steps.b);
+        let scale = 1.0 / batch.steps.b as f32;
         ensure(&mut ws.d_mean, k, n);
         ensure(&mut ws.d_value, 1, n);
         ws.d_mean.fill(0.0);
@@ -473,7 +446,7 @@ impl Setter {
                 *dm = -adv * (tg - mu) / var * scale;
             }
             ws.d_value.as_mut_slice()[i] = cfg.value_coef * err * scale;
-            let lp = ws.log_rho[i] + batch.behaviour_logp[i];
+            let lp = ws.log_rho[i] + batch.steps.behaviour_logp[i];
             stats.policy_loss += -lp * adv;
             stats.value_loss += 0.5 * err * err;
             stats.advantage += adv;
@@ -550,8 +523,8 @@ impl Setter {
         g: &mut [f32],
         ws: &mut SetterWorkspace,
     ) {
-        let (k, tb, n) = (self.goal_dim, batch.t * batch.b, (batch.t + 1) * batch.b);
-        let scale = 1.0 / batch.b as f32;
+        let (k, tb, n) = (self.goal_dim, batch.steps.t * batch.steps.b, (batch.steps.t + 1) * batch.steps.b);
+        let scale = 1.0 / batch.steps.b as f32;
         ensure(&mut ws.d_logits, att.parts, n);
         ws.d_logits.fill(0.0);
         ws.scratch.resize(att.parts, 0.0);

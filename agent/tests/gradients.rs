@@ -13,6 +13,7 @@ use goalrl_agent::lstm::{Lstm, LstmCache};
 use goalrl_agent::params::Layout;
 use goalrl_agent::reacher::{Reacher, ReacherBatch, ReacherConfig, ReacherState, ReacherWorkspace};
 use goalrl_agent::recurrent::{NetCache, RecurrentNet};
+use goalrl_agent::returns::StepColumns;
 use rand::SeedableRng;
 
 fn rng() -> rand_pcg::Pcg64Mcg {
@@ -282,15 +283,17 @@ fn fixture(r: &Reacher, t: usize, b: usize) -> Fixture {
 
 fn batch<'a>(f: &'a Fixture, t: usize, b: usize) -> ReacherBatch<'a> {
     ReacherBatch {
-        t,
-        b,
+        steps: StepColumns {
+            t,
+            b,
+            rewards: &f.rewards,
+            terminal: &f.terminal,
+            truncated: &f.truncated,
+            boot: &f.boot,
+            behaviour_logp: &f.blogp,
+        },
         inputs: &f.inputs,
         actions: &f.actions,
-        rewards: &f.rewards,
-        terminal: &f.terminal,
-        truncated: &f.truncated,
-        boot: &f.boot,
-        behaviour_logp: &f.blogp,
         state: &f.state,
     }
 }
@@ -400,7 +403,6 @@ fn reacher_targets(
     b: usize,
     cfg: &A3cConfig,
 ) -> (Vec<f64>, Vec<f64>) {
-    use goalrl_agent::returns::Steps;
     let q = to64(p);
     let mut values = vec![0.0f32; (t + 1) * b];
     let mut log_rho = vec![0.0f32; t * b];
@@ -416,16 +418,7 @@ fn reacher_targets(
                 - f.blogp[i] as f64) as f32;
         }
     }
-    let steps = Steps {
-        t,
-        b,
-        rewards: &f.rewards,
-        terminal: &f.terminal,
-        truncated: &f.truncated,
-        boot: &f.boot,
-        values: &values,
-        gamma: cfg.gamma,
-    };
+    let steps = batch(f, t, b).steps.with_values(&values, cfg.gamma);
     let (mut tg, mut ad) = (vec![0.0; t * b], vec![0.0; t * b]);
     match (cfg.correction, cfg.gae_lambda) {
         (goalrl_agent::a3c::Correction::Vtrace, _) => {

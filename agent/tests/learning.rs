@@ -7,6 +7,7 @@ use goalrl_agent::params::Layout;
 use goalrl_agent::reacher::{
     ActOutput, ActScratch, Reacher, ReacherBatch, ReacherConfig, ReacherState, ReacherWorkspace,
 };
+use goalrl_agent::returns::StepColumns;
 use goalrl_agent::rewards::intrinsic;
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
 use goalrl_agent::setter::{Setter, SetterBatch, SetterConfig, SetterKind};
@@ -89,15 +90,17 @@ fn train_reacher(updates: usize, epsilon: f32, seed: u64) -> (Vec<f32>, Vec<f32>
             }
         }
         let batch = ReacherBatch {
-            t: T,
-            b: B,
+            steps: StepColumns {
+                t: T,
+                b: B,
+                rewards: &rewards,
+                terminal: &terminal,
+                truncated: &truncated,
+                boot: &boot,
+                behaviour_logp: &logp,
+            },
             inputs: &inputs,
             actions: &actions,
-            rewards: &rewards,
-            terminal: &terminal,
-            truncated: &truncated,
-            boot: &boot,
-            behaviour_logp: &logp,
             state: &start_state,
         };
         let mut g = vec![0.0; layout.len];
@@ -161,18 +164,20 @@ fn setter_solves_a_two_armed_contextual_bandit() {
         let ones = vec![1.0; n];
         let zeros = vec![0.0; n];
         let batch = SetterBatch {
-            t: 1,
-            b: n,
+            steps: StepColumns {
+                t: 1,
+                b: n,
+                rewards: &rewards,
+                terminal: &ones,
+                truncated: &zeros,
+                boot: &zeros,
+                behaviour_logp: &blogp,
+            },
             z: &z,
             parts: &[],
             choice: &[],
             goals: &goals,
             reached: &reached,
-            rewards: &rewards,
-            terminal: &ones,
-            truncated: &zeros,
-            boot: &zeros,
-            behaviour_logp: &blogp,
         };
         let mut g = vec![0.0; layout.len];
         s.loss_and_grad(&p, &batch, &a3c, &mut g, &mut Default::default()).unwrap();

@@ -4,7 +4,7 @@
 use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
 use goalrl_agent::params::{Layout, ParamError};
 use goalrl_agent::reacher::{ReacherBatch, ReacherState, ReacherWorkspace};
-use goalrl_agent::returns::{Steps, gae, nstep, vtrace};
+use goalrl_agent::returns::{StepColumns, Steps, gae, nstep, vtrace};
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
 
 fn steps<'a>(
@@ -15,7 +15,17 @@ fn steps<'a>(
     v: &'a [f32],
     gamma: f32,
 ) -> Steps<'a> {
-    Steps { t: r.len(), b: 1, rewards: r, terminal: term, truncated: trunc, boot, values: v, gamma }
+    // The estimators read no behaviour log-probabilities.
+    let cols = StepColumns {
+        t: r.len(),
+        b: 1,
+        rewards: r,
+        terminal: term,
+        truncated: trunc,
+        boot,
+        behaviour_logp: &[],
+    };
+    cols.with_values(v, gamma)
 }
 
 fn close(a: &[f32], b: &[f32]) {
@@ -169,15 +179,9 @@ fn nan_inputs_and_wrong_shapes_are_named() {
     let mut ws = ReacherWorkspace::default();
     inputs[5] = f32::INFINITY;
     let batch = ReacherBatch {
-        t,
-        b,
+        steps: StepColumns { t, b, rewards: &z, terminal: &z, truncated: &z, boot: &z, behaviour_logp: &z },
         inputs: &inputs,
         actions: &actions,
-        rewards: &z,
-        terminal: &z,
-        truncated: &z,
-        boot: &z,
-        behaviour_logp: &z,
         state: &state,
     };
     let e = r.loss_and_grad(&p, &batch, &Default::default(), &mut g, &mut ws).unwrap_err();

@@ -8,7 +8,7 @@ use goalrl_agent::a3c::{A3cConfig, Correction};
 use goalrl_agent::attention::*;
 use goalrl_agent::linear::Linear;
 use goalrl_agent::params::Layout;
-use goalrl_agent::returns::{Steps, nstep, vtrace};
+use goalrl_agent::returns::{StepColumns, nstep, vtrace};
 use goalrl_agent::setter::*;
 use rand::SeedableRng;
 
@@ -86,18 +86,20 @@ fn case(cfg: SetterConfig, att: Option<AttentionConfig>) -> Case {
 
 fn batch(c: &Case) -> SetterBatch<'_> {
     SetterBatch {
-        t: c.t,
-        b: c.b,
+        steps: StepColumns {
+            t: c.t,
+            b: c.b,
+            rewards: &c.rewards,
+            terminal: &c.terminal,
+            truncated: &c.truncated,
+            boot: &c.boot,
+            behaviour_logp: &c.blogp,
+        },
         z: &c.z,
         parts: &c.parts,
         choice: &c.choice,
         goals: &c.goals,
         reached: &c.reached,
-        rewards: &c.rewards,
-        terminal: &c.terminal,
-        truncated: &c.truncated,
-        boot: &c.boot,
-        behaviour_logp: &c.blogp,
     }
 }
 
@@ -184,16 +186,7 @@ fn gradients(
     // Targets and advantages at the evaluation point, held fixed.
     let values: Vec<f32> = (0..n).map(|i| forward64(&c, &q0, i).2 as f32).collect();
     let log_rho: Vec<f32> = (0..tb).map(|i| (logp(&q0, i) - c.blogp[i] as f64) as f32).collect();
-    let steps = Steps {
-        t: c.t,
-        b: c.b,
-        rewards: &c.rewards,
-        terminal: &c.terminal,
-        truncated: &c.truncated,
-        boot: &c.boot,
-        values: &values,
-        gamma: a3c.gamma,
-    };
+    let steps = batch(&c).steps.with_values(&values, a3c.gamma);
     let (mut tg, mut adv) = (vec![0.0; tb], vec![0.0; tb]);
     if a3c.correction == Correction::Vtrace {
         vtrace(&steps, &log_rho, 1.0, 1.0, &mut tg, &mut adv);

@@ -9,6 +9,7 @@
 use goalrl_agent::a3c::{A3cConfig, LossStats};
 use goalrl_agent::agent::Agent;
 use goalrl_agent::reacher::{ReacherBatch, ReacherState, ReacherWorkspace};
+use goalrl_agent::returns::StepColumns;
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
 use goalrl_agent::setter::{SetterBatch, SetterWorkspace};
 use goalrl_protocol::{FragmentHeader, KIND_REACHER, KIND_SETTER, ReacherLayout, SetterLayout};
@@ -61,36 +62,83 @@ pub struct UpdateStats {
     pub lag_mean: f32,
 }
 
-/// πR fragments gathered into one batch of `b`, time-major, until it is full.
-struct ReacherBuffer {
+/// The step columns of a batch being gathered: `b` fragments of `t` steps, time-major.
+struct StepBuffer {
+    t: usize,
     b: usize,
+    /// Fragments in the batch so far: the next one goes to column slot `filled`.
     filled: usize,
     lag_sum: u64,
-    inputs: Vec<f32>,
-    actions: Vec<f32>,
     rewards: Vec<f32>,
     terminal: Vec<f32>,
     truncated: Vec<f32>,
     boot: Vec<f32>,
     logp: Vec<f32>,
+}
+
+impl StepBuffer {
+    fn new(t: usize, b: usize) -> Self {
+        let column = || vec![0.0; t * b];
+        Self {
+            t,
+            b,
+            filled: 0,
+            lag_sum: 0,
+            rewards: column(),
+            terminal: column(),
+            truncated: column(),
+            boot: column(),
+            logp: column(),
+        }
+    }
+
+    /// Copies one fragment's columns into slot `filled` and counts it with its policy lag; the
+    /// batch's mean lag once it is full (the next fragment then starts a new batch).
+    fn push(&mut self, [rewards, terminal, truncated, boot, logp]: [&[f32]; 5], lag: u64) -> Option<f32> {
+        let (at, b) = (self.filled, self.b);
+        scatter(&mut self.rewards, rewards, 1, at, b);
+        scatter(&mut self.terminal, terminal, 1, at, b);
+        scatter(&mut self.truncated, truncated, 1, at, b);
+        scatter(&mut self.boot, boot, 1, at, b);
+        scatter(&mut self.logp, logp, 1, at, b);
+        self.filled += 1;
+        self.lag_sum += lag;
+        if self.filled < b {
+            return None;
+        }
+        self.filled = 0;
+        Some(std::mem::take(&mut self.lag_sum) as f32 / b as f32)
+    }
+
+    fn columns(&self) -> StepColumns<'_> {
+        StepColumns {
+            t: self.t,
+            b: self.b,
+            rewards: &self.rewards,
+            terminal: &self.terminal,
+            truncated: &self.truncated,
+            boot: &self.boot,
+            behaviour_logp: &self.logp,
+        }
+    }
+}
+
+/// πR fragments gathered into one batch.
+struct ReacherBuffer {
+    steps: StepBuffer,
+    inputs: Vec<f32>,
+    actions: Vec<f32>,
     state: ReacherState,
 }
 
-/// πS fragments gathered into one batch of `b`, likewise.
+/// πS fragments gathered into one batch.
 struct SetterBuffer {
-    b: usize,
-    filled: usize,
-    lag_sum: u64,
+    steps: StepBuffer,
     z: Vec<f32>,
     parts: Vec<f32>,
     choice: Vec<u32>,
     goals: Vec<f32>,
     reached: Vec<f32>,
-    rewards: Vec<f32>,
-    terminal: Vec<f32>,
-    truncated: Vec<f32>,
-    boot: Vec<f32>,
-    logp: Vec<f32>,
 }
 
 /// The learner's state.
@@ -108,18 +156,6 @@ pub struct Learner {
     grad: Vec<f32>,
     reacher_ws: ReacherWorkspace,
     setter_ws: SetterWorkspace,
-}
-
-/// Counts one more fragment into a batch of `b`; when that fills it, empties the count and
-/// returns the batch's mean policy lag.
-fn fill(filled: &mut usize, lag_sum: &mut u64, b: usize, lag: u64) -> Option<f32> {
-    *filled += 1;
-    *lag_sum += lag;
-    if *filled < b {
-        return None;
-    }
-    *filled = 0;
-    Some(std::mem::take(lag_sum) as f32 / b as f32)
 }
 
 /// Copies column block `src` (rows × cols, fragment-major) into columns t·B + b of `dst`.
@@ -141,34 +177,20 @@ impl Learner {
         let (b, t, n) = (cfg.batch_fragments, reacher_layout.t, params.len());
         let h = reacher_layout.hidden;
         let reacher_buf = ReacherBuffer {
-            b,
-            filled: 0,
-            lag_sum: 0,
+            steps: StepBuffer::new(t, b),
             inputs: vec![0.0; reacher_layout.n_in * (t + 1) * b],
             actions: vec![0.0; reacher_layout.act * t * b],
-            rewards: vec![0.0; t * b],
-            terminal: vec![0.0; t * b],
-            truncated: vec![0.0; t * b],
-            boot: vec![0.0; t * b],
-            logp: vec![0.0; t * b],
             state: ReacherState::zeros(h, b),
         };
         let (sbn, st, k, p) =
             (cfg.setter_batch_fragments, setter_layout.t, setter_layout.k, setter_layout.parts);
         let setter_buf = SetterBuffer {
-            b: sbn,
-            filled: 0,
-            lag_sum: 0,
+            steps: StepBuffer::new(st, sbn),
             z: vec![0.0; k * (st + 1) * sbn],
             parts: vec![0.0; p * (st + 1) * sbn],
             choice: vec![0; (st + 1) * sbn],
             goals: vec![0.0; k * st * sbn],
             reached: vec![0.0; k * st * sbn],
-            rewards: vec![0.0; st * sbn],
-            terminal: vec![0.0; st * sbn],
-            truncated: vec![0.0; st * sbn],
-            boot: vec![0.0; st * sbn],
-            logp: vec![0.0; st * sbn],
         };
         Self {
             layout_hash: agent.layout.hash(),
@@ -218,44 +240,33 @@ impl Learner {
         let l = self.reacher_layout;
         self.admit(h, KIND_REACHER, l.len(), body)?;
         let f = l.fields(body);
-        let reacher_buf = &mut self.reacher_buf;
-        let (b, bb, hd) = (reacher_buf.filled, reacher_buf.b, l.hidden);
-        scatter(&mut reacher_buf.inputs, f.inputs, l.n_in, b, bb);
-        scatter(&mut reacher_buf.actions, f.actions, l.act, b, bb);
-        scatter(&mut reacher_buf.rewards, f.rewards, 1, b, bb);
-        scatter(&mut reacher_buf.terminal, f.terminal, 1, b, bb);
-        scatter(&mut reacher_buf.truncated, f.truncated, 1, b, bb);
-        scatter(&mut reacher_buf.boot, f.boot, 1, b, bb);
-        scatter(&mut reacher_buf.logp, f.logp, 1, b, bb);
-        let s = &mut reacher_buf.state;
+        let buf = &mut self.reacher_buf;
+        let (at, b, hd) = (buf.steps.filled, buf.steps.b, l.hidden);
+        scatter(&mut buf.inputs, f.inputs, l.n_in, at, b);
+        scatter(&mut buf.actions, f.actions, l.act, at, b);
+        let s = &mut buf.state;
         for (m, dst) in
             [&mut s.actor_h, &mut s.actor_c, &mut s.critic_h, &mut s.critic_c].into_iter().enumerate()
         {
-            dst[b * hd..(b + 1) * hd].copy_from_slice(&f.state[m * hd..(m + 1) * hd]);
+            dst[at * hd..(at + 1) * hd].copy_from_slice(&f.state[m * hd..(m + 1) * hd]);
         }
         self.counters.env_steps += l.t as u64;
         self.counters.fragments_trained += 1;
         let lag = self.counters.version.saturating_sub(h.policy_version);
-        let Some(lag_mean) = fill(&mut reacher_buf.filled, &mut reacher_buf.lag_sum, reacher_buf.b, lag)
-        else {
+        let columns = [f.rewards, f.terminal, f.truncated, f.boot, f.logp];
+        let Some(lag_mean) = buf.steps.push(columns, lag) else {
             return Ok(None);
         };
         if let Some(n) = &self.agent.reacher.obs_norm {
             // The statistics take this batch's steps (not the bootstrap column, which is the
             // next fragment's first step) before it is trained on.
-            n.update(&mut self.params, l.n_in, &reacher_buf.inputs[..l.n_in * l.t * reacher_buf.b]);
+            n.update(&mut self.params, l.n_in, &buf.inputs[..l.n_in * l.t * b]);
         }
         let batch = ReacherBatch {
-            t: l.t,
-            b: reacher_buf.b,
-            inputs: &reacher_buf.inputs,
-            actions: &reacher_buf.actions,
-            rewards: &reacher_buf.rewards,
-            terminal: &reacher_buf.terminal,
-            truncated: &reacher_buf.truncated,
-            boot: &reacher_buf.boot,
-            behaviour_logp: &reacher_buf.logp,
-            state: &reacher_buf.state,
+            steps: buf.steps.columns(),
+            inputs: &buf.inputs,
+            actions: &buf.actions,
+            state: &buf.state,
         };
         self.grad.fill(0.0);
         let loss = self.agent.reacher.loss_and_grad(
@@ -288,39 +299,29 @@ impl Learner {
                 h.actor, h.env
             )));
         }
-        let setter_buf = &mut self.setter_buf;
-        let (b, bb) = (setter_buf.filled, setter_buf.b);
-        scatter(&mut setter_buf.z, f.z, l.k, b, bb);
+        let buf = &mut self.setter_buf;
+        let (at, b) = (buf.steps.filled, buf.steps.b);
+        scatter(&mut buf.z, f.z, l.k, at, b);
         if l.parts > 0 {
-            scatter(&mut setter_buf.parts, f.parts, l.parts, b, bb);
+            scatter(&mut buf.parts, f.parts, l.parts, at, b);
         }
         for (t, &c) in f.choice.iter().enumerate() {
-            setter_buf.choice[t * bb + b] = c as u32;
+            buf.choice[t * b + at] = c as u32;
         }
-        scatter(&mut setter_buf.goals, f.goals, l.k, b, bb);
-        scatter(&mut setter_buf.reached, f.reached, l.k, b, bb);
-        scatter(&mut setter_buf.rewards, f.rewards, 1, b, bb);
-        scatter(&mut setter_buf.terminal, f.terminal, 1, b, bb);
-        scatter(&mut setter_buf.truncated, f.truncated, 1, b, bb);
-        scatter(&mut setter_buf.boot, f.boot, 1, b, bb);
-        scatter(&mut setter_buf.logp, f.logp, 1, b, bb);
+        scatter(&mut buf.goals, f.goals, l.k, at, b);
+        scatter(&mut buf.reached, f.reached, l.k, at, b);
         let lag = self.counters.version.saturating_sub(h.policy_version);
-        let Some(lag_mean) = fill(&mut setter_buf.filled, &mut setter_buf.lag_sum, setter_buf.b, lag) else {
+        let columns = [f.rewards, f.terminal, f.truncated, f.boot, f.logp];
+        let Some(lag_mean) = buf.steps.push(columns, lag) else {
             return Ok(None);
         };
         let batch = SetterBatch {
-            t: l.t,
-            b: setter_buf.b,
-            z: &setter_buf.z,
-            parts: &setter_buf.parts,
-            choice: &setter_buf.choice,
-            goals: &setter_buf.goals,
-            reached: &setter_buf.reached,
-            rewards: &setter_buf.rewards,
-            terminal: &setter_buf.terminal,
-            truncated: &setter_buf.truncated,
-            boot: &setter_buf.boot,
-            behaviour_logp: &setter_buf.logp,
+            steps: buf.steps.columns(),
+            z: &buf.z,
+            parts: &buf.parts,
+            choice: &buf.choice,
+            goals: &buf.goals,
+            reached: &buf.reached,
         };
         self.grad.fill(0.0);
         let setter = self.agent.setter.as_ref().expect("checked above");

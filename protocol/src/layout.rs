@@ -33,31 +33,20 @@ pub struct ReacherLayout {
     pub hidden: usize,
 }
 
-/// A πR fragment body, read.
+/// A πR fragment body's fields: `S` is `&[f32]` read, `&mut [f32]` written in place.
 #[derive(Debug)]
-pub struct ReacherFields<'a> {
-    pub inputs: &'a [f32],
-    pub actions: &'a [f32],
-    pub rewards: &'a [f32],
-    pub terminal: &'a [f32],
-    pub truncated: &'a [f32],
-    pub boot: &'a [f32],
-    pub logp: &'a [f32],
-    pub state: &'a [f32],
+pub struct ReacherFieldsOf<S> {
+    pub inputs: S,
+    pub actions: S,
+    pub rewards: S,
+    pub terminal: S,
+    pub truncated: S,
+    pub boot: S,
+    pub logp: S,
+    pub state: S,
 }
-
-/// A πR fragment body, written in place.
-#[derive(Debug)]
-pub struct ReacherFieldsMut<'a> {
-    pub inputs: &'a mut [f32],
-    pub actions: &'a mut [f32],
-    pub rewards: &'a mut [f32],
-    pub terminal: &'a mut [f32],
-    pub truncated: &'a mut [f32],
-    pub boot: &'a mut [f32],
-    pub logp: &'a mut [f32],
-    pub state: &'a mut [f32],
-}
+pub type ReacherFields<'a> = ReacherFieldsOf<&'a [f32]>;
+pub type ReacherFieldsMut<'a> = ReacherFieldsOf<&'a mut [f32]>;
 
 impl ReacherLayout {
     fn sizes(&self) -> [usize; 8] {
@@ -71,30 +60,13 @@ impl ReacherLayout {
         self.len() == 0
     }
     pub fn fields<'a>(&self, body: &'a [f32]) -> ReacherFields<'a> {
-        let [a, b, c, d, e, f, g, h] = split(body, self.sizes());
-        ReacherFields {
-            inputs: a,
-            actions: b,
-            rewards: c,
-            terminal: d,
-            truncated: e,
-            boot: f,
-            logp: g,
-            state: h,
-        }
+        let [inputs, actions, rewards, terminal, truncated, boot, logp, state] = split(body, self.sizes());
+        ReacherFieldsOf { inputs, actions, rewards, terminal, truncated, boot, logp, state }
     }
     pub fn fields_mut<'a>(&self, body: &'a mut [f32]) -> ReacherFieldsMut<'a> {
-        let [a, b, c, d, e, f, g, h] = split_mut(body, self.sizes());
-        ReacherFieldsMut {
-            inputs: a,
-            actions: b,
-            rewards: c,
-            terminal: d,
-            truncated: e,
-            boot: f,
-            logp: g,
-            state: h,
-        }
+        let [inputs, actions, rewards, terminal, truncated, boot, logp, state] =
+            split_mut(body, self.sizes());
+        ReacherFieldsOf { inputs, actions, rewards, terminal, truncated, boot, logp, state }
     }
 }
 
@@ -107,35 +79,22 @@ pub struct SetterLayout {
     pub parts: usize,
 }
 
-/// A πS fragment body, read.
+/// A πS fragment body's fields, read (`&[f32]`) or written in place (`&mut [f32]`).
 #[derive(Debug)]
-pub struct SetterFields<'a> {
-    pub z: &'a [f32],
-    pub parts: &'a [f32],
-    pub choice: &'a [f32],
-    pub goals: &'a [f32],
-    pub reached: &'a [f32],
-    pub rewards: &'a [f32],
-    pub terminal: &'a [f32],
-    pub truncated: &'a [f32],
-    pub boot: &'a [f32],
-    pub logp: &'a [f32],
+pub struct SetterFieldsOf<S> {
+    pub z: S,
+    pub parts: S,
+    pub choice: S,
+    pub goals: S,
+    pub reached: S,
+    pub rewards: S,
+    pub terminal: S,
+    pub truncated: S,
+    pub boot: S,
+    pub logp: S,
 }
-
-/// A πS fragment body, written in place.
-#[derive(Debug)]
-pub struct SetterFieldsMut<'a> {
-    pub z: &'a mut [f32],
-    pub parts: &'a mut [f32],
-    pub choice: &'a mut [f32],
-    pub goals: &'a mut [f32],
-    pub reached: &'a mut [f32],
-    pub rewards: &'a mut [f32],
-    pub terminal: &'a mut [f32],
-    pub truncated: &'a mut [f32],
-    pub boot: &'a mut [f32],
-    pub logp: &'a mut [f32],
-}
+pub type SetterFields<'a> = SetterFieldsOf<&'a [f32]>;
+pub type SetterFieldsMut<'a> = SetterFieldsOf<&'a mut [f32]>;
 
 impl SetterLayout {
     fn sizes(&self) -> [usize; 10] {
@@ -151,12 +110,12 @@ impl SetterLayout {
     pub fn fields<'a>(&self, body: &'a [f32]) -> SetterFields<'a> {
         let [z, parts, choice, goals, reached, rewards, terminal, truncated, boot, logp] =
             split(body, self.sizes());
-        SetterFields { z, parts, choice, goals, reached, rewards, terminal, truncated, boot, logp }
+        SetterFieldsOf { z, parts, choice, goals, reached, rewards, terminal, truncated, boot, logp }
     }
     pub fn fields_mut<'a>(&self, body: &'a mut [f32]) -> SetterFieldsMut<'a> {
         let [z, parts, choice, goals, reached, rewards, terminal, truncated, boot, logp] =
             split_mut(body, self.sizes());
-        SetterFieldsMut { z, parts, choice, goals, reached, rewards, terminal, truncated, boot, logp }
+        SetterFieldsOf { z, parts, choice, goals, reached, rewards, terminal, truncated, boot, logp }
     }
 }
 

@@ -15,6 +15,7 @@ mod messages;
 pub mod ports;
 
 pub use layout::{
-    ReacherFields, ReacherFieldsMut, ReacherLayout, SetterFields, SetterFieldsMut, SetterLayout,
+    ReacherFields, ReacherFieldsMut, ReacherFieldsOf, ReacherLayout, SetterFields, SetterFieldsMut,
+    SetterFieldsOf, SetterLayout,
 };
 pub use messages::*;

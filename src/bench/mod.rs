@@ -174,6 +174,7 @@ fn nn(scale: f64, only: Option<&str>) -> Vec<serde_json::Value> {
     use goalrl_agent::a3c::A3cConfig;
     use goalrl_agent::params::Layout;
     use goalrl_agent::reacher::{ActOutput, ActScratch, Reacher, ReacherBatch, ReacherConfig, ReacherState};
+    use goalrl_agent::returns::StepColumns;
     use goalrl_agent::rmsprop::{RmsProp, clip_global_norm};
     let budget = Duration::from_secs_f64(0.5 * scale);
     let wanted = |name: &str| only.is_none_or(|o| name.contains(o));
@@ -225,15 +226,17 @@ fn nn(scale: f64, only: Option<&str>) -> Vec<serde_json::Value> {
             let logp = vec![-1.0; tb];
             let state = ReacherState::zeros(hidden, batch);
             let b = ReacherBatch {
-                t,
-                b: batch,
+                steps: StepColumns {
+                    t,
+                    b: batch,
+                    rewards: &rewards,
+                    terminal: &zeros,
+                    truncated: &zeros,
+                    boot: &zeros,
+                    behaviour_logp: &logp,
+                },
                 inputs: &inputs,
                 actions: &actions,
-                rewards: &rewards,
-                terminal: &zeros,
-                truncated: &zeros,
-                boot: &zeros,
-                behaviour_logp: &logp,
                 state: &state,
             };
             let mut g = vec![0.0; layout.len];
