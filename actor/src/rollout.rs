@@ -52,6 +52,13 @@ pub fn fragment_layouts(agent: &Agent, cfg: &RolloutConfig) -> (ReacherLayout, S
     (reacher, setter)
 }
 
+/// Per-step buffers of one fragment: the embedding before and after the step, the clipped action.
+struct StepScratch {
+    z_t: Vec<f32>,
+    z_next: Vec<f32>,
+    clipped: Vec<f32>,
+}
+
 /// Where goals come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum GoalSource {
@@ -299,13 +306,11 @@ impl Rollout {
         }
     }
 
-    // `b` indexes the bodies, the tasks, the goals and the batched outputs alike.
-    #[allow(clippy::needless_range_loop)]
     /// Runs one πR fragment of T steps for every environment, writing env `b`'s body into
     /// `bodies[b]`. `version` is the parameter version `p` came with.
     pub fn fragment(&mut self, p: &[f32], version: u64, bodies: &mut [&mut [f32]], sink: &mut dyn Sink) {
-        let (b_n, l) = (self.envs(), self.reacher_layout);
-        let (n_in, act, h) = (l.n_in, l.act, l.hidden);
+        let l = self.reacher_layout;
+        let (n_in, h) = (l.n_in, l.hidden);
         for (b, body) in bodies.iter_mut().enumerate() {
             let f = l.fields_mut(body);
             for (m, src) in
@@ -316,8 +321,11 @@ impl Rollout {
                 f.state[m * h..(m + 1) * h].copy_from_slice(&src[b * h..(b + 1) * h]);
             }
         }
-        let k = self.z_dim;
-        let (mut z_t, mut z_next, mut clipped) = (vec![0.0; k], vec![0.0; k], vec![0.0f32; act]);
+        let mut scratch = StepScratch {
+            z_t: vec![0.0; self.z_dim],
+            z_next: vec![0.0; self.z_dim],
+            clipped: vec![0.0; l.act],
+        };
         for t in 0..l.t {
             // ---- one batched forward for every environment
             for (b, body) in bodies.iter_mut().enumerate() {
@@ -335,89 +343,96 @@ impl Rollout {
                 &mut self.out,
             );
             // ---- step each environment
-            for b in 0..b_n {
-                let a = &self.out.actions[b * act..(b + 1) * act];
-                let scale = self.tasks[b].body().action_scale();
-                for (c, &v) in clipped.iter_mut().zip(a) {
-                    *c = v.clamp(-1.0, 1.0) * scale;
-                }
-                if self.hierarchical() {
-                    self.embed(b, &mut z_t);
-                }
-                let recording = b == 0 && self.trace.as_ref().is_some_and(|t| !t.done);
-                if recording {
-                    self.record_before(&z_t);
-                }
-                let step = self.tasks[b]
-                    .step(&clipped)
-                    .expect("the policy's actions are finite and of the right size");
-                let reward = if self.hierarchical() {
-                    self.embed(b, &mut z_next);
-                    let g = &self.goals[b].goal;
-                    intrinsic(
-                        &z_t,
-                        &z_next,
-                        g,
-                        self.alpha,
-                        step.body.c_t(self.cfg.survival_bonus) as f32,
-                        self.cfg.reward_scale,
-                    )
-                } else {
-                    step.reward as f32 * self.cfg.reward_scale
-                };
-                let mut boot = 0.0;
-                if step.truncated {
-                    // V of the state the cut leaves behind, from this env's current critic state.
-                    self.write_input(b);
-                    boot = self.value_of(p, b);
-                }
-                {
-                    let f = l.fields_mut(bodies[b]);
-                    f.actions[t * act..(t + 1) * act]
-                        .copy_from_slice(&self.out.actions[b * act..(b + 1) * act]);
-                    f.logp[t] = self.out.logp[b];
-                    f.rewards[t] = reward;
-                    f.terminal[t] = step.terminal as u8 as f32;
-                    f.truncated[t] = step.truncated as u8 as f32;
-                    f.boot[t] = boot;
-                }
-                // A random goal is the task's to judge; a learned one is reached in goal space.
-                let reached = match self.source {
-                    GoalSource::Flat => false,
-                    GoalSource::Task => step.goal_reached,
-                    GoalSource::Setter | GoalSource::RandomPart => {
-                        distance(&z_next, &self.goals[b].goal) <= self.cfg.goal_threshold
-                    }
-                };
-                if recording {
-                    self.record_after(reached, &step);
-                }
-                // ---- goal bookkeeping
-                if self.hierarchical() {
-                    let slot = &mut self.goals[b];
-                    slot.steps += 1;
-                    slot.extrinsic += step.reward as f32;
-                    slot.goals_reached += reached as u32;
-                    let ended = reached || slot.steps >= self.cfg.g_max || step.done();
-                    match self.source {
-                        GoalSource::Setter if ended => self.end_goal(p, b, &z_next, &step, sink),
-                        GoalSource::RandomPart if ended && !step.done() => self.set_goal(p, b, sink),
-                        _ => {}
-                    }
-                }
-                if step.done() {
-                    self.end_episode(b, version, step.end.as_ref(), sink);
-                }
-                // A random goal may have changed inside the task; a new episode needs a goal.
-                if (step.done() && self.hierarchical()) || self.source == GoalSource::Task {
-                    self.set_goal(p, b, sink);
-                }
-                self.write_input(b);
+            for (b, body) in bodies.iter_mut().enumerate() {
+                self.step_env(p, version, t, b, body, sink, &mut scratch);
             }
         }
         for (b, body) in bodies.iter_mut().enumerate() {
             l.fields_mut(body).inputs[l.t * n_in..].copy_from_slice(&self.inputs[b * n_in..(b + 1) * n_in]);
         }
+    }
+
+    /// Environment `b`'s step `t` of a fragment, with the action the batched forward sampled:
+    /// the step, its reward and bootstrap into `body`, the goal's and the episode's bookkeeping,
+    /// and the next input.
+    fn step_env(
+        &mut self,
+        p: &[f32],
+        version: u64,
+        t: usize,
+        b: usize,
+        body: &mut [f32],
+        sink: &mut dyn Sink,
+        s: &mut StepScratch,
+    ) {
+        let act = self.reacher_layout.act;
+        let a = &self.out.actions[b * act..(b + 1) * act];
+        let scale = self.tasks[b].body().action_scale();
+        for (c, &v) in s.clipped.iter_mut().zip(a) {
+            *c = v.clamp(-1.0, 1.0) * scale;
+        }
+        if self.hierarchical() {
+            self.embed(b, &mut s.z_t);
+        }
+        let recording = b == 0 && self.trace.as_ref().is_some_and(|t| !t.done);
+        if recording {
+            self.record_before(&s.z_t);
+        }
+        let step =
+            self.tasks[b].step(&s.clipped).expect("the policy's actions are finite and of the right size");
+        let reward = if self.hierarchical() {
+            self.embed(b, &mut s.z_next);
+            let g = &self.goals[b].goal;
+            let c_t = step.body.c_t(self.cfg.survival_bonus) as f32;
+            intrinsic(&s.z_t, &s.z_next, g, self.alpha, c_t, self.cfg.reward_scale)
+        } else {
+            step.reward as f32 * self.cfg.reward_scale
+        };
+        let mut boot = 0.0;
+        if step.truncated {
+            // V of the state the cut leaves behind, from this env's current critic state.
+            self.write_input(b);
+            boot = self.value_of(p, b);
+        }
+        let f = self.reacher_layout.fields_mut(body);
+        f.actions[t * act..(t + 1) * act].copy_from_slice(&self.out.actions[b * act..(b + 1) * act]);
+        f.logp[t] = self.out.logp[b];
+        f.rewards[t] = reward;
+        f.terminal[t] = step.terminal as u8 as f32;
+        f.truncated[t] = step.truncated as u8 as f32;
+        f.boot[t] = boot;
+        // A random goal is the task's to judge; a learned one is reached in goal space.
+        let reached = match self.source {
+            GoalSource::Flat => false,
+            GoalSource::Task => step.goal_reached,
+            GoalSource::Setter | GoalSource::RandomPart => {
+                distance(&s.z_next, &self.goals[b].goal) <= self.cfg.goal_threshold
+            }
+        };
+        if recording {
+            self.record_after(reached, &step);
+        }
+        // ---- goal bookkeeping
+        if self.hierarchical() {
+            let slot = &mut self.goals[b];
+            slot.steps += 1;
+            slot.extrinsic += step.reward as f32;
+            slot.goals_reached += reached as u32;
+            let ended = reached || slot.steps >= self.cfg.g_max || step.done();
+            match self.source {
+                GoalSource::Setter if ended => self.end_goal(p, b, &s.z_next, &step, sink),
+                GoalSource::RandomPart if ended && !step.done() => self.set_goal(p, b, sink),
+                _ => {}
+            }
+        }
+        if step.done() {
+            self.end_episode(b, version, step.end.as_ref(), sink);
+        }
+        // A random goal may have changed inside the task; a new episode needs a goal.
+        if (step.done() && self.hierarchical()) || self.source == GoalSource::Task {
+            self.set_goal(p, b, sink);
+        }
+        self.write_input(b);
     }
 
     /// Trace of environment 0: its state before a step.
