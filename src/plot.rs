@@ -119,9 +119,9 @@ fn band(curves: &[Vec<(f64, f64)>]) -> Vec<(f64, f64, f64)> {
         .collect()
 }
 
-/// Draws return, goals reached and % of goals reached over env steps and over wall time, and
-/// the periodic evaluation's return where there is one, one line per group (its runs
-/// averaged, ±1 std shaded) into `out`. Returns the files written.
+/// Draws return, goals reached, % of goals reached and apples collected (gather) over env steps
+/// and over wall time, and the periodic evaluation's return where there is one, one line per
+/// group (its runs averaged, ±1 std shaded) into `out`. Returns the files written.
 pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
     use plotters::prelude::*;
     if groups.iter().all(|g| g.runs.is_empty()) {
@@ -132,6 +132,7 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
         ("metrics.csv", "return_mean", "episode return", "curve_return"),
         ("metrics.csv", "goals_reached_mean", "goals reached per episode", "curve_goals"),
         ("metrics.csv", "goals_reached_pct", "goals reached (% of goals set)", "curve_goals_pct"),
+        ("metrics.csv", "apples_mean", "apples collected per episode", "curve_apples"),
         ("eval.csv", "return_mean", "evaluation return (mean policy)", "curve_eval_return"),
         ("eval.csv", "goals_reached_mean", "evaluation goals per episode (mean policy)", "curve_eval_goals"),
     ];
@@ -157,7 +158,9 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
                 series.push((name, b));
             }
         }
-        if series.is_empty() {
+        // Tasks without apples leave their column at zero: no figure for it.
+        let all_zero = series.iter().all(|(_, b)| b.iter().all(|p| p.1 == 0.0));
+        if series.is_empty() || (*metric == "apples_mean" && all_zero) {
             continue;
         }
         let pts = series.iter().flat_map(|s| &s.1);

@@ -3,6 +3,10 @@
 
 use std::process::Command;
 
+#[allow(dead_code)] // this file uses only the tiny settings
+mod common;
+use common::TINY;
+
 fn goalrl() -> Command {
     Command::new(env!("CARGO_BIN_EXE_goalrl"))
 }
@@ -52,14 +56,7 @@ fn every_numeric_setting_is_checked_or_harmless() {
                         "--max-minutes",
                         "0.5",
                     ])
-                    .args([
-                        "--set",
-                        "run.envs_per_actor=2",
-                        "--set",
-                        "run.t_max=10",
-                        "--set",
-                        "run.batch_fragments=2",
-                    ])
+                    .args(TINY)
                     .args([
                         "--set",
                         "run.setter_batch_fragments=2",

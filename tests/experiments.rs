@@ -4,8 +4,17 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+#[allow(dead_code)] // this file uses only the tiny settings
+mod common;
+use common::TINY;
+
 fn goalrl() -> Command {
     Command::new(env!("CARGO_BIN_EXE_goalrl"))
+}
+
+/// `goalrl eval --checkpoint CK ARGS…`.
+fn eval(ck: &Path, args: &[&str]) -> std::process::Output {
+    goalrl().arg("eval").arg("--checkpoint").arg(ck).args(args).output().unwrap()
 }
 
 fn configs() -> Vec<PathBuf> {
@@ -34,14 +43,7 @@ fn every_config_resolves_and_runs_a_few_hundred_steps() {
             .arg(&c)
             .arg("--run-dir")
             .arg(&dir)
-            .args([
-                "--set",
-                "run.envs_per_actor=2",
-                "--set",
-                "run.t_max=10",
-                "--set",
-                "run.batch_fragments=2",
-            ])
+            .args(TINY)
             .args(["--set", "run.setter_batch_fragments=1", "--set", "run.setter_t_max=1"])
             .output()
             .unwrap();
@@ -86,13 +88,7 @@ fn eval_prints_the_promised_fields_and_oracle_bounds_gather() {
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let ck = goalrl_learner::checkpoint::latest(&dir.join("checkpoints")).unwrap();
-    let out = goalrl()
-        .arg("eval")
-        .arg("--checkpoint")
-        .arg(&ck)
-        .args(["--episodes", "3", "--json"])
-        .output()
-        .unwrap();
+    let out = eval(&ck, &["--episodes", "3", "--json"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for key in
@@ -102,13 +98,7 @@ fn eval_prints_the_promised_fields_and_oracle_bounds_gather() {
     }
     assert_eq!(v["episodes"], 3);
     // Deterministic: the same evaluation twice gives the same numbers.
-    let again = goalrl()
-        .arg("eval")
-        .arg("--checkpoint")
-        .arg(&ck)
-        .args(["--episodes", "3", "--json"])
-        .output()
-        .unwrap();
+    let again = eval(&ck, &["--episodes", "3", "--json"]);
     assert_eq!(out.stdout, again.stdout);
     let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/pointmass_gather_gated.toml");
     let out = goalrl()
@@ -169,6 +159,7 @@ fn plot_draws_learning_curves_of_several_runs() {
         "curve_goals_pct.png",
         "curve_return_time.png",
         "curve_goals_time.png",
+        "curve_apples_time.png",
     ] {
         let p = out_dir.join(f);
         assert!(std::fs::metadata(&p).unwrap().len() > 10_000, "{f} is nearly empty");
@@ -184,7 +175,7 @@ fn tiny_checkpoint(dir: &Path, config: &str, sets: &[&str]) -> PathBuf {
         .arg(&cfg)
         .arg("--run-dir")
         .arg(dir)
-        .args(["--set", "run.envs_per_actor=2", "--set", "run.t_max=10", "--set", "run.batch_fragments=2"])
+        .args(TINY)
         .args(["--set", "run.setter_batch_fragments=1", "--set", "run.setter_t_max=1"])
         .args(sets.iter().flat_map(|s| ["--set", s]))
         .output()
@@ -201,14 +192,7 @@ fn eval_trace_records_an_episode_and_plot_draws_it() {
     {
         let ck = tiny_checkpoint(&tmp.path().join(config), config, &[]);
         let trace = tmp.path().join(format!("{config}.trace.json"));
-        let out = goalrl()
-            .arg("eval")
-            .arg("--checkpoint")
-            .arg(&ck)
-            .args(["--episodes", "1", "--json", "--trace"])
-            .arg(&trace)
-            .output()
-            .unwrap();
+        let out = eval(&ck, &["--episodes", "1", "--json", "--trace", trace.to_str().unwrap()]);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let t: serde_json::Value = serde_json::from_slice(&std::fs::read(&trace).unwrap()).unwrap();
         let steps = t["steps"].as_array().unwrap();
@@ -280,8 +264,7 @@ fn observation_statistics_are_learned_and_checkpointed() {
         let (mean, var) = (&s[..dim], &s[dim..2 * dim]);
         assert!(mean.iter().chain(var).all(|v| v.is_finite()) && var.iter().all(|&v| v >= 0.0));
         assert!(mean.iter().any(|&m| m != 0.0) && var.iter().any(|&v| v != 1.0), "{config}: {s:?}");
-        let out =
-            goalrl().args(["eval", "--episodes", "2", "--json", "--checkpoint"]).arg(&ck).output().unwrap();
+        let out = eval(&ck, &["--episodes", "2", "--json"]);
         assert!(out.status.success(), "{config}: {}", String::from_utf8_lossy(&out.stderr));
     }
 }

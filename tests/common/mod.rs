@@ -21,6 +21,11 @@ pub const SMALL: &[&str] = &[
     "reacher.hidden=16",
 ];
 
+/// The tiniest batches, for runs of a few hundred steps that only have to train at all.
+#[allow(dead_code)] // each test crate compiles this module; not all of them use it
+pub const TINY: &[&str] =
+    &["--set", "run.envs_per_actor=2", "--set", "run.t_max=10", "--set", "run.batch_fragments=2"];
+
 pub fn goalrl() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_goalrl"));
     c.env("RUST_LOG", "info");
