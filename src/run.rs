@@ -518,8 +518,9 @@ struct Evaluator {
     busy: Arc<AtomicBool>,
 }
 
-/// `eval.csv`'s columns: fields of `goalrl eval --json`.
-pub const EVAL_COLUMNS: [&str; 10] = [
+/// `eval.csv`'s columns: fields of `goalrl eval --json`, then the evaluation's own wall and CPU
+/// seconds (what it cost the training it ran beside).
+pub const EVAL_COLUMNS: [&str; 12] = [
     "checkpoint_wall_s",
     "env_steps_trained",
     "checkpoint_version",
@@ -530,6 +531,8 @@ pub const EVAL_COLUMNS: [&str; 10] = [
     "apples_mean",
     "bombs_mean",
     "goals_reached_mean",
+    "eval_wall_s",
+    "eval_cpu_s",
 ];
 
 impl Evaluator {
@@ -558,10 +561,14 @@ impl Evaluator {
             });
         }
         let (busy, csv) = (self.busy.clone(), self.run_dir.join("eval.csv"));
+        let (t0, cpu0) = (std::time::Instant::now(), children_cpu_s());
         tokio::spawn(async move {
             match cmd.output().await {
                 Ok(out) if out.status.success() => {
-                    if let Err(e) = append_eval_row(&csv, &out.stdout) {
+                    // The children that end while an evaluation runs are evaluations (and
+                    // rarely a dead actor, whose CPU time would count here too).
+                    let cost = (t0.elapsed().as_secs_f64(), children_cpu_s() - cpu0);
+                    if let Err(e) = append_eval_row(&csv, &out.stdout, cost) {
                         tracing::warn!("periodic evaluation of {}: {e:#}", newest.display());
                     }
                 }
@@ -576,11 +583,26 @@ impl Evaluator {
     }
 }
 
-/// Appends `goalrl eval --json`'s summary to `eval.csv`, writing the header first if new. A
-/// file an earlier version began (a resumed run) keeps its own columns.
-fn append_eval_row(csv: &Path, json: &[u8]) -> Result<()> {
+/// CPU seconds of this process's ended and waited-for children.
+fn children_cpu_s() -> f64 {
+    // SAFETY: rusage is plain integers (all-zero is valid), and getrusage writes one into `u`.
+    let u = unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_CHILDREN, &mut u);
+        u
+    };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(u.ru_utime) + s(u.ru_stime)
+}
+
+/// Appends `goalrl eval --json`'s summary and the evaluation's (wall, CPU) seconds to
+/// `eval.csv`, writing the header first if new. A file an earlier version began (a resumed
+/// run) keeps its own columns.
+fn append_eval_row(csv: &Path, json: &[u8], (wall_s, cpu_s): (f64, f64)) -> Result<()> {
     use std::io::Write;
-    let v: serde_json::Value = serde_json::from_slice(json).context("reading goalrl eval's JSON")?;
+    let mut v: serde_json::Value = serde_json::from_slice(json).context("reading goalrl eval's JSON")?;
+    v["eval_wall_s"] = serde_json::json!(wall_s);
+    v["eval_cpu_s"] = serde_json::json!(cpu_s);
     let cell = |c: &str| v[c].as_f64().map_or(String::new(), |x| x.to_string());
     let existing = std::fs::read_to_string(csv).ok();
     let header = existing.as_deref().and_then(|t| t.lines().next()).map(str::to_owned);
@@ -595,7 +617,7 @@ fn append_eval_row(csv: &Path, json: &[u8]) -> Result<()> {
     }
     writeln!(f, "{}", row.join(","))?;
     tracing::info!(
-        "evaluation at {} steps: return {} over {} episodes",
+        "evaluation at {} steps: return {} over {} episodes ({wall_s:.0} s, {cpu_s:.1} CPU s)",
         cell("env_steps_trained"),
         cell("return_mean"),
         cell("episodes")
@@ -927,13 +949,13 @@ mod tests {
         let json = br#"{"checkpoint_wall_s": 60.0, "env_steps_trained": 1000, "checkpoint_version": 7,
             "episodes": 20, "return_mean": 1.5, "return_std": 0.5, "goals_reached_pct": 50.0,
             "apples_mean": 0.0, "bombs_mean": 0.0, "goals_reached_mean": 3.0}"#;
-        append_eval_row(&csv, json).unwrap();
+        append_eval_row(&csv, json, (12.5, 20.25)).unwrap();
         let text = std::fs::read_to_string(&csv).unwrap();
         let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines, [EVAL_COLUMNS.join(",").as_str(), "60,1000,7,20,1.5,0.5,50,0,0,3"]);
+        assert_eq!(lines, [EVAL_COLUMNS.join(",").as_str(), "60,1000,7,20,1.5,0.5,50,0,0,3,12.5,20.25"]);
         let old = "checkpoint_wall_s,env_steps_trained,return_mean\n";
         std::fs::write(&csv, old).unwrap();
-        append_eval_row(&csv, json).unwrap();
+        append_eval_row(&csv, json, (12.5, 20.25)).unwrap();
         assert_eq!(std::fs::read_to_string(&csv).unwrap(), format!("{old}60,1000,1.5\n"));
     }
 }
