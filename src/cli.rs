@@ -216,7 +216,8 @@ pub enum Command {
         /// Scale the measuring time (1.0 = the default budget).
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
-        /// nn, system: run only the cases whose name contains this (`update.h128`, `gemm`, `ant`).
+        /// nn, system: run only the cases whose name contains this (`update.h128`, `gemm`, `ant`);
+        /// system's remote rows and the thesis's Ant (`ant_random_goals_thesis`) only run when named.
         #[arg(long)]
         only: Option<String>,
     },

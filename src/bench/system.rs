@@ -287,15 +287,23 @@ pub fn run(scale: f64, only: Option<&str>) -> Result<Vec<serde_json::Value>> {
     for (name, path) in [
         ("pointmass_gather", "configs/pointmass_gather_gated.toml"),
         ("halfcheetah_random_goals", "configs/halfcheetah_random_goals.toml"),
-        ("ant_random_goals", "configs/ant_random_goals.toml"),
+        // The Ant as it learns (issue 10), and as the thesis configures it: 78 contact forces
+        // in the observation, whose mj_rnePostConstraint the bare physics does not pay.
+        ("ant_random_goals", "configs/ant_random_goals_tuned.toml"),
+        ("ant_random_goals_thesis", "configs/ant_random_goals.toml"),
     ] {
-        // Remote actors (over Zenoh on loopback) only where they are asked for by name.
+        // Remote actors (over Zenoh on loopback) only where asked for by name; the thesis's Ant
+        // only where its name is.
+        let thesis = name.ends_with("_thesis");
         let wanted: Vec<(usize, bool)> = [(1, false), (2, false), (2, true)]
             .into_iter()
             .filter(|&(a, remote)| {
                 let row =
                     if remote { format!("system.{name}.remote.{a}") } else { format!("system.{name}.{a}") };
-                only.map_or(!remote, |o| row.contains(o))
+                match only {
+                    None => !remote && !thesis,
+                    Some(o) => row.contains(o) && (!thesis || o.contains("thesis")),
+                }
             })
             .collect();
         if wanted.is_empty() {
