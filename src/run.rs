@@ -583,8 +583,8 @@ impl Evaluator {
     }
 }
 
-/// CPU seconds of this process's ended and waited-for children.
-fn children_cpu_s() -> f64 {
+/// CPU seconds of this process's ended and waited-for children (and theirs), user + system.
+pub(crate) fn children_cpu_s() -> f64 {
     // SAFETY: rusage is plain integers (all-zero is valid), and getrusage writes one into `u`.
     let u = unsafe {
         let mut u: libc::rusage = std::mem::zeroed();

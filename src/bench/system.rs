@@ -1,8 +1,8 @@
 //! `goalrl bench system`: whole training runs (learner + 1 and + 2 actor processes) against the
 //! same work done in one process without IPC, measured in the same invocation.
 //!
-//! `cpu_us_per_step` is the CPU time of every process of the run (read from this process's
-//! waited-for children in /proc/self/stat) per environment step trained on (`env_steps`
+//! `cpu_us_per_step` is the CPU time of every process of the run (this process's waited-for
+//! children, `run::children_cpu_s`) per environment step trained on (`env_steps`
 //! counts only admitted fragments; `dropped_stale` and `dropped_mismatch` are reported beside
 //! it); `overhead` is that over the single-process cost of the same steps, forwards and
 //! updates, minus one. `bare_cpu_us_per_step` is the body's physics alone (ctrl write +
@@ -17,15 +17,6 @@ use goalrl_actor::rollout::Sink;
 use goalrl_protocol::{FragmentHeader, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION};
 use serde_json::json;
 use std::time::Instant;
-
-/// CPU seconds of this process's waited-for children (utime + stime of all descendants).
-fn children_cpu_s() -> Result<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat")?;
-    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
-    // After the command name: field 14/15 of stat are cutime/cstime (0-based 13, 14 here).
-    let ticks: f64 = fields[13].parse::<f64>()? + fields[14].parse::<f64>()?;
-    Ok(ticks / 100.0)
-}
 
 /// CPU seconds of the calling thread.
 fn thread_cpu_s() -> f64 {
@@ -193,7 +184,7 @@ fn system(
     let tmp = std::env::temp_dir().join(format!("goalrl-bench-{}-{name}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let exe = std::env::current_exe()?;
-    let cpu0 = children_cpu_s()?;
+    let cpu0 = run::children_cpu_s();
     let mut train = std::process::Command::new(&exe);
     train
         .args(["train", "--config"])
@@ -245,7 +236,7 @@ fn system(
         }
         None => None,
     };
-    let cpu = children_cpu_s()? - cpu0;
+    let cpu = run::children_cpu_s() - cpu0;
     anyhow::ensure!(status.success(), "training run failed: {status}");
     let ck = goalrl_learner::checkpoint::Checkpoint::load(&goalrl_learner::checkpoint::latest(
         &tmp.join("checkpoints"),
