@@ -205,6 +205,23 @@ pub fn gemm_with(kern: &Kernel, c: MatMut, a: MatRef, b: MatRef, beta: f32) {
         scale(c, beta);
         return;
     }
+    // One or two rows times a column-major B (the critic's head, v = w·h): each entry is a
+    // dot product of a row of A with a contiguous column of B, where the transposed product
+    // below would pack all of B (the whole unroll's h) for one output per column. With more
+    // rows the packed product wins again (7 rows: 53 against 90 µs).
+    if m <= 2 && b.rs == 1 && k >= 16 {
+        BUFFERS.with(|bufs| {
+            let mut bufs = bufs.borrow_mut();
+            let rows = bufs.a.resize(m * k);
+            for (i, row) in rows.chunks_exact_mut(k).enumerate() {
+                for (kk, r) in row.iter_mut().enumerate() {
+                    *r = a.at(i, kk);
+                }
+            }
+            dots(rows, k, b.data, b.cs, n, c.data, c.rs, c.cs, beta);
+        });
+        return;
+    }
     // A few rows and many columns (a head's output, dx of a narrow layer): Cᵀ = Bᵀ·Aᵀ puts the
     // long side under the kernel's MR rows instead of padding A's panels.
     if m < kern.mr / 2 && n > m {
@@ -248,6 +265,44 @@ pub fn gemm_with(kern: &Kernel, c: MatMut, a: MatRef, b: MatRef, beta: f32) {
             }
         }
     });
+}
+
+crate::multiversion! {
+/// C(i, j) = rows[i]·B(:, j) + β·C(i, j) for A's rows stored contiguously (`rows`, m × k) and
+/// B's n columns each contiguous, `bcs` apart. Four independent 16-lane partial sums per dot,
+/// reduced once per entry.
+fn dots(rows: &[f32], k: usize, b: &[f32], bcs: usize, n: usize, c: &mut [f32], rsc: usize, csc: usize, beta: f32) {
+    let whole = k / 64 * 64;
+    for j in 0..n {
+        let col = &b[j * bcs..][..k];
+        for (i, row) in rows.chunks_exact(k).enumerate() {
+            let mut acc = [[0.0f32; 16]; 4];
+            for (ra, cb) in row[..whole].chunks_exact(64).zip(col[..whole].chunks_exact(64)) {
+                for (q, aq) in acc.iter_mut().enumerate() {
+                    for l in 0..16 {
+                        aq[l] += ra[16 * q + l] * cb[16 * q + l];
+                    }
+                }
+            }
+            // A tree, not a chain: the latency of one add per level.
+            let mut s = [0.0f32; 16];
+            for l in 0..16 {
+                s[l] = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
+            }
+            for half in [8, 4, 2, 1] {
+                for l in 0..half {
+                    s[l] += s[l + half];
+                }
+            }
+            let mut dot = s[0];
+            for (x, y) in row[whole..].iter().zip(&col[whole..]) {
+                dot += x * y;
+            }
+            let x = &mut c[i * rsc + j * csc];
+            *x = if beta == 0.0 { dot } else { dot + beta * *x };
+        }
+    }
+}
 }
 
 /// A matrix packed once into the kernel's A panels, for products that reuse it (the LSTM's
@@ -423,11 +478,15 @@ fn pack_panels<const R: usize>(dst: &mut [f32], src: &MatRef, p0: usize, kc: usi
                 out.copy_from_slice(from);
             }
         } else if src.rs == 1 {
-            // Each column is contiguous over k: read it once, write it at stride R.
-            for jj in 0..width {
-                let col = &src.data[(jq + jj) * src.cs + p0..][..kc];
-                for (out, &x) in panel.chunks_exact_mut(R).zip(col) {
-                    out[jj] = x;
+            // Each column is contiguous over k: read it, write it at stride R, 16 k at a
+            // time so the 16 panel rows being written stay in L1 across the R columns (a
+            // whole panel, 32 × 512 for W_hᵀ, does not fit).
+            for (k0, rows) in panel.chunks_mut(16 * R).enumerate() {
+                for jj in 0..width {
+                    let col = &src.data[(jq + jj) * src.cs + p0 + 16 * k0..][..rows.len() / R];
+                    for (out, &x) in rows.chunks_exact_mut(R).zip(col) {
+                        out[jj] = x;
+                    }
                 }
             }
         } else {
@@ -672,8 +731,17 @@ mod tests {
     /// (k past KC, m past MC), β of 0 (C not read: it holds NaN), 1 and 0.5.
     #[test]
     fn every_kernel_matches_the_definition() {
-        let shapes =
-            [(1, 1, 1), (7, 13, 5), (33, 9, 17), (64, 16, 128), (130, 21, 300), (5, 40, 3), (512, 16, 128)];
+        let shapes = [
+            (1, 1, 1),
+            (7, 13, 5),
+            (33, 9, 17),
+            (64, 16, 128),
+            (130, 21, 300),
+            (5, 40, 3),
+            (512, 16, 128),
+            (1, 30, 70),
+            (2, 9, 130),
+        ];
         for kern in available_kernels() {
             for &(m, n, k) in &shapes {
                 for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
