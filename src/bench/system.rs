@@ -6,8 +6,10 @@
 //! counts only admitted fragments; `dropped_stale` and `dropped_mismatch` are reported beside
 //! it); `overhead` is that over the single-process cost of the same steps, forwards and
 //! updates, minus one. `bare_cpu_us_per_step` is the body's physics alone (ctrl write +
-//! FRAME_SKIP × mj_step, or the point mass's step), measured in the same invocation, and
-//! `limit_ratio` = bare ÷ system CPU per step: 1 would mean networks and IPC cost nothing.
+//! FRAME_SKIP × mj_step, or the point mass's step), the mean of one measurement just before
+//! and one just after the run (both in `bare_before_after`: far apart, the host changed speed
+//! during the run), and `limit_ratio` = bare ÷ system CPU per step: 1 would mean networks and
+//! IPC cost nothing.
 
 use crate::config::Config;
 use crate::run;
@@ -305,19 +307,24 @@ pub fn run(scale: f64, only: Option<&str>) -> Result<Vec<serde_json::Value>> {
         let single = single_process(&cfg, (seconds / 6.0).max(2.0))?;
         let mut local_2 = None;
         for (actors, remote) in wanted {
+            // The bare physics just before and just after the run: this host's speed moves by
+            // ±20% within minutes, and the two figures show whether it moved during the run.
+            let bare_seconds = (seconds / 12.0).max(2.0);
+            let before = bare_physics_cpu_us(cfg.env.body, bare_seconds)?;
             let mut row = system(path, name, actors, remote, seconds)?;
+            let after = bare_physics_cpu_us(cfg.env.body, bare_seconds)?;
+            let bare = 0.5 * (before + after);
             if actors == 2 && !remote {
                 local_2 = row["steps_per_s"].as_f64();
             }
             if let (true, Some(l)) = (remote, local_2) {
                 row["vs_local"] = json!(row["steps_per_s"].as_f64().unwrap_or(f64::NAN) / l);
             }
-            // Measured right after the run, so both see the same machine.
-            let bare = bare_physics_cpu_us(cfg.env.body, (seconds / 6.0).max(2.0))?;
             let cpu = row["cpu_us_per_step"].as_f64().unwrap_or(f64::NAN);
             row["single_process_cpu_us_per_step"] = json!(single);
             row["overhead"] = json!(cpu / single - 1.0);
             row["bare_cpu_us_per_step"] = json!(bare);
+            row["bare_before_after"] = json!([before, after]);
             row["limit_ratio"] = json!(bare / cpu);
             rows.push(row);
         }
