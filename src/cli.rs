@@ -33,6 +33,7 @@ pub enum Command {
         /// Stop after this many steps even if the episode goes on.
         #[arg(long)]
         steps: Option<usize>,
+        /// Seed of the episode's start and of the random actions.
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
@@ -162,14 +163,20 @@ pub enum Command {
     /// Evaluates a checkpoint with the mean policy on fixed evaluation seeds (or, with
     /// --oracle, the scripted gather policy on a config).
     Eval {
+        /// The checkpoint to evaluate (a run's checkpoints/ckpt-*.bin); its run directory's
+        /// config.toml says what it was trained on.
         #[arg(long)]
         checkpoint: Option<PathBuf>,
+        /// Evaluate the scripted gather policy instead of a checkpoint (needs --config).
         #[arg(long)]
         oracle: bool,
+        /// With --oracle: the config to run the scripted policy on.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Episodes, each with its own evaluation seed (seeds training never uses).
         #[arg(long, default_value_t = 20)]
         episodes: usize,
+        /// Print the summary as one JSON object.
         #[arg(long)]
         json: bool,
         /// Record the first episode (positions, goals, objects, values, attention) as JSON.
@@ -178,14 +185,18 @@ pub enum Command {
     },
     /// Validates a config and prints it resolved.
     CheckConfig {
+        /// The config TOML.
         file: PathBuf,
+        /// Override a config key, as for `train`, e.g. --set reacher.hidden=32 (repeatable).
         #[arg(long = "set")]
         sets: Vec<String>,
     },
     /// Draws the learning curves of run directories as PNG (one line per run, or per
     /// --group NAME=DIR,DIR,... averaged with a ±1 std band).
     Plot {
+        /// Run directories (each with its metrics.csv, and eval.csv if it was evaluated).
         runs: Vec<PathBuf>,
+        /// NAME=DIR,DIR,...: these runs as one averaged line (repeatable).
         #[arg(long = "group")]
         groups: Vec<String>,
         /// A trace from `goalrl eval --trace`: draws trajectory.png (and attention.png when the
@@ -211,6 +222,7 @@ pub enum Command {
     Bench {
         /// envs, nn, ipc or system
         suite: String,
+        /// One JSON object per case instead of a table.
         #[arg(long)]
         json: bool,
         /// Scale the measuring time (1.0 = the default budget).
@@ -251,7 +263,10 @@ pub fn run(cli: Cli) -> Result<i32> {
             let out = match (oracle, checkpoint, config) {
                 (true, _, Some(c)) => crate::eval::oracle(&Config::load(&c, &[])?, episodes)?,
                 (true, _, None) => bail!("--oracle needs --config"),
-                (false, Some(p), _) => crate::eval::checkpoint(&p, episodes, trace.as_deref())?,
+                (false, Some(_), Some(_)) => {
+                    bail!("--config goes with --oracle: a checkpoint is evaluated on its run's config.toml")
+                }
+                (false, Some(p), None) => crate::eval::checkpoint(&p, episodes, trace.as_deref())?,
                 (false, None, _) => bail!("give --checkpoint FILE (or --oracle --config FILE)"),
             };
             if json {

@@ -216,6 +216,20 @@ fn bad_configs_are_refused_naming_the_key() {
     }
     let out = goalrl().args(["train", "--actors", "0"]).output().unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("--actors"));
+    // eval: flags that do not go together, and a missing checkpoint named once.
+    let missing = tmp.path().join("missing.bin");
+    let m = missing.to_str().unwrap();
+    for (args, says) in [
+        (vec!["eval", "--checkpoint", m, "--config", "configs/pointmass_gather_gated.toml"], "--oracle"),
+        (vec!["eval", "--oracle"], "--oracle needs --config"),
+        (vec!["eval"], "--checkpoint"),
+        (vec!["eval", "--checkpoint", m], "missing.bin"),
+    ] {
+        let out = goalrl().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(says), "{args:?}: {err}");
+        assert_eq!(err.matches("No such file").count(), usize::from(args.len() == 3), "{args:?}: {err}");
+    }
 }
 
 /// Flow control: six actors on a two-core machine outpace the learner (without flow control

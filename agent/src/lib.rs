@@ -1,5 +1,6 @@
 //! Everything of goalrl that learns, with no I/O: networks with hand-written backward passes
-//! on nalgebra (f32, batched), the two-level agent, and the A3C math.
+//! (f32, batched; nalgebra matrices as buffers, the products on [`gemm`]), the two-level agent,
+//! and the A3C math.
 //!
 //! # Layout
 //! - [`params`]: the flat parameter vector, its named [`params::Layout`] and hash.
