@@ -462,17 +462,7 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                     g.finish().await;
                 }
                 goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-                if crashed {
-                    bail!(
-                        "the learner died {} times (last: {status}); see {}",
-                        learner_restarts.count + 1,
-                        run_dir.join("learner.log").display()
-                    );
-                }
-                if code != exit::OK && code != exit::INTERRUPTED {
-                    bail!("the learner exited with code {code}; see {}", run_dir.join("learner.log").display());
-                }
-                return Ok(if interrupted { exit::INTERRUPTED } else { code });
+                return learner_outcome(status, crashed.then_some(learner_restarts.count + 1), interrupted, run_dir);
             }
             _ = async { tokio::select! { _ = sigint.recv() => {}, _ = sigterm.recv() => {} } }, if !interrupted => {
                 // A terminal's Ctrl-C reaches the whole process group, but `kill` or a job
@@ -505,6 +495,25 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
             }
         }
     }
+}
+
+/// What `train` returns once the learner has exited for good: its code, or why the run failed
+/// (`deaths`: it crashed this many times, restarts included).
+fn learner_outcome(
+    status: std::process::ExitStatus,
+    deaths: Option<u32>,
+    interrupted: bool,
+    run_dir: &Path,
+) -> Result<i32> {
+    let log = run_dir.join("learner.log");
+    let code = status.code().unwrap_or(exit::FAILED);
+    if let Some(n) = deaths {
+        bail!("the learner died {n} times (last: {status}); see {}", log.display());
+    }
+    if code != exit::OK && code != exit::INTERRUPTED {
+        bail!("the learner exited with code {code}; see {}", log.display());
+    }
+    Ok(if interrupted { exit::INTERRUPTED } else { code })
 }
 
 /// Periodic evaluation (`run.eval_every_s`): the newest checkpoint, when it is new, goes to a

@@ -18,7 +18,8 @@
 //! Why not a crate: matrixmultiply (nalgebra's backend) packs A on every call, which costs as
 //! much as the multiply in an LSTM unroll's skinny per-step products (512 × 128 · 128 × 16),
 //! where the same W_h is used T times; [`PackedA`] packs it once per unroll. A right-edge block
-//! narrower than NR runs a kernel of its own width, so batch-1 products do no padded work.
+//! narrower than NR runs a kernel of its own width, so batch-1 products do no padded work; one-
+//! and two-row products against a column-major B (a critic's head) are plain dot products.
 
 use std::cell::RefCell;
 use std::sync::OnceLock;
