@@ -176,7 +176,7 @@ pub enum Command {
         /// Episodes, each with its own evaluation seed (seeds training never uses).
         #[arg(long, default_value_t = 20)]
         episodes: usize,
-        /// Print the summary as one JSON object.
+        /// The summary as JSON on one line (default: indented).
         #[arg(long)]
         json: bool,
         /// Record the first episode (positions, goals, objects, values, attention) as JSON.
@@ -222,7 +222,7 @@ pub enum Command {
     Bench {
         /// envs, nn, ipc or system
         suite: String,
-        /// One JSON object per case instead of a table.
+        /// One JSON object per line (default: each case as indented JSON).
         #[arg(long)]
         json: bool,
         /// Scale the measuring time (1.0 = the default budget).
