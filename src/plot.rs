@@ -128,19 +128,27 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
         bail!("give at least one run directory");
     }
     let mut written = Vec::new();
+    // (file, column, label, figure, drawn only where some run's column is not all zero: tasks
+    // without apples leave `apples_mean` at zero)
     let metrics = [
-        ("metrics.csv", "return_mean", "episode return", "curve_return"),
-        ("metrics.csv", "goals_reached_mean", "goals reached per episode", "curve_goals"),
-        ("metrics.csv", "goals_reached_pct", "goals reached (% of goals set)", "curve_goals_pct"),
-        ("metrics.csv", "apples_mean", "apples collected per episode", "curve_apples"),
-        ("eval.csv", "return_mean", "evaluation return (mean policy)", "curve_eval_return"),
-        ("eval.csv", "goals_reached_mean", "evaluation goals per episode (mean policy)", "curve_eval_goals"),
+        ("metrics.csv", "return_mean", "episode return", "curve_return", false),
+        ("metrics.csv", "goals_reached_mean", "goals reached per episode", "curve_goals", false),
+        ("metrics.csv", "goals_reached_pct", "goals reached (% of goals set)", "curve_goals_pct", false),
+        ("metrics.csv", "apples_mean", "apples collected per episode", "curve_apples", true),
+        ("eval.csv", "return_mean", "evaluation return (mean policy)", "curve_eval_return", false),
+        (
+            "eval.csv",
+            "goals_reached_mean",
+            "evaluation goals per episode (mean policy)",
+            "curve_eval_goals",
+            false,
+        ),
     ];
     let axes = [
         (["env_steps", "env_steps_trained"], 1.0, "environment steps", ""),
         (["wall_s", "checkpoint_wall_s"], 1.0 / 60.0, "wall time (minutes)", "_time"),
     ];
-    for ((csv, metric, label, file), (x_cols, x_scale, x_desc, suffix)) in
+    for ((csv, metric, label, file, only_nonzero), (x_cols, x_scale, x_desc, suffix)) in
         metrics.iter().flat_map(|m| axes.iter().map(move |a| (m, a)))
     {
         let x_col = if *csv == "eval.csv" { x_cols[1] } else { x_cols[0] };
@@ -158,9 +166,8 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
                 series.push((name, b));
             }
         }
-        // Tasks without apples leave their column at zero: no figure for it.
         let all_zero = series.iter().all(|(_, b)| b.iter().all(|p| p.1 == 0.0));
-        if series.is_empty() || (*metric == "apples_mean" && all_zero) {
+        if series.is_empty() || (*only_nonzero && all_zero) {
             continue;
         }
         let pts = series.iter().flat_map(|s| &s.1);

@@ -84,7 +84,7 @@ pub(crate) fn targets(
     targets: &mut Vec<f32>,
     adv: &mut Vec<f32>,
 ) {
-    let tb = steps.cols.t * steps.cols.b;
+    let tb = steps.cols.tb();
     targets.resize(tb, 0.0);
     adv.resize(tb, 0.0);
     match (cfg.correction, cfg.gae_lambda) {

@@ -229,7 +229,7 @@ impl Reacher {
     /// Checks a batch's shapes and finiteness, naming what is wrong.
     pub fn check_batch(&self, batch: &ReacherBatch) -> Result<(), ParamError> {
         batch.steps.check()?;
-        let (tb, b, h) = (batch.steps.t * batch.steps.b, batch.steps.b, self.hidden);
+        let (tb, b, h) = (batch.steps.tb(), batch.steps.b, self.hidden);
         let shapes = [
             ("inputs", batch.inputs.len(), self.input_dim() * (tb + b)),
             ("actions", batch.actions.len(), self.act_dim * tb),

@@ -28,9 +28,21 @@ pub struct StepColumns<'a> {
 }
 
 impl<'a> StepColumns<'a> {
+    /// T·B: the steps, and every column's length.
+    #[inline]
+    pub fn tb(&self) -> usize {
+        self.t * self.b
+    }
+
+    /// (T + 1)·B: the steps with the B bootstrap states the fragments end in.
+    #[inline]
+    pub fn tb_boot(&self) -> usize {
+        (self.t + 1) * self.b
+    }
+
     /// Every column's length against T·B, and the finiteness of rewards and boot, naming the column.
     pub fn check(&self) -> Result<(), ParamError> {
-        let tb = self.t * self.b;
+        let tb = self.tb();
         check_lengths(&[
             ("rewards", self.rewards.len(), tb),
             ("terminal", self.terminal.len(), tb),
@@ -79,7 +91,7 @@ pub struct Steps<'a> {
 pub fn nstep(s: &Steps, out: &mut [f32]) {
     let (c, v) = (&s.cols, s.values);
     for b in 0..c.b {
-        let mut r = v[c.t * c.b + b];
+        let mut r = v[c.tb() + b];
         for t in (0..c.t).rev() {
             let i = t * c.b + b;
             r = c.rewards[i] + s.gamma * c.next(i, r);
@@ -112,7 +124,7 @@ pub fn vtrace(s: &Steps, log_rho: &[f32], rho_bar: f32, c_bar: f32, vs: &mut [f3
     let (cols, v) = (&s.cols, s.values);
     for b in 0..cols.b {
         let mut acc = 0.0; // v_{t+1} − V_{t+1}
-        let mut v_next_target = v[cols.t * cols.b + b];
+        let mut v_next_target = v[cols.tb() + b];
         for t in (0..cols.t).rev() {
             let i = t * cols.b + b;
             let ratio = log_rho[i].exp();

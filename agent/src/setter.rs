@@ -122,7 +122,8 @@ pub struct SetterAction {
 /// (T+1)·B are the states the fragments end in (bootstrap).
 #[derive(Clone, Copy, Debug)]
 pub struct SetterBatch<'a> {
-    /// Rewards: Σ extrinsic reward while the goal was active (eq. 4.1), scaled.
+    /// One column per goal; its reward is the Σ of extrinsic reward while the goal was active
+    /// (eq. 4.1), scaled.
     pub steps: StepColumns<'a>,
     /// Fixed embedding: z_t, k × (T+1)·B. Learned: unused (may be empty).
     pub z: &'a [f32],
@@ -352,7 +353,7 @@ impl Setter {
     /// Every field's length against the batch's T and B, and finiteness, naming the field.
     fn check_batch(&self, batch: &SetterBatch) -> Result<(), ParamError> {
         batch.steps.check()?;
-        let (k, tb, n) = (self.goal_dim, batch.steps.t * batch.steps.b, (batch.steps.t + 1) * batch.steps.b);
+        let (k, tb, n) = (self.goal_dim, batch.steps.tb(), batch.steps.tb_boot());
         let mut sizes = vec![("goals", batch.goals.len(), k * tb), ("reached", batch.reached.len(), k * tb)];
         match &self.attention {
             None => sizes.push(("z", batch.z.len(), k * n)),
@@ -385,7 +386,7 @@ impl Setter {
 
     /// z (k × N) for every column: the batch's own, or the attention's (weights in `ws.probs`).
     fn embed_batch(&self, p: &[f32], batch: &SetterBatch, ws: &mut SetterWorkspace) {
-        let (k, n) = (self.goal_dim, (batch.steps.t + 1) * batch.steps.b);
+        let (k, n) = (self.goal_dim, batch.steps.tb_boot());
         ensure(&mut ws.z, k, n);
         let Some(att) = &self.attention else {
             ws.z.as_mut_slice().copy_from_slice(batch.z);
@@ -430,7 +431,7 @@ impl Setter {
         ws: &mut SetterWorkspace,
         stats: &mut LossStats,
     ) {
-        let (k, tb, n) = (self.goal_dim, batch.steps.t * batch.steps.b, (batch.steps.t + 1) * batch.steps.b);
+        let (k, tb, n) = (self.goal_dim, batch.steps.tb(), batch.steps.tb_boot());
         let scale = 1.0 / batch.steps.b as f32;
         ensure(&mut ws.d_mean, k, n);
         ensure(&mut ws.d_value, 1, n);
@@ -523,7 +524,7 @@ impl Setter {
         g: &mut [f32],
         ws: &mut SetterWorkspace,
     ) {
-        let (k, tb, n) = (self.goal_dim, batch.steps.t * batch.steps.b, (batch.steps.t + 1) * batch.steps.b);
+        let (k, tb, n) = (self.goal_dim, batch.steps.tb(), batch.steps.tb_boot());
         let scale = 1.0 / batch.steps.b as f32;
         ensure(&mut ws.d_logits, att.parts, n);
         ws.d_logits.fill(0.0);
