@@ -1,7 +1,7 @@
 //! Command-line interface: flags in, validated settings out, one function per subcommand.
 
 use crate::config::Config;
-use crate::run;
+use crate::run::{group, process, train};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use goalrl_actor::env::{BodyConfig, BodyKind};
@@ -281,31 +281,38 @@ pub fn run(cli: Cli) -> Result<i32> {
         }
         Command::Plot { runs, groups, trace, value_map, out } => plot(&runs, &groups, trace, value_map, out)?,
         Command::Learner { run_dir, run_id, actors, resume, deterministic, publish_each_update } => {
-            let a = run::RunArgs { run_dir, run_id, actors, resume, deterministic, eval: None, listen: None };
-            return run::learner_process(&a, publish_each_update);
+            let a = process::LearnerProcessArgs {
+                run_dir,
+                run_id,
+                actors,
+                resume,
+                deterministic,
+                publish_each_update,
+            };
+            return process::learner_process(&a);
         }
         Command::Actor { run_dir, run_id, actor_id, config, deterministic, max_in_flight } => {
             let config = config.as_deref();
-            return run::actor_process(&run_dir, &run_id, actor_id, config, deterministic, max_in_flight);
+            return process::actor_process(&run_dir, &run_id, actor_id, config, deterministic, max_in_flight);
         }
         Command::Gateway { run_dir, run_id, listen, first_remote_id, remote_slots } => {
-            let a = crate::remote::GatewayArgs { run_dir, run_id, listen, first_remote_id, remote_slots };
-            return crate::remote::gateway_process(&a);
+            let a = process::GatewayArgs { run_dir, run_id, listen, first_remote_id, remote_slots };
+            return process::gateway_process(&a);
         }
         Command::Actors { connect, count, secret_file, run_dir, group, timeout_s, max_in_flight } => {
             if !(timeout_s.is_finite() && timeout_s > 0.0) {
                 bail!("--timeout-s must be a positive number of seconds, got {timeout_s}");
             }
-            let a = crate::remote::GroupArgs {
+            let a = group::GroupArgs {
                 connect,
                 count,
                 secret_file,
-                run_dir: run_dir.unwrap_or_else(|| run::fresh_run_dir("remote-")),
+                run_dir: run_dir.unwrap_or_else(|| train::fresh_run_dir("remote-")),
                 group,
                 timeout: std::time::Duration::from_secs_f64(timeout_s),
                 max_in_flight,
             };
-            return crate::remote::actor_group(&a);
+            return group::actor_group(&a);
         }
         Command::Train {
             config,
@@ -340,13 +347,21 @@ pub fn run(cli: Cli) -> Result<i32> {
             if let Some(s) = seed {
                 sets.push(format!("run.seed={s}"));
             }
-            let (code, dir) =
-                run::train(config.as_deref(), resume, run_dir, &sets, actors, serial, deterministic, listen)?;
+            let (code, dir) = train::train(
+                config.as_deref(),
+                resume,
+                run_dir,
+                &sets,
+                actors,
+                serial,
+                deterministic,
+                listen,
+            )?;
             println!("{}", dir.display());
             return Ok(code);
         }
     }
-    Ok(run::exit::OK)
+    Ok(process::exit::OK)
 }
 
 /// `goalrl plot`: learning curves of runs and groups, a trace's trajectory (and attention), a

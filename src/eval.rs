@@ -2,7 +2,7 @@
 //! evaluation seeds that training never uses, and the scripted oracle that bounds gather scores.
 
 use crate::config::Config;
-use crate::run;
+use crate::run::setup;
 use anyhow::{Context, Result, bail};
 use goalrl_actor::embedding::Embedding;
 use goalrl_actor::env::BodyKind;
@@ -55,11 +55,11 @@ pub fn summary(eps: &[EpisodeStats]) -> serde_json::Value {
 }
 
 /// A checkpoint, the config it was trained with, and its agent (layout checked).
-fn load(path: &Path) -> Result<(Checkpoint, Config, run::Setup)> {
+fn load(path: &Path) -> Result<(Checkpoint, Config, setup::Setup)> {
     let ck = Checkpoint::load(path)?;
     let cfg = Config::parse(&ck.config_toml, &[])
         .with_context(|| format!("the config stored in {}", path.display()))?;
-    let s = run::setup(&cfg, "eval")?;
+    let s = setup::setup(&cfg, "eval")?;
     ck.check_layout(&s.agent.layout, path)?;
     Ok((ck, cfg, s))
 }
@@ -68,7 +68,7 @@ fn load(path: &Path) -> Result<(Checkpoint, Config, run::Setup)> {
 /// first episode of environment 0 there as JSON ([`Trace`]).
 pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<serde_json::Value> {
     let (ck, cfg, s) = load(path)?;
-    let mut ro = run::rollout(&cfg, s.agent.clone(), EVAL_ACTOR)?;
+    let mut ro = setup::rollout(&cfg, s.agent.clone(), EVAL_ACTOR)?;
     ro.deterministic = true;
     let (rl, sl) = (s.reacher_layout, s.setter_layout);
     let envs = ro.envs();

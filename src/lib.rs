@@ -8,9 +8,9 @@
 //! - `learner/` (crate `goalrl-learner`): update steps (pure), the learner worker loop,
 //!   checkpoints, `metrics.csv`.
 //! - `remote/` (crate `goalrl-remote`): the Zenoh gateways that bridge a run between hosts.
-//! - this crate: the CLI ([`cli`]), configs ([`config`]), processes and supervision ([`run`]),
+//! - this crate: the CLI ([`cli`]), configs ([`config`]), the runtime layer ([`run`]: setup,
+//!   processes, `train`, the supervisor, periodic evaluation, remote actor groups),
 //!   evaluation and the gather oracle ([`eval`]), logging ([`logging`]), figures ([`plot`]),
-//!   remote actor groups and the learner host's gateway ([`remote`]),
 //!   and `goalrl bench` ([`bench`]: `envs` and `nn` in `bench/mod.rs`, [`bench::ipc`],
 //!   [`bench::system`]).
 
@@ -20,5 +20,4 @@ pub mod config;
 pub mod eval;
 pub mod logging;
 pub mod plot;
-pub mod remote;
 pub mod run;

@@ -9,7 +9,7 @@ fn main() -> std::process::ExitCode {
         Ok(code) => std::process::ExitCode::from(code as u8),
         Err(e) => {
             eprintln!("error: {e:#}");
-            std::process::ExitCode::from(goalrl::run::exit::FAILED as u8)
+            std::process::ExitCode::from(goalrl::run::process::exit::FAILED as u8)
         }
     }
 }

@@ -306,7 +306,7 @@ fn a_run_whose_actors_all_gave_up_fails_with_their_last_error() {
     let out = goalrl()
         .args(["train", "--actors", "1", "--max-minutes", "5", "--run-dir"])
         .arg(&dir)
-        .env(goalrl::run::FAULT_ACTOR_START, "1")
+        .env(goalrl::run::process::FAULT_ACTOR_START, "1")
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -430,7 +430,7 @@ fn periodic_evaluation_writes_eval_csv_and_its_curve() {
     assert!(out.status.success());
     let text = std::fs::read_to_string(dir.join("eval.csv")).expect("eval.csv");
     let mut lines = text.lines();
-    assert_eq!(lines.next().unwrap(), goalrl::run::EVAL_COLUMNS.join(","));
+    assert_eq!(lines.next().unwrap(), goalrl::run::periodic_eval::EVAL_COLUMNS.join(","));
     let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
     assert!(rows.len() >= 2, "one row per new checkpoint: {text}");
     for r in &rows {

@@ -2,7 +2,7 @@
 //! same work done in one process without IPC, measured in the same invocation.
 //!
 //! `cpu_us_per_step` is the CPU time of every process of the run (this process's waited-for
-//! children, `run::children_cpu_s`) per environment step trained on (`env_steps`
+//! children, `periodic_eval::children_cpu_s`) per environment step trained on (`env_steps`
 //! counts only admitted fragments; `dropped_stale` and `dropped_mismatch` are reported beside
 //! it); `overhead` is that over the single-process cost of the same steps, forwards and
 //! updates, minus one. `bare_cpu_us_per_step` is the body's physics alone (ctrl write +
@@ -12,7 +12,7 @@
 //! IPC cost nothing.
 
 use crate::config::Config;
-use crate::run;
+use crate::run::{periodic_eval, setup};
 use anyhow::{Context, Result};
 use goalrl_actor::env::BodyKind;
 use goalrl_actor::rollout::Sink;
@@ -136,9 +136,9 @@ impl Sink for Collect {
 
 /// CPU µs per env step of rollout + learner in one thread, no IPC.
 fn single_process(cfg: &Config, seconds: f64) -> Result<f64> {
-    let s = run::setup(cfg, "bench")?;
-    let mut ro = run::rollout(cfg, s.agent.clone(), 0)?;
-    let (mut learner, _) = run::learner(cfg, &s, std::path::Path::new("."), false)?;
+    let s = setup::setup(cfg, "bench")?;
+    let mut ro = setup::rollout(cfg, s.agent.clone(), 0)?;
+    let (mut learner, _) = setup::learner(cfg, &s, std::path::Path::new("."), false)?;
     let (rl, sl) = (s.reacher_layout, s.setter_layout);
     let envs = ro.envs();
     let mut sink = Collect { bodies: vec![vec![0.0; sl.len()]; envs], done: Vec::new(), len: sl.len() };
@@ -186,7 +186,7 @@ fn system(
     let tmp = std::env::temp_dir().join(format!("goalrl-bench-{}-{name}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let exe = std::env::current_exe()?;
-    let cpu0 = run::children_cpu_s();
+    let cpu0 = periodic_eval::children_cpu_s();
     let mut train = std::process::Command::new(&exe);
     train
         .args(["train", "--config"])
@@ -238,7 +238,7 @@ fn system(
         }
         None => None,
     };
-    let cpu = run::children_cpu_s() - cpu0;
+    let cpu = periodic_eval::children_cpu_s() - cpu0;
     anyhow::ensure!(status.success(), "training run failed: {status}");
     let ck = goalrl_learner::checkpoint::Checkpoint::load(&goalrl_learner::checkpoint::latest(
         &tmp.join("checkpoints"),

@@ -1,14 +1,15 @@
-//! Runs beyond one machine: the learner host's gateway process (`goalrl gateway`, started by
-//! `goalrl train --listen`) and a remote host's actor group (`goalrl actors --connect`), which
-//! joins the run, gets its spec and config from the learner and supervises its actor processes.
+//! `goalrl actors --connect`: a remote host's actor group joins the run, gets its spec and
+//! config from the learner, relays over one Zenoh session and supervises its actor processes.
 
+use super::process::exit;
+use super::secret::read_secret;
+use super::setup::BUILD;
+use super::supervisor::{Actors, Spawner, gone_report};
 use crate::config::Config;
-use crate::run::{self, Actors, BUILD, Spawner, exit};
 use anyhow::{Context, Result, bail};
 use goalrl_protocol::ipc::Sizes;
 use goalrl_remote::GatewayError;
 use goalrl_remote::connect::{ConnectArgs, Joined, RelayExit, Traffic};
-use goalrl_remote::listen::ListenArgs;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -16,63 +17,6 @@ use std::time::Duration;
 use tokio::signal::unix::SignalKind;
 
 type Ipc = iceoryx2::service::ipc::Service;
-
-/// The run's secret: made once (256 random bits, readable by its owner only), kept on resume.
-pub fn ensure_secret(run_dir: &Path) -> Result<PathBuf> {
-    use std::io::Write;
-    use std::os::unix::fs::OpenOptionsExt;
-    let path = run_dir.join("secret");
-    if path.exists() {
-        return Ok(path);
-    }
-    let secret =
-        format!("{}{}", goalrl_remote::admission::new_token(), goalrl_remote::admission::new_token());
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .mode(0o600)
-        .open(&path)
-        .with_context(|| format!("creating {}", path.display()))?;
-    writeln!(f, "{secret}")?;
-    Ok(path)
-}
-
-pub fn read_secret(path: &Path) -> Result<String> {
-    let s = std::fs::read_to_string(path)
-        .with_context(|| format!("reading the secret file {}", path.display()))?;
-    let s = s.trim().to_string();
-    if s.is_empty() {
-        bail!("the secret file {} is empty", path.display());
-    }
-    Ok(s)
-}
-
-/// What `goalrl gateway` is given by the supervisor.
-#[derive(Clone, Debug)]
-pub struct GatewayArgs {
-    pub run_dir: PathBuf,
-    pub run_id: String,
-    pub listen: String,
-    pub first_remote_id: u32,
-    pub remote_slots: u32,
-}
-
-/// `goalrl gateway`: returns the process exit code.
-pub fn gateway_process(a: &GatewayArgs) -> Result<i32> {
-    let config = Config::load(&a.run_dir.join("config.toml"), &[])?;
-    let args = ListenArgs {
-        run_id: a.run_id.clone(),
-        listen: a.listen.clone(),
-        secret: read_secret(&a.run_dir.join("secret"))?,
-        build: BUILD.to_string(),
-        first_remote_id: a.first_remote_id,
-        remote_slots: a.remote_slots,
-        connect_timeout: Duration::from_secs_f64(config.run.connect_timeout_s),
-    };
-    let stop = run::stop_on_signals();
-    goalrl_remote::listen::serve::<Ipc>(&args, &stop)?;
-    Ok(exit::OK)
-}
 
 /// What `goalrl actors` is given.
 #[derive(Clone, Debug)]
@@ -180,7 +124,7 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
                     if !interrupted && crew.exited(i, status, &spawner, &joined.spec.run_id).await? {
                         stop.store(true, Ordering::Relaxed);
                         let _ = (&mut done_rx).await;
-                        bail!("every actor of this group has stopped:{}", run::gone_report(&crew.gone, &spawner));
+                        bail!("every actor of this group has stopped:{}", gone_report(&crew.gone, &spawner));
                     }
                 }
             }

@@ -1,0 +1,22 @@
+//! The runtime layer: how a config becomes running processes, and how they are kept running.
+//!
+//! - [`setup`]: the one place a [`Config`](crate::config::Config) becomes component settings
+//!   (the agent, fragment layouts, the run spec, service sizes, the learner's and actors' args).
+//! - [`process`]: the hidden subcommands' entry points (`goalrl learner`, `goalrl actor`,
+//!   `goalrl gateway`), their exit codes and signal handling.
+//! - [`train`]: `goalrl train`: run directories, resume, the serial mode.
+//! - [`supervisor`]: starts and restarts the learner, actors and gateway processes.
+//! - [`periodic_eval`]: `run.eval_every_s`, the newest checkpoint evaluated into `eval.csv`.
+//! - [`group`]: `goalrl actors --connect`, a remote host's actor group.
+//! - [`secret`]: the run's secret for remote groups.
+//!
+//! Imports run one way: `train` and `group` use `supervisor`, which uses `periodic_eval`,
+//! `process` and `setup`; nothing here imports back up.
+
+pub mod group;
+pub mod periodic_eval;
+pub mod process;
+pub mod secret;
+pub mod setup;
+pub mod supervisor;
+pub mod train;

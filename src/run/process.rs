@@ -1,0 +1,147 @@
+//! The processes `goalrl train` starts (`goalrl learner`, `goalrl actor`, `goalrl gateway`):
+//! each loads the run's config, builds its component and runs it until it is told to stop.
+
+use super::secret::read_secret;
+use super::setup::{BUILD, actor_args, learner, learner_args, rollout, setup};
+use crate::config::Config;
+use anyhow::{Context, Result, bail};
+use goalrl_actor::worker::ActorError;
+use goalrl_learner::worker::LearnerExit;
+use goalrl_remote::listen::ListenArgs;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// Set in the environment, every actor process fails at start-up (tests of the supervisor).
+pub const FAULT_ACTOR_START: &str = "GOALRL_FAULT_ACTOR_START";
+
+/// Exit codes of the processes.
+pub mod exit {
+    pub const OK: i32 = 0;
+    pub const FAILED: i32 = 1;
+    pub const REFUSED: i32 = 3;
+    pub const INTERRUPTED: i32 = 130;
+}
+
+/// SIGINT/SIGTERM set the returned flag (the workers check it between fragments).
+pub fn stop_on_signals() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("tokio runtime");
+        rt.block_on(async {
+            let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                .expect("SIGTERM handler");
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+        });
+        flag.store(true, Ordering::Relaxed);
+    });
+    stop
+}
+
+pub(crate) fn exit_code(e: LearnerExit) -> i32 {
+    match e {
+        LearnerExit::Budget => exit::OK,
+        LearnerExit::Interrupted => exit::INTERRUPTED,
+    }
+}
+
+/// What the supervisor passes to `goalrl learner`.
+#[derive(Clone, Debug)]
+pub struct LearnerProcessArgs {
+    pub run_dir: PathBuf,
+    pub run_id: String,
+    /// Actor ids the services have room for (local and remote).
+    pub actors: usize,
+    pub resume: bool,
+    pub deterministic: bool,
+    /// The run takes remote actors (see `LearnerArgs`).
+    pub publish_each_update: bool,
+}
+
+/// `goalrl learner`: returns the process exit code.
+pub fn learner_process(a: &LearnerProcessArgs) -> Result<i32> {
+    let LearnerProcessArgs { run_dir, run_id, actors, resume, deterministic, publish_each_update } = a;
+    let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
+    let publish_each_update = *publish_each_update;
+    let config = Config::load(&run_dir.join("config.toml"), &[])?;
+    let s = setup(&config, run_id)?;
+    let (learner, wall) = learner(&config, &s, run_dir, resume)?;
+    // For whoever needs to signal the learner itself (a user, a job system, the tests).
+    std::fs::write(run_dir.join("learner.pid"), format!("{}\n", std::process::id()))
+        .with_context(|| format!("writing {}/learner.pid", run_dir.display()))?;
+    let stop = stop_on_signals();
+    goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
+    let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall, publish_each_update);
+    let (exit, _) = goalrl_learner::worker::run::<iceoryx2::service::ipc::Service>(learner, &args, &stop)?;
+    Ok(exit_code(exit))
+}
+
+/// `goalrl actor`: returns the process exit code.
+pub fn actor_process(
+    run_dir: &Path,
+    run_id: &str,
+    actor_id: u32,
+    config: Option<&Path>,
+    deterministic: bool,
+    max_in_flight: Option<usize>,
+) -> Result<i32> {
+    // Fault injection for the supervisor's tests: an actor that can never start.
+    if std::env::var_os(FAULT_ACTOR_START).is_some() {
+        bail!("actor {actor_id} refuses to start: {FAULT_ACTOR_START} is set");
+    }
+    let path = config.map(Path::to_path_buf).unwrap_or_else(|| run_dir.join("config.toml"));
+    let config = Config::load(&path, &[])?;
+    let s = setup(&config, run_id)?;
+    let ro = rollout(&config, s.agent.clone(), actor_id)?;
+    let stop = stop_on_signals();
+    let mut args = actor_args(&config, &s, run_id, actor_id, deterministic);
+    if let Some(m) = max_in_flight {
+        if m < config.run.envs_per_actor {
+            bail!(
+                "--max-in-flight {m} is below run.envs_per_actor ({}): no round could start",
+                config.run.envs_per_actor
+            );
+        }
+        args.max_in_flight = m;
+    }
+    match goalrl_actor::worker::run::<iceoryx2::service::ipc::Service>(ro, &args, &stop) {
+        Ok(_) => Ok(exit::OK),
+        Err(e @ ActorError::Mismatch(_)) => {
+            tracing::error!("{e}");
+            Ok(exit::REFUSED)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// What `goalrl gateway` is given by the supervisor.
+#[derive(Clone, Debug)]
+pub struct GatewayArgs {
+    pub run_dir: PathBuf,
+    pub run_id: String,
+    pub listen: String,
+    pub first_remote_id: u32,
+    pub remote_slots: u32,
+}
+
+/// `goalrl gateway`: returns the process exit code.
+pub fn gateway_process(a: &GatewayArgs) -> Result<i32> {
+    let config = Config::load(&a.run_dir.join("config.toml"), &[])?;
+    let args = ListenArgs {
+        run_id: a.run_id.clone(),
+        listen: a.listen.clone(),
+        secret: read_secret(&a.run_dir.join("secret"))?,
+        build: BUILD.to_string(),
+        first_remote_id: a.first_remote_id,
+        remote_slots: a.remote_slots,
+        connect_timeout: Duration::from_secs_f64(config.run.connect_timeout_s),
+    };
+    let stop = stop_on_signals();
+    goalrl_remote::listen::serve::<iceoryx2::service::ipc::Service>(&args, &stop)?;
+    Ok(exit::OK)
+}
