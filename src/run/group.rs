@@ -1,10 +1,11 @@
 //! `goalrl actors --connect`: a remote host's actor group joins the run, gets its spec and
 //! config from the learner, relays over one Zenoh session and supervises its actor processes.
 
+use super::children::Spawner;
 use super::process::exit;
 use super::secret::read_secret;
 use super::setup::BUILD;
-use super::supervisor::{Actors, Spawner, gone_report};
+use super::supervisor::{Event, Supervisor};
 use crate::config::Config;
 use anyhow::{Context, Result, bail};
 use goalrl_protocol::ipc::Sizes;
@@ -14,7 +15,6 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
-use tokio::signal::unix::SignalKind;
 
 type Ipc = iceoryx2::service::ipc::Service;
 
@@ -61,25 +61,19 @@ pub fn actor_group(a: &GroupArgs) -> Result<i32> {
 
 async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session) -> Result<i32> {
     let stop = Arc::new(AtomicBool::new(false));
-    let signal = |kind| tokio::signal::unix::signal(kind).context("installing a signal handler");
-    let (mut sigint, mut sigterm) = (signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?);
+    let spawner = Spawner {
+        exe: std::env::current_exe().context("locating the goalrl executable")?,
+        run_dir: &a.run_dir,
+        actors: a.count,
+        first_actor: 0,
+        deterministic: false,
+        max_in_flight: None,
+    };
+    let mut sup = Supervisor::new(spawner)?;
     let mut traffic = Traffic::default();
     loop {
         // ---- join (again): the learner's spec and config, and this group's actor ids
-        let joined = {
-            let (session, args, stop) = (session.clone(), args.clone(), stop.clone());
-            let (tx, rx) = tokio::sync::oneshot::channel();
-            // Only whether it was a refusal, and why, crosses back.
-            std::thread::spawn(move || {
-                let r = goalrl_remote::connect::join(&session, &args, &stop);
-                let _ = tx.send(r.map_err(|e| match e {
-                    GatewayError::Refused(why) => (true, why),
-                    e => (false, e.to_string()),
-                }));
-            });
-            rx.await.context("the join thread panicked")?
-        };
-        let joined = match joined {
+        let joined = match join(&mut sup, session, args, &stop).await? {
             Ok(Some(j)) => j,
             Ok(None) => return Ok(exit::INTERRUPTED),
             Err((true, why)) => {
@@ -102,30 +96,22 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
                 t
             })
         };
-        let spawner = Spawner {
-            exe: std::env::current_exe().context("locating the goalrl executable")?,
-            run_dir: &a.run_dir,
-            actors: a.count,
-            first_actor: joined.first_actor,
-            deterministic: false,
-            max_in_flight: Some(a.max_in_flight.unwrap_or(REMOTE_IN_FLIGHT * config_in_flight)),
-        };
-        let mut crew = Actors::spawn(&spawner, &joined.spec.run_id)?;
-        let mut interrupted = false;
+        sup.spawner.first_actor = joined.first_actor;
+        sup.spawner.max_in_flight = Some(a.max_in_flight.unwrap_or(REMOTE_IN_FLIGHT * config_in_flight));
+        sup.start(&joined.spec.run_id)?;
         let exit = loop {
-            tokio::select! {
-                r = &mut done_rx => break r.unwrap_or_else(|_| Err(GatewayError::Lost("the relay thread panicked".into()))),
-                _ = async { tokio::select! { _ = sigint.recv() => {}, _ = sigterm.recv() => {} } }, if !interrupted => {
+            match sup.watch(&mut done_rx).await? {
+                Event::Done(r) => {
+                    break r.unwrap_or_else(|_| Err(GatewayError::Lost("the relay thread panicked".into())));
+                }
+                Event::Interrupted => {
                     tracing::info!("interrupted; stopping this host's actors");
                     stop.store(true, Ordering::Relaxed);
-                    interrupted = true;
                 }
-                (i, status) = crew.next_exit() => {
-                    if !interrupted && crew.exited(i, status, &spawner, &joined.spec.run_id).await? {
-                        stop.store(true, Ordering::Relaxed);
-                        let _ = (&mut done_rx).await;
-                        bail!("every actor of this group has stopped:{}", gone_report(&crew.gone, &spawner));
-                    }
+                Event::ActorsGone(why) => {
+                    stop.store(true, Ordering::Relaxed);
+                    let _ = (&mut done_rx).await;
+                    bail!("every actor of this group has stopped:{why}");
                 }
             }
         };
@@ -133,24 +119,55 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
         write_traffic(&a.run_dir, &traffic);
         match exit {
             Ok(RelayExit::Shutdown) => {
-                crew.finish().await;
+                sup.finish().await;
                 tracing::info!(
                     fragments = traffic.fragments,
                     env_steps = traffic.env_steps,
                     bytes_per_env_step = format!("{:.1}", traffic.bytes_per_step()),
                     "actor group done"
                 );
-                return Ok(if interrupted { exit::INTERRUPTED } else { exit::OK });
+                return Ok(if sup.interrupted { exit::INTERRUPTED } else { exit::OK });
             }
             Ok(RelayExit::Rejoin(why)) => {
                 tracing::warn!("lost the run ({why}); joining again");
-                crew.kill().await;
+                sup.kill().await;
                 goalrl_protocol::ipc::clean_dead_nodes::<Ipc>();
             }
             Err(e) => {
-                crew.kill().await;
+                sup.kill().await;
                 return Err(e.into());
             }
+        }
+    }
+}
+
+/// How joining ended: the run (`None` if interrupted), or whether the learner refused, and why.
+type JoinOutcome = std::result::Result<Option<Joined>, (bool, String)>;
+
+/// Joins the run on a thread of its own (Zenoh's calls block), watching signals meanwhile.
+async fn join(
+    sup: &mut Supervisor<'_>,
+    session: &zenoh::Session,
+    args: &ConnectArgs,
+    stop: &Arc<AtomicBool>,
+) -> Result<JoinOutcome> {
+    let (session, args, stop) = (session.clone(), args.clone(), stop.clone());
+    let (tx, mut rx) = tokio::sync::oneshot::channel();
+    let flag = stop.clone();
+    // Only whether it was a refusal, and why, crosses back.
+    std::thread::spawn(move || {
+        let r = goalrl_remote::connect::join(&session, &args, &flag);
+        let _ = tx.send(r.map_err(|e| match e {
+            GatewayError::Refused(why) => (true, why),
+            e => (false, e.to_string()),
+        }));
+    });
+    loop {
+        match sup.watch(&mut rx).await? {
+            Event::Done(r) => return r.context("the join thread panicked"),
+            Event::Interrupted => stop.store(true, Ordering::Relaxed),
+            // No actors run while joining.
+            Event::ActorsGone(_) => {}
         }
     }
 }

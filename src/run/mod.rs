@@ -5,14 +5,18 @@
 //! - [`process`]: the hidden subcommands' entry points (`goalrl learner`, `goalrl actor`,
 //!   `goalrl gateway`), their exit codes and signal handling.
 //! - [`train`]: `goalrl train`: run directories, resume, the serial mode.
-//! - [`supervisor`]: starts and restarts the learner, actors and gateway processes.
+//! - [`supervisor`]: one [`Supervisor`](supervisor::Supervisor) for `goalrl train` and
+//!   `goalrl actors --connect`: keeps the actors (and gateway) running, starts periodic
+//!   evaluations, reports signals; `train`'s learner restarts.
+//! - [`children`]: how each child process is started, and the restart budgets.
 //! - [`periodic_eval`]: `run.eval_every_s`, the newest checkpoint evaluated into `eval.csv`.
 //! - [`group`]: `goalrl actors --connect`, a remote host's actor group.
 //! - [`secret`]: the run's secret for remote groups.
 //!
-//! Imports run one way: `train` and `group` use `supervisor`, which uses `periodic_eval`,
-//! `process` and `setup`; nothing here imports back up.
+//! Imports run one way: `train` and `group` use `supervisor`, which uses `children`,
+//! `periodic_eval` and `process`; `process` uses `setup` and `secret`; nothing imports back up.
 
+pub mod children;
 pub mod group;
 pub mod periodic_eval;
 pub mod process;
