@@ -48,7 +48,7 @@ pub struct RolloutConfig {
 pub fn fragment_layouts(agent: &Agent, cfg: &RolloutConfig) -> (ReacherLayout, SetterLayout) {
     let r = &agent.reacher;
     let reacher = ReacherLayout { t: cfg.t_max, n_in: r.input_dim(), act: r.act_dim, hidden: r.hidden };
-    let setter = SetterLayout { t: cfg.setter_t_max, k: agent.spec.goal_dim, parts: cfg.phi.input_len() };
+    let setter = SetterLayout { t: cfg.setter_t_max, k: agent.spec.goal_dim, parts_len: cfg.phi.input_len() };
     (reacher, setter)
 }
 
@@ -153,7 +153,7 @@ impl Rollout {
         let mut ro = Self {
             state: ReacherState::zeros(r.hidden, b),
             inputs: vec![0.0; r.input_dim() * b],
-            goals: vec![GoalSlot { parts: vec![0.0; setter_layout.parts], ..Default::default() }; b],
+            goals: vec![GoalSlot { parts: vec![0.0; setter_layout.parts_len], ..Default::default() }; b],
             rng: rand_pcg::Pcg64Mcg::seed_from_u64(seed ^ ((actor_id as u64) << 40) ^ 0xA5A5),
             scratch: ActScratch::default(),
             out: ActOutput::default(),
@@ -244,7 +244,7 @@ impl Rollout {
         let layout = self.setter_layout;
         let f = layout.fields_mut(sink.setter_body(env));
         f.z[t * k..(t + 1) * k].copy_from_slice(&action.z);
-        f.parts[t * layout.parts..(t + 1) * layout.parts].copy_from_slice(&parts);
+        f.parts[t * layout.parts_len..(t + 1) * layout.parts_len].copy_from_slice(&parts);
         f.choice[t] = action.choice as f32;
         slot.parts = parts;
         slot.action = action;
@@ -516,7 +516,7 @@ impl Rollout {
         let (k, layout) = (self.z_dim, self.setter_layout);
         // The attention input of the state the goal ended in (before any reset).
         let mut x_end = std::mem::take(&mut self.x);
-        x_end.resize(layout.parts, 0.0);
+        x_end.resize(layout.parts_len, 0.0);
         if let Some(input) = self.cfg.phi.attention() {
             input.write(self.tasks[b].as_ref(), &mut x_end);
         }
@@ -544,7 +544,7 @@ impl Rollout {
                 let f = layout.fields_mut(sink.setter_body(b));
                 let t = layout.t;
                 f.z[t * k..(t + 1) * k].copy_from_slice(z_next);
-                f.parts[t * layout.parts..(t + 1) * layout.parts].copy_from_slice(&x_end);
+                f.parts[t * layout.parts_len..(t + 1) * layout.parts_len].copy_from_slice(&x_end);
                 f.choice[t] = slot.action.choice as f32;
             }
             sink.setter_done(b);
@@ -554,7 +554,7 @@ impl Rollout {
                 let (z, parts, choice) = (slot.action.z.clone(), slot.parts.clone(), slot.action.choice);
                 let f = layout.fields_mut(sink.setter_body(b));
                 f.z[..k].copy_from_slice(&z);
-                f.parts[..layout.parts].copy_from_slice(&parts);
+                f.parts[..layout.parts_len].copy_from_slice(&parts);
                 f.choice[0] = choice as f32;
             }
         }

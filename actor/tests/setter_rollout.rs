@@ -213,7 +213,7 @@ fn learned_setter_fragments_follow_the_goal_schedule() {
     let tasks: Vec<Box<dyn Task>> = (0..2).map(|_| Box::new(Scripted::new()) as Box<dyn Task>).collect();
     let mut ro = Rollout::new(agent.clone(), cfg, tasks, 0, 9);
     let (rl, sl) = (ro.reacher_layout, ro.setter_layout);
-    assert_eq!((sl.t, sl.k, sl.parts), (T_S, 2, 9));
+    assert_eq!((sl.t, sl.k, sl.parts_len), (T_S, 2, 9));
     let mut sink = Fragments {
         layout: sl,
         filling: vec![vec![f32::NAN; sl.len()]; 2],

@@ -1,11 +1,13 @@
 //! The learner side of goalrl.
 //!
 //! # Layout
-//! - [`learner`]: fragments in, A3C updates out (pure; no I/O).
+//! - [`batcher`]: fragments admitted and gathered into batches (pure; no I/O).
+//! - [`learner`]: one A3C update per batch (pure; no I/O).
 //! - [`checkpoint`]: atomic, verified checkpoints.
 //! - [`metrics`]: `metrics.csv` rows.
 //! - [`worker`]: the learner process loop over iceoryx2.
 
+pub mod batcher;
 pub mod checkpoint;
 pub mod learner;
 pub mod metrics;

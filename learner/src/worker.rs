@@ -1,10 +1,12 @@
 //! The learner process's loop: create the run's services, publish the spec and parameters,
-//! drain both fragment streams into the [`Learner`], publish a snapshot after every update,
-//! and keep `metrics.csv`, the terminal progress line and checkpoints up to date. Generic over
+//! drain both fragment streams through the [`Batcher`] into the [`Learner`], publish a
+//! snapshot after each drain that updated (after each update with
+//! [`LearnerArgs::publish_each_update`]), and keep `metrics.csv`, the terminal progress line and checkpoints up to date. Generic over
 //! the iceoryx2 service type (see the actor worker).
 
+use crate::batcher::{Batch, Batcher, Dropped};
 use crate::checkpoint::Checkpoint;
-use crate::learner::{Counters, Dropped, Learner, UpdateStats};
+use crate::learner::{Counters, Learner, UpdateStats};
 use crate::metrics::{MetricsWriter, Report, Window};
 use goalrl_protocol::ipc::{FragmentSubscriber, Services, Sizes, TransportError, node};
 use goalrl_protocol::ports::LearnerPorts;
@@ -66,8 +68,8 @@ struct Drained {
     updated: bool,
 }
 
-/// Takes waiting fragments of one level into `push` (an update runs when a batch fills), its
-/// updates' statistics into `window`, and counts each fragment for its actor in `acked`. With
+/// Takes waiting fragments of one level into `push` (which runs an update when a batch
+/// fills), its updates' statistics into `window`, and counts each fragment for its actor in `acked`. With
 /// `stop_at_update` it returns after the first update, so that the caller publishes parameters
 /// and acknowledgements at once (see [`LearnerArgs::publish_each_update`]).
 fn drain<S: iceoryx2::service::Service>(
@@ -172,9 +174,18 @@ impl Reporter {
     }
 }
 
+/// One fragment into the batcher, and the update when it fills a batch.
+fn take(
+    learner: &mut Learner,
+    batch: Result<Option<Batch>, Dropped>,
+) -> Result<Option<UpdateStats>, Dropped> {
+    Ok(batch?.and_then(|b| learner.learn(&b)))
+}
+
 /// Runs the learner until the budget is spent or `stop` is set; writes a final checkpoint.
 pub fn run<S: iceoryx2::service::Service>(
     mut learner: Learner,
+    mut batcher: Batcher,
     args: &LearnerArgs,
     stop: &AtomicBool,
 ) -> Result<(LearnerExit, Counters), LearnerError> {
@@ -209,7 +220,10 @@ pub fn run<S: iceoryx2::service::Service>(
         let r = drain(
             &p.reacher_sub,
             "fragments/reacher",
-            |h, b| learner.push_reacher(h, b),
+            |h, b| {
+                let batch = batcher.push_reacher(h, b, &mut learner.counters);
+                take(&mut learner, batch)
+            },
             &mut reporter.window,
             Some(&mut acked),
             args.publish_each_update,
@@ -217,7 +231,10 @@ pub fn run<S: iceoryx2::service::Service>(
         let st = drain(
             &p.setter_sub,
             "fragments/setter",
-            |h, b| learner.push_setter(h, b),
+            |h, b| {
+                let batch = batcher.push_setter(h, b, &mut learner.counters);
+                take(&mut learner, batch)
+            },
             &mut reporter.window,
             None,
             args.publish_each_update,

@@ -75,8 +75,8 @@ impl ReacherLayout {
 pub struct SetterLayout {
     pub t: usize,
     pub k: usize,
-    /// Attention input size (0 without attention).
-    pub parts: usize,
+    /// Attention input length in floats, all parts and the indicator (0 without attention).
+    pub parts_len: usize,
 }
 
 /// A πS fragment body's fields, read (`&[f32]`) or written in place (`&mut [f32]`).
@@ -99,7 +99,7 @@ pub type SetterFieldsMut<'a> = SetterFieldsOf<&'a mut [f32]>;
 impl SetterLayout {
     fn sizes(&self) -> [usize; 10] {
         let t = self.t;
-        [self.k * (t + 1), self.parts * (t + 1), t + 1, self.k * t, self.k * t, t, t, t, t, t]
+        [self.k * (t + 1), self.parts_len * (t + 1), t + 1, self.k * t, self.k * t, t, t, t, t, t]
     }
     pub fn len(&self) -> usize {
         self.sizes().iter().sum()
@@ -161,7 +161,7 @@ mod tests {
 
     #[test]
     fn setter_layout_round_trips() {
-        let l = SetterLayout { t: 5, k: 2, parts: 29 };
+        let l = SetterLayout { t: 5, k: 2, parts_len: 29 };
         let mut body = vec![0.0; l.len()];
         l.fields_mut(&mut body).choice[5] = 7.0;
         l.fields_mut(&mut body).logp[4] = -1.0;

@@ -139,6 +139,7 @@ fn single_process(cfg: &Config, seconds: f64) -> Result<f64> {
     let s = setup::setup(cfg, "bench")?;
     let mut ro = setup::rollout(cfg, s.agent.clone(), 0)?;
     let (mut learner, _) = setup::learner(cfg, &s, std::path::Path::new("."), false)?;
+    let mut batcher = setup::batcher(&s, &learner);
     let (rl, sl) = (s.reacher_layout, s.setter_layout);
     let envs = ro.envs();
     let mut sink = Collect { bodies: vec![vec![0.0; sl.len()]; envs], done: Vec::new(), len: sl.len() };
@@ -162,10 +163,18 @@ fn single_process(cfg: &Config, seconds: f64) -> Result<f64> {
             ro.fragment(&params, version, &mut refs, &mut sink);
         }
         for b in &bodies {
-            let _ = learner.push_reacher(&header(KIND_REACHER, rl.len(), version), b);
+            if let Ok(Some(batch)) =
+                batcher.push_reacher(&header(KIND_REACHER, rl.len(), version), b, &mut learner.counters)
+            {
+                learner.learn(&batch);
+            }
         }
         for b in sink.done.drain(..) {
-            let _ = learner.push_setter(&header(KIND_SETTER, sl.len(), version), &b);
+            if let Ok(Some(batch)) =
+                batcher.push_setter(&header(KIND_SETTER, sl.len(), version), &b, &mut learner.counters)
+            {
+                learner.learn(&batch);
+            }
         }
         steps += (rl.t * envs) as u64;
     }

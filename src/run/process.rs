@@ -2,7 +2,7 @@
 //! each loads the run's config, builds its component and runs it until it is told to stop.
 
 use super::secret::read_secret;
-use super::setup::{BUILD, actor_args, learner, learner_args, rollout, setup};
+use super::setup::{BUILD, actor_args, batcher, learner, learner_args, rollout, setup};
 use crate::config::Config;
 use anyhow::{Context, Result, bail};
 use goalrl_actor::worker::ActorError;
@@ -71,13 +71,15 @@ pub fn learner_process(a: &LearnerProcessArgs) -> Result<i32> {
     let config = Config::load(&run_dir.join("config.toml"), &[])?;
     let s = setup(&config, run_id)?;
     let (learner, wall) = learner(&config, &s, run_dir, resume)?;
+    let batcher = batcher(&s, &learner);
     // For whoever needs to signal the learner itself (a user, a job system, the tests).
     std::fs::write(run_dir.join("learner.pid"), format!("{}\n", std::process::id()))
         .with_context(|| format!("writing {}/learner.pid", run_dir.display()))?;
     let stop = stop_on_signals();
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
     let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall, publish_each_update);
-    let (exit, _) = goalrl_learner::worker::run::<iceoryx2::service::ipc::Service>(learner, &args, &stop)?;
+    let (exit, _) =
+        goalrl_learner::worker::run::<iceoryx2::service::ipc::Service>(learner, batcher, &args, &stop)?;
     Ok(exit_code(exit))
 }
 

@@ -8,6 +8,7 @@ use goalrl_actor::rollout::{Rollout, fragment_layouts};
 use goalrl_actor::task::{TaskSpec, make_task};
 use goalrl_actor::worker::ActorArgs;
 use goalrl_agent::agent::Agent;
+use goalrl_learner::batcher::Batcher;
 use goalrl_learner::checkpoint::{self, Checkpoint};
 use goalrl_learner::learner::Learner;
 use goalrl_learner::worker::LearnerArgs;
@@ -66,15 +67,14 @@ pub fn rollout(config: &Config, agent: Agent, actor_id: u32) -> Result<Rollout> 
     Ok(Rollout::new(agent, config.rollout()?, tasks, actor_id, config.run.seed))
 }
 
+/// The batcher that feeds `learner` the run's fragments.
+pub fn batcher(s: &Setup, learner: &Learner) -> Batcher {
+    Batcher::new(learner.batcher_config(s.reacher_layout, s.setter_layout))
+}
+
 /// The learner of a run directory, fresh or resumed from its newest checkpoint.
 pub fn learner(config: &Config, s: &Setup, run_dir: &Path, resume: bool) -> Result<(Learner, f64)> {
-    let mut l = Learner::new(
-        s.agent.clone(),
-        config.learner(),
-        s.agent.init_params(config.run.seed),
-        s.reacher_layout,
-        s.setter_layout,
-    );
+    let mut l = Learner::new(s.agent.clone(), config.learner(), s.agent.init_params(config.run.seed));
     if !resume {
         return Ok((l, 0.0));
     }

@@ -3,7 +3,7 @@
 
 use super::process::{exit_code, stop_on_signals};
 use super::secret::ensure_secret;
-use super::setup::{actor_args, learner, learner_args, rollout, setup};
+use super::setup::{actor_args, batcher, learner, learner_args, rollout, setup};
 use super::supervisor::{RunArgs, supervise};
 use crate::config::Config;
 use anyhow::{Context, Result, bail};
@@ -21,6 +21,7 @@ pub fn serial(config: &Config, a: &RunArgs) -> Result<i32> {
     use iceoryx2::service::local::Service as Local;
     let s = setup(config, run_id)?;
     let (learner, wall) = learner(config, &s, run_dir, resume)?;
+    let batcher = batcher(&s, &learner);
     let ro = rollout(config, s.agent.clone(), 0)?;
     let stop = stop_on_signals();
     let largs = learner_args(config, &s, run_dir, run_id, 1, deterministic, wall, false);
@@ -29,7 +30,7 @@ pub fn serial(config: &Config, a: &RunArgs) -> Result<i32> {
     let result = std::thread::scope(|scope| {
         let a_stop = actor_stop.clone();
         let actor = scope.spawn(move || goalrl_actor::worker::run::<Local>(ro, &aargs, &a_stop));
-        let out = goalrl_learner::worker::run::<Local>(learner, &largs, &stop);
+        let out = goalrl_learner::worker::run::<Local>(learner, batcher, &largs, &stop);
         actor_stop.store(true, Ordering::Relaxed);
         let a = actor.join();
         (out, a)
