@@ -1,7 +1,9 @@
 //! Command-line interface: flags in, validated settings out, one function per subcommand.
 
 use crate::config::Config;
-use crate::run::{group, process, train};
+#[cfg(feature = "remote")]
+use crate::run::group;
+use crate::run::{process, train};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use goalrl_actor::env::{BodyConfig, BodyKind};
@@ -114,6 +116,7 @@ pub enum Command {
         max_in_flight: Option<usize>,
     },
     /// The learner host's gateway for remote actors (started by `train --listen`).
+    #[cfg(feature = "remote")]
     #[command(hide = true)]
     Gateway {
         #[arg(long)]
@@ -295,10 +298,14 @@ pub fn run(cli: Cli) -> Result<i32> {
             let config = config.as_deref();
             return process::actor_process(&run_dir, &run_id, actor_id, config, deterministic, max_in_flight);
         }
+        #[cfg(feature = "remote")]
         Command::Gateway { run_dir, run_id, listen, first_remote_id, remote_slots } => {
             let a = process::GatewayArgs { run_dir, run_id, listen, first_remote_id, remote_slots };
             return process::gateway_process(&a);
         }
+        #[cfg(not(feature = "remote"))]
+        Command::Actors { .. } => bail!("{}", crate::run::NO_REMOTE),
+        #[cfg(feature = "remote")]
         Command::Actors { connect, count, secret_file, run_dir, group, timeout_s, max_in_flight } => {
             if !(timeout_s.is_finite() && timeout_s > 0.0) {
                 bail!("--timeout-s must be a positive number of seconds, got {timeout_s}");
@@ -331,6 +338,10 @@ pub fn run(cli: Cli) -> Result<i32> {
         } => {
             if let Some(s) = eval_every_s {
                 sets.push(format!("run.eval_every_s={s}"));
+            }
+            #[cfg(not(feature = "remote"))]
+            if listen.is_some() {
+                bail!("{}", crate::run::NO_REMOTE);
             }
             if actors == Some(0) && listen.is_none() {
                 bail!("--actors must be at least 1 (0 only with --listen, for remote actors alone)");

@@ -2,6 +2,7 @@
 //! with its own iceoryx2 root (so nothing can pass through shared memory: its services carry
 //! the learner's run id, and creating them would fail in a shared root), the run's secret, and
 //! garbage from a rogue peer.
+#![cfg(feature = "remote")]
 
 use goalrl_learner::checkpoint;
 use std::path::Path;

@@ -10,16 +10,21 @@
 //!   evaluations, reports signals; `train`'s learner restarts.
 //! - [`children`]: how each child process is started, and the restart budgets.
 //! - [`periodic_eval`]: `run.eval_every_s`, the newest checkpoint evaluated into `eval.csv`.
-//! - [`group`]: `goalrl actors --connect`, a remote host's actor group.
-//! - [`secret`]: the run's secret for remote groups.
+//! - `group`: `goalrl actors --connect`, a remote host's actor group, and `secret`: the run's
+//!   secret for remote groups (both with the `remote` feature, on by default).
 //!
 //! Imports run one way: `train` and `group` use `supervisor`, which uses `children`,
 //! `periodic_eval` and `process`; `process` uses `setup` and `secret`; nothing imports back up.
 
 pub mod children;
+/// What a build without the `remote` feature says when asked for remote actors.
+pub const NO_REMOTE: &str = "this goalrl was built without the `remote` feature (Zenoh): rebuild with default features for --listen and `goalrl actors`";
+
+#[cfg(feature = "remote")]
 pub mod group;
 pub mod periodic_eval;
 pub mod process;
+#[cfg(feature = "remote")]
 pub mod secret;
 pub mod setup;
 pub mod supervisor;

@@ -1,17 +1,14 @@
 //! The processes `goalrl train` starts (`goalrl learner`, `goalrl actor`, `goalrl gateway`):
 //! each loads the run's config, builds its component and runs it until it is told to stop.
 
-use super::secret::read_secret;
-use super::setup::{BUILD, actor_args, batcher, learner, learner_args, rollout, setup};
+use super::setup::{actor_args, batcher, learner, learner_args, rollout, setup};
 use crate::config::Config;
 use anyhow::{Context, Result, bail};
 use goalrl_actor::worker::ActorError;
 use goalrl_learner::worker::LearnerExit;
-use goalrl_remote::listen::ListenArgs;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
 /// Set in the environment, every actor process fails at start-up (tests of the supervisor).
 pub const FAULT_ACTOR_START: &str = "GOALRL_FAULT_ACTOR_START";
@@ -122,6 +119,7 @@ pub fn actor_process(
 }
 
 /// What `goalrl gateway` is given by the supervisor.
+#[cfg(feature = "remote")]
 #[derive(Clone, Debug)]
 pub struct GatewayArgs {
     pub run_dir: PathBuf,
@@ -132,16 +130,17 @@ pub struct GatewayArgs {
 }
 
 /// `goalrl gateway`: returns the process exit code.
+#[cfg(feature = "remote")]
 pub fn gateway_process(a: &GatewayArgs) -> Result<i32> {
     let config = Config::load(&a.run_dir.join("config.toml"), &[])?;
-    let args = ListenArgs {
+    let args = goalrl_remote::listen::ListenArgs {
         run_id: a.run_id.clone(),
         listen: a.listen.clone(),
-        secret: read_secret(&a.run_dir.join("secret"))?,
-        build: BUILD.to_string(),
+        secret: super::secret::read_secret(&a.run_dir.join("secret"))?,
+        build: super::setup::BUILD.to_string(),
         first_remote_id: a.first_remote_id,
         remote_slots: a.remote_slots,
-        connect_timeout: Duration::from_secs_f64(config.run.connect_timeout_s),
+        connect_timeout: std::time::Duration::from_secs_f64(config.run.connect_timeout_s),
     };
     let stop = stop_on_signals();
     goalrl_remote::listen::serve::<iceoryx2::service::ipc::Service>(&args, &stop)?;

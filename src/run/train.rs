@@ -2,7 +2,6 @@
 //! as supervised processes or (`--serial`) as threads of this one.
 
 use super::process::{exit_code, stop_on_signals};
-use super::secret::ensure_secret;
 use super::setup::{actor_args, batcher, learner, learner_args, rollout, setup};
 use super::supervisor::{RunArgs, supervise};
 use crate::config::Config;
@@ -88,8 +87,11 @@ pub fn train(
         bail!("--listen needs supervised processes: drop --serial / --deterministic");
     }
     let listen = match listen {
+        #[cfg(not(feature = "remote"))]
+        Some(_) => bail!("{}", super::NO_REMOTE),
+        #[cfg(feature = "remote")]
         Some(l) => {
-            let secret = ensure_secret(&dir)?;
+            let secret = super::secret::ensure_secret(&dir)?;
             tracing::info!(
                 "remote actor groups join with: goalrl actors --connect {} --count N --secret-file {} (copy the file to their host)",
                 l.replace("0.0.0.0", "<this-host>"),
