@@ -3,10 +3,11 @@
 use crate::config::Config;
 #[cfg(feature = "remote")]
 use crate::run::group;
+use crate::run::setup::LearnerRun;
 use crate::run::{process, train};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use goalrl_actor::env::{BodyConfig, BodyKind};
+use goalrl_actor::body::{BodyConfig, BodyKind};
 use goalrl_actor::task::{TaskConfig, TaskKind, make_task};
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
@@ -136,8 +137,9 @@ pub enum Command {
         run_dir: PathBuf,
         #[arg(long)]
         run_id: String,
+        /// Actor ids the services have room for, local and remote.
         #[arg(long, default_value_t = 1)]
-        actors: usize,
+        actor_slots: usize,
         #[arg(long)]
         resume: bool,
         #[arg(long)]
@@ -283,16 +285,9 @@ pub fn run(cli: Cli) -> Result<i32> {
             print!("{}", c.to_toml());
         }
         Command::Plot { runs, groups, trace, value_map, out } => plot(&runs, &groups, trace, value_map, out)?,
-        Command::Learner { run_dir, run_id, actors, resume, deterministic, publish_each_update } => {
-            let a = process::LearnerProcessArgs {
-                run_dir,
-                run_id,
-                actors,
-                resume,
-                deterministic,
-                publish_each_update,
-            };
-            return process::learner_process(&a);
+        Command::Learner { run_dir, run_id, actor_slots, resume, deterministic, publish_each_update } => {
+            let run = LearnerRun { run_dir, run_id, actor_slots, resume, deterministic, publish_each_update };
+            return process::learner_process(&run);
         }
         Command::Actor { run_dir, run_id, actor_id, config, deterministic, max_in_flight } => {
             let config = config.as_deref();
@@ -358,16 +353,8 @@ pub fn run(cli: Cli) -> Result<i32> {
             if let Some(s) = seed {
                 sets.push(format!("run.seed={s}"));
             }
-            let (code, dir) = train::train(
-                config.as_deref(),
-                resume,
-                run_dir,
-                &sets,
-                actors,
-                serial,
-                deterministic,
-                listen,
-            )?;
+            let a = train::TrainArgs { config, resume, run_dir, sets, actors, serial, deterministic, listen };
+            let (code, dir) = train::train(a)?;
             println!("{}", dir.display());
             return Ok(code);
         }
@@ -417,7 +404,7 @@ fn plot(
 }
 
 fn run_env(body: BodyKind, kind: TaskKind, steps: Option<usize>, seed: u64) -> Result<()> {
-    let body_cfg = BodyConfig { body, ..Default::default() };
+    let body_cfg = BodyConfig { kind: body, ..Default::default() };
     let mut task = make_task(&body_cfg, &TaskConfig { kind, ..Default::default() })?;
     task.reset(seed);
     let spec = task.spec().clone();

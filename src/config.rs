@@ -5,8 +5,8 @@
 //! (hierarchical point-mass gather, gated πS, closest-apple embedding).
 
 use anyhow::{Context, Result, bail};
+use goalrl_actor::body::{BodyConfig, BodyKind};
 use goalrl_actor::embedding::{Embedding, Phi};
-use goalrl_actor::env::{BodyConfig, BodyKind};
 use goalrl_actor::rollout::RolloutConfig;
 use goalrl_actor::task::{TaskKind, TaskSpec};
 use goalrl_agent::a3c::{A3cConfig, Correction};
@@ -133,6 +133,19 @@ pub struct RunSection {
     pub remote_actors: usize,
 }
 
+impl RunSection {
+    /// An actor's in-flight allowance `m` (set by `what`) must hold a round of fragments.
+    pub fn check_in_flight(&self, m: usize, what: &str) -> Result<()> {
+        if m < self.envs_per_actor {
+            bail!(
+                "{what} ({m}) must be at least run.envs_per_actor ({}): a round of fragments could never start",
+                self.envs_per_actor
+            );
+        }
+        Ok(())
+    }
+}
+
 impl Default for RunSection {
     fn default() -> Self {
         Self {
@@ -161,7 +174,9 @@ impl Default for RunSection {
 #[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
-    pub env: BodyConfig,
+    /// Earlier versions called the section `[env]`; their run directories still load.
+    #[serde(alias = "env")]
+    pub body: BodyConfig,
     pub task: goalrl_actor::task::TaskConfig,
     pub agent: AgentSection,
     pub reacher: ReacherConfig,
@@ -272,11 +287,12 @@ impl Config {
         apply_overrides(&mut doc, sets)?;
         let legacy = take_legacy_goal_keys(&mut doc);
         let mut cfg: Config = toml::Value::Table(doc).try_into()?;
-        cfg.validate()?;
-        // The task judges random goals by the agent's rule (one name per concept).
+        // The task judges random goals by the agent's rule (one name per concept); copied in
+        // before validation, so that the task's checks see the values it will run with.
         cfg.task.goal_threshold = cfg.agent.goal_threshold as f64;
         cfg.task.max_goal_steps = cfg.g_max();
         cfg.task.survival_bonus = cfg.agent.survival_bonus;
+        cfg.validate()?;
         // Only random goals ever read them; they must agree with what replaced them.
         let random = cfg.task.kind == TaskKind::RandomGoals;
         for (key, now, old, new) in [
@@ -292,7 +308,7 @@ impl Config {
 
     /// Steps before a goal is given up.
     pub fn g_max(&self) -> usize {
-        self.agent.g_max.unwrap_or(match (self.task.kind, self.env.body) {
+        self.agent.g_max.unwrap_or(match (self.task.kind, self.body.kind) {
             (TaskKind::RandomGoals, _) => 200,
             (_, BodyKind::PointMass) => 20,
             _ => 100,
@@ -328,13 +344,7 @@ impl Config {
         if self.attention.is_some_and(|a| a.hidden == 0) {
             bail!("attention.hidden must be at least 1");
         }
-        if r.max_in_flight < r.envs_per_actor {
-            bail!(
-                "run.max_in_flight ({}) must be at least run.envs_per_actor ({}): a round of fragments could never start",
-                r.max_in_flight,
-                r.envs_per_actor
-            );
-        }
+        r.check_in_flight(r.max_in_flight, "run.max_in_flight")?;
         if !positive(self.reacher.max_var) {
             bail!("reacher.max_var must be positive");
         }
@@ -448,7 +458,7 @@ impl Config {
         if self.agent.kind == AgentKind::Flat {
             return Ok(Phi::fixed(Embedding::Position));
         }
-        Ok(Phi::new(self.agent.embedding, self.env.body, &self.task, self.attention.as_ref())?)
+        Ok(Phi::new(self.agent.embedding, self.body.kind, &self.task, self.attention.as_ref())?)
     }
 
     /// The agent this config describes, for a task of the given sizes.
@@ -518,6 +528,14 @@ mod tests {
 
     /// One goal rule at both levels: the task judges random goals by `agent.goal_threshold`
     /// and `agent.g_max`, and `[task]` has no keys of its own for them.
+    #[test]
+    fn configs_of_earlier_versions_still_load() {
+        let c = Config::parse("[env]\nbody = \"ant\"\n", &[]).unwrap();
+        assert_eq!(c.body.kind, BodyKind::Ant);
+        assert!(c.to_toml().contains("[body]\nkind = \"ant\""), "{}", c.to_toml());
+        assert!(Config::parse("[body]\nbody = \"ant\"\nkind = \"ant\"\n", &[]).is_err(), "one key, one name");
+    }
+
     #[test]
     fn random_goals_are_judged_by_the_agents_goal_rule() {
         let text = "[task]\nkind = \"random_goals\"\n[setter]\nkind = \"random\"\n[agent]\nembedding = \"position\"\n";

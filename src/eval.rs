@@ -1,12 +1,12 @@
-//! `goalrl eval`: deterministic evaluation of a checkpoint (mean actions, mean goals) on fixed
+//! `goalrl eval`: the mean policy of a checkpoint (mean actions, mean goals) on fixed
 //! evaluation seeds that training never uses, and the scripted oracle that bounds gather scores.
 
 use crate::config::Config;
 use crate::run::setup;
 use anyhow::{Context, Result, bail};
+use goalrl_actor::body::BodyKind;
+use goalrl_actor::body::point_mass::{A_MAX, V_MAX};
 use goalrl_actor::embedding::Embedding;
-use goalrl_actor::env::BodyKind;
-use goalrl_actor::env::point_mass::{A_MAX, V_MAX};
 use goalrl_actor::rollout::Sink;
 use goalrl_actor::task::{TaskKind, make_task};
 use goalrl_actor::trace::Trace;
@@ -69,14 +69,14 @@ fn load(path: &Path) -> Result<(Checkpoint, Config, setup::Setup)> {
 pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<serde_json::Value> {
     let (ck, cfg, s) = load(path)?;
     let mut ro = setup::rollout(&cfg, s.agent.clone(), EVAL_ACTOR)?;
-    ro.deterministic = true;
+    ro.mean_policy = true;
     let (rl, sl) = (s.reacher_layout, s.setter_layout);
     let envs = ro.envs();
     let mut sink = Episodes { done: Vec::new(), setter: vec![vec![0.0; sl.len()]; envs] };
     let mut bodies = vec![vec![0.0f32; rl.len()]; envs];
     if trace.is_some() {
         let parts = ro.phi().attention().map(|a| a.names()).unwrap_or_default();
-        ro.trace = Some(Trace { body: format!("{:?}", cfg.env.body), parts, ..Default::default() });
+        ro.trace = Some(Trace { body: format!("{:?}", cfg.body.kind), parts, ..Default::default() });
     }
     ro.start(&ck.params, &mut sink);
     while sink.done.len() < episodes || ro.trace.as_ref().is_some_and(|t| !t.done) {
@@ -98,10 +98,10 @@ pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<
 /// The scripted gather policy: head for the nearest uncollected apple at full speed, braking
 /// so as to stop on it (point mass only).
 pub fn oracle(cfg: &Config, episodes: usize) -> Result<serde_json::Value> {
-    if cfg.env.body != BodyKind::PointMass || cfg.task.kind != TaskKind::Gather {
+    if cfg.body.kind != BodyKind::PointMass || cfg.task.kind != TaskKind::Gather {
         bail!("the oracle is defined for point-mass gather only");
     }
-    let mut task = make_task(&cfg.env, &cfg.task)?;
+    let mut task = make_task(&cfg.body, &cfg.task)?;
     let mut done = Vec::new();
     for ep in 0..episodes {
         task.reset(0xE7A1_0000 + ep as u64);
@@ -149,11 +149,11 @@ pub struct ValueMap {
 
 pub fn value_map(path: &Path, n: usize) -> Result<ValueMap> {
     let (ck, cfg, s) = load(path)?;
-    if cfg.env.body != BodyKind::PointMass {
+    if cfg.body.kind != BodyKind::PointMass {
         bail!(
             "the value map is drawn for the point mass only ({} has body {:?})",
             path.display(),
-            cfg.env.body
+            cfg.body.kind
         );
     }
     let sign = match (cfg.agent.kind, cfg.agent.embedding) {

@@ -103,6 +103,13 @@ fn remote_actors_alone_train_a_run_over_zenoh() {
     let traffic: serde_json::Value = serde_json::from_str(&read(gdir.join("traffic.json"))).unwrap();
     assert!(traffic["env_steps"].as_u64().unwrap() >= 20_000, "{traffic}");
     assert!(traffic["bytes_per_env_step"].as_f64().unwrap() > 0.0, "{traffic}");
+    // The learner host's gateway counts the same traffic from its end.
+    let relayed: serde_json::Value = serde_json::from_str(&read(dir.join("gateway.json"))).unwrap();
+    assert!(relayed["env_steps"].as_u64().unwrap() >= 20_000, "{relayed}");
+    assert!(
+        relayed["snapshots"].as_u64().unwrap() > 0 && relayed["bytes_down"].as_u64().unwrap() > 0,
+        "{relayed}"
+    );
     assert!(
         Path::new(&format!("/tmp/iceoryx2-{GROUP_ROOT}")).exists(),
         "the group used its own iceoryx2 root"

@@ -12,7 +12,7 @@
 //! reads 1 once it is collected (when `[attention] indicator` is on). πR's body observation is
 //! scaled the same way, since its goal input g − z lives in this normalised space.
 
-use crate::env::{BodyKind, EnvError, point_mass};
+use crate::body::{BodyKind, EnvError, point_mass};
 use crate::task::{ObjectKind, Task, TaskConfig, TaskKind};
 use goalrl_agent::attention::{AttentionConfig, AttentionDims, AttentionKind, attend};
 use goalrl_agent::setter::SetterAction;
@@ -74,7 +74,7 @@ impl AttentionInput {
                 ];
                 (parts, point_mass::OBS_DIM)
             }
-            other => return bad(format!("is defined for env.body = \"point_mass\" only, not {other:?}")),
+            other => return bad(format!("is defined for body.kind = \"point_mass\" only, not {other:?}")),
         };
         let body_scales = parts.iter().flat_map(|p| [p.scale; PART_DIM]).collect();
         let objects = (1..=task.apples)

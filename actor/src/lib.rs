@@ -1,7 +1,7 @@
 //! The actor side of goalrl: environments, tasks, the rollout and the actor worker.
 //!
 //! # Layout
-//! - [`env`]: bodies behind the [`env::Body`] trait (point mass, HalfCheetah, Ant: Gymnasium's,
+//! - [`body`]: bodies behind the [`body::Body`] trait (point mass, HalfCheetah, Ant: Gymnasium's,
 //!   and rllab's for AntGather).
 //! - [`task`]: tasks that wrap a body (random goals, gather, rllab's sensor gather) behind
 //!   [`task::Task`].
@@ -11,8 +11,8 @@
 //! - [`worker`]: the actor process's loop over iceoryx2 (connect, check the spec, produce
 //!   fragments within the learner's flow control, pick up parameters).
 
+pub mod body;
 pub mod embedding;
-pub mod env;
 pub mod rollout;
 pub mod task;
 pub mod trace;

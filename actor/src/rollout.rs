@@ -9,8 +9,8 @@
 //!
 //! The goal embedding z_t = φ(s_t) is [`crate::embedding`]'s.
 
+use crate::body::EndReason;
 use crate::embedding::{Embedding, Phi};
-use crate::env::EndReason;
 use crate::task::Task;
 use crate::trace::{Trace, TraceObject, TraceStep};
 use goalrl_agent::agent::{Agent, AgentKind};
@@ -126,7 +126,7 @@ pub struct Rollout {
     z_buf: Vec<f32>,
     values: Vec<f32>,
     /// Evaluation: mean actions and mean goals.
-    pub deterministic: bool,
+    pub mean_policy: bool,
     /// Evaluation: records environment 0's current episode while set and not `done`.
     pub trace: Option<Trace>,
 }
@@ -170,7 +170,7 @@ impl Rollout {
             x: Vec::new(),
             z_buf: Vec::new(),
             values: Vec::new(),
-            deterministic: false,
+            mean_policy: false,
             trace: None,
         };
         for env in 0..b {
@@ -226,7 +226,7 @@ impl Rollout {
             None => self.embed(env, &mut z),
         }
         let action = match &self.agent.setter {
-            Some(setter) => setter.act(p, &z, &parts, self.deterministic, &mut self.rng),
+            Some(setter) => setter.act(p, &z, &parts, self.mean_policy, &mut self.rng),
             None => self.random_part(&parts),
         };
         let slot = &mut self.goals[env];
@@ -338,7 +338,7 @@ impl Rollout {
                 &self.inputs,
                 &mut self.state,
                 &mut self.scratch,
-                self.deterministic,
+                self.mean_policy,
                 &mut self.rng,
                 &mut self.out,
             );
@@ -355,6 +355,7 @@ impl Rollout {
     /// Environment `b`'s step `t` of a fragment, with the action the batched forward sampled:
     /// the step, its reward and bootstrap into `body`, the goal's and the episode's bookkeeping,
     /// and the next input.
+    #[allow(clippy::too_many_arguments)] // the hot loop's operands, each a different buffer
     fn step_env(
         &mut self,
         p: &[f32],

@@ -4,6 +4,7 @@
 //! (`local::Service`, `goalrl train --serial`).
 
 use crate::rollout::{Rollout, Sink};
+use goalrl_agent::agent::Agent;
 use goalrl_protocol::ipc::{FragmentPublisher, Services, TransportError, node};
 use goalrl_protocol::ports::{ActorPorts, told_to_stop};
 use goalrl_protocol::{
@@ -41,12 +42,6 @@ pub enum ActorError {
     Mismatch(String),
     #[error("lost the learner: {0}")]
     Lost(String),
-}
-
-/// Why the loop ended.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ActorExit {
-    Shutdown,
 }
 
 struct FragmentSink<'a, S: iceoryx2::service::Service> {
@@ -92,9 +87,9 @@ pub fn run<S: iceoryx2::service::Service>(
     mut rollout: Rollout,
     args: &ActorArgs,
     stop: &AtomicBool,
-) -> Result<ActorExit, ActorError> {
+) -> Result<(), ActorError> {
     let node = node::<S>(&format!("goalrl-actor-{}", args.actor_id))?;
-    let Some(services) = open_services(&node, args, stop)? else { return Ok(ActorExit::Shutdown) };
+    let Some(services) = open_services(&node, args, stop)? else { return Ok(()) };
     let envs = rollout.envs();
     let (rl, sl) = (rollout.reacher_layout, rollout.setter_layout);
     let ActorPorts {
@@ -114,7 +109,9 @@ pub fn run<S: iceoryx2::service::Service>(
     };
     let hash = args.expected.layout_hash;
     let mut snap = Snapshot { params: vec![0.0f32; args.expected.param_len], version: 0 };
-    handshake(&spec_sub, &params_sub, &listener, args, stop, &mut snap)?;
+    if !handshake(&spec_sub, &params_sub, &listener, args, &rollout.agent, stop, &mut snap)? {
+        return Ok(());
+    }
     let version = snap.version;
     tracing::info!(actor = args.actor_id, envs, version, "connected to the learner");
 
@@ -152,14 +149,14 @@ pub fn run<S: iceoryx2::service::Service>(
     loop {
         // ---- stop when told
         if shutdown() {
-            return Ok(ActorExit::Shutdown);
+            return Ok(());
         }
         // ---- flow control: a new round only while it fits beside what the learner has not taken
         if !args.deterministic {
             match wait_for_room(&mut credits, &acks_sub, &listener, args, reacher_sent, envs, &shutdown)? {
-                Room::Shutdown => return Ok(ActorExit::Shutdown),
+                Room::Shutdown => return Ok(()),
                 Room::AfterWaiting => {
-                    take_params(&params_sub, hash, &mut snap, None)?;
+                    take_params(&params_sub, &rollout.agent, hash, &mut snap, None)?;
                 }
                 Room::AtOnce => {}
             }
@@ -177,28 +174,33 @@ pub fn run<S: iceoryx2::service::Service>(
         // ---- newest parameters, at the fragment boundary
         if args.deterministic {
             let need = (reacher_sent, sink.sent);
-            wait_for("acknowledgement", &mut || take_params(&params_sub, hash, &mut snap, Some(need)))?;
+            if !wait_for("acknowledgement", &mut || {
+                take_params(&params_sub, &rollout.agent, hash, &mut snap, Some(need))
+            })? {
+                return Ok(());
+            }
         } else {
-            take_params(&params_sub, hash, &mut snap, None)?;
+            take_params(&params_sub, &rollout.agent, hash, &mut snap, None)?;
         }
     }
 }
 
-/// Polls `f` until it says done, waking on the learner's events, until `timeout` or `stop`.
+/// Polls `f` until it says done (true), waking on the learner's events; false when `stop` is
+/// set first, an error after `timeout`.
 fn wait_until<S: iceoryx2::service::Service>(
     listener: &Listener<S>,
     stop: &AtomicBool,
     timeout: Duration,
     what: &str,
     f: &mut dyn FnMut() -> Result<bool, ActorError>,
-) -> Result<(), ActorError> {
+) -> Result<bool, ActorError> {
     let start = Instant::now();
     loop {
         if f()? {
-            return Ok(());
+            return Ok(true);
         }
         if stop.load(Ordering::Relaxed) {
-            return Err(ActorError::Lost("stopped".into()));
+            return Ok(false);
         }
         if start.elapsed() > timeout {
             return Err(ActorError::Lost(format!("no {what} within {} s", timeout.as_secs())));
@@ -207,17 +209,19 @@ fn wait_until<S: iceoryx2::service::Service>(
     }
 }
 
-/// The learner's run spec must match this actor's own; then its first parameters.
+/// The learner's run spec must match this actor's own; then its first parameters. False when
+/// stopped first.
 fn handshake<S: iceoryx2::service::Service>(
     spec_sub: &Subscriber<S, [u8], ()>,
     params_sub: &Subscriber<S, [f32], ParamHeader>,
     listener: &Listener<S>,
     args: &ActorArgs,
+    agent: &Agent,
     stop: &AtomicBool,
     snap: &mut Snapshot,
-) -> Result<(), ActorError> {
+) -> Result<bool, ActorError> {
     let timeout = args.connect_timeout;
-    wait_until(listener, stop, timeout, "run spec", &mut || match spec_sub.receive() {
+    let spec = wait_until(listener, stop, timeout, "run spec", &mut || match spec_sub.receive() {
         Ok(Some(s)) => {
             let spec = RunSpec::decode(s.payload()).map_err(|e| ActorError::Mismatch(e.to_string()))?;
             spec.check_against(&args.expected).map_err(|e| ActorError::Mismatch(e.to_string()))?;
@@ -227,7 +231,10 @@ fn handshake<S: iceoryx2::service::Service>(
         Err(e) => Err(ActorError::Lost(format!("{e:?}"))),
     })?;
     let hash = args.expected.layout_hash;
-    wait_until(listener, stop, timeout, "parameters", &mut || take_params(params_sub, hash, snap, None))
+    Ok(spec
+        && wait_until(listener, stop, timeout, "parameters", &mut || {
+            take_params(params_sub, agent, hash, snap, None)
+        })?)
 }
 
 /// One πR fragment per environment, written in place into loaned samples and sent.
@@ -399,6 +406,7 @@ struct Snapshot {
 /// counters cover (πR, πS) fragments sent. Returns whether one was taken.
 fn take_params<S: iceoryx2::service::Service>(
     sub: &Subscriber<S, [f32], ParamHeader>,
+    agent: &Agent,
     hash: u64,
     snap: &mut Snapshot,
     need: Option<(u64, u64)>,
@@ -414,6 +422,10 @@ fn take_params<S: iceoryx2::service::Service>(
         snap.params.copy_from_slice(s.payload());
         snap.version = h.version;
         got = true;
+    }
+    // A snapshot with a non-finite value would make every action NaN: refuse the run, naming it.
+    if got && let Err(e) = agent.check_params(&snap.params, hash) {
+        return Err(ActorError::Mismatch(format!("parameter snapshot version {}: {e}", snap.version)));
     }
     Ok(got)
 }

@@ -2,8 +2,8 @@
 //! every part scaled to about [−1, 1], one flag per apple that flips when the apple is taken,
 //! and refused where it is not defined, naming the key.
 
+use goalrl_actor::body::{BodyConfig, BodyKind, point_mass};
 use goalrl_actor::embedding::{AttentionInput, Embedding, Phi};
-use goalrl_actor::env::{BodyConfig, BodyKind, point_mass};
 use goalrl_actor::task::{ObjectKind, Task, TaskConfig, TaskKind, make_task};
 use goalrl_agent::attention::{AttentionConfig, AttentionKind};
 use goalrl_agent::setter::SetterAction;

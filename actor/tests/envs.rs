@@ -1,14 +1,14 @@
 //! Every body and task against its definition: dimensions, dynamics, rewards, termination,
 //! seeding and bad input.
 
-use goalrl_actor::env::{
+use goalrl_actor::body::{
     Ant, AntVariant, Body, BodyConfig, BodyKind, EndReason, EnvError, HalfCheetah, PointMass, assets_dir,
     make_body,
 };
 use goalrl_actor::task::{ObjectKind, TaskConfig, TaskKind, make_task};
 
 fn body(kind: BodyKind) -> BodyConfig {
-    BodyConfig { body: kind, ..Default::default() }
+    BodyConfig { kind, ..Default::default() }
 }
 
 fn task(kind: TaskKind) -> TaskConfig {
@@ -264,7 +264,7 @@ fn bad_actions_are_errors_not_panics_or_clamps() {
 #[test]
 fn missing_model_names_the_path_and_setup() {
     let cfg = BodyConfig {
-        body: BodyKind::Ant,
+        kind: BodyKind::Ant,
         assets_dir: Some("/nonexistent/assets".into()),
         ..Default::default()
     };

@@ -1,7 +1,7 @@
 //! Replays rollouts recorded from Gymnasium 1.4.0 + MuJoCo 3.17.0 (see fixtures/gen_gymnasium.py)
 //! and checks observations, every reward term and termination within 1e-5.
 
-use goalrl_actor::env::{Ant, AntVariant, Body, HalfCheetah, assets_dir};
+use goalrl_actor::body::{Ant, AntVariant, Body, HalfCheetah, assets_dir};
 use serde_json::Value;
 
 const TOL: f64 = 1e-5;

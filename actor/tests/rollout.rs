@@ -2,8 +2,8 @@
 //! episode ends inside a fragment, the bootstrap input, and the LSTM state each fragment
 //! carries (re-derived by unrolling the network over the previous fragment).
 
+use goalrl_actor::body::{Body, PointMass};
 use goalrl_actor::embedding::{Embedding, Phi};
-use goalrl_actor::env::{Body, PointMass};
 use goalrl_actor::rollout::{Rollout, RolloutConfig, Sink};
 use goalrl_actor::task::{EpisodeCounters, Task, TaskSpec, TaskStep};
 use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
@@ -26,7 +26,7 @@ impl Task for Counting {
         self.obs = [0.0, (seed % 1000) as f64];
         self.stats = EpisodeCounters::default();
     }
-    fn step(&mut self, action: &[f32]) -> Result<TaskStep, goalrl_actor::env::EnvError> {
+    fn step(&mut self, action: &[f32]) -> Result<TaskStep, goalrl_actor::body::EnvError> {
         assert_eq!(action.len(), 2);
         self.obs[0] += 1.0;
         self.stats.steps += 1;

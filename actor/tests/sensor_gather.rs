@@ -3,7 +3,7 @@
 //! lack of termination; the task's layout, sensors (against a slow re-derivation), catching,
 //! clearing and time limit.
 
-use goalrl_actor::env::{Ant, AntVariant, Body, BodyConfig, BodyKind, assets_dir};
+use goalrl_actor::body::{Ant, AntVariant, Body, BodyConfig, BodyKind, assets_dir};
 use goalrl_actor::task::{ObjectKind, SensorGather, Task, TaskConfig, TaskKind, make_task};
 use std::f64::consts::{PI, TAU};
 
@@ -91,7 +91,7 @@ fn walls_stand_at_eleven() {
 #[test]
 fn objects_lie_on_distinct_even_grid_points_away_from_the_origin() {
     let mut t =
-        make_task(&BodyConfig { body: BodyKind::AntRllab, ..Default::default() }, &protocol()).unwrap();
+        make_task(&BodyConfig { kind: BodyKind::AntRllab, ..Default::default() }, &protocol()).unwrap();
     assert_eq!((t.spec().obs_dim, t.spec().episode_len), (29 + 10 + 10 + 1, 500));
     let mut seen_corners = [false; 2];
     for seed in 0..200 {
@@ -147,7 +147,7 @@ fn expected_readings(t: &dyn Task, range: f64, bins: usize) -> Vec<f64> {
 #[test]
 fn sensors_match_a_slow_rederivation() {
     let mut t =
-        make_task(&BodyConfig { body: BodyKind::AntRllab, ..Default::default() }, &protocol()).unwrap();
+        make_task(&BodyConfig { kind: BodyKind::AntRllab, ..Default::default() }, &protocol()).unwrap();
     let mut lit = 0;
     for seed in 0..3 {
         t.reset(seed);
@@ -198,7 +198,7 @@ fn objects_are_caught_within_one_and_the_episode_ends_when_all_are() {
 #[test]
 fn an_uncleared_episode_is_cut_at_500_steps() {
     let mut t =
-        make_task(&BodyConfig { body: BodyKind::AntRllab, ..Default::default() }, &protocol()).unwrap();
+        make_task(&BodyConfig { kind: BodyKind::AntRllab, ..Default::default() }, &protocol()).unwrap();
     t.reset(1);
     for step in 1..=500 {
         let s = t.step(&[0.0; 8]).unwrap();
@@ -209,7 +209,7 @@ fn an_uncleared_episode_is_cut_at_500_steps() {
 
 #[test]
 fn bad_layouts_name_the_key() {
-    let body = BodyConfig { body: BodyKind::AntRllab, ..Default::default() };
+    let body = BodyConfig { kind: BodyKind::AntRllab, ..Default::default() };
     for (cfg, key) in [
         (TaskConfig { placement_range: 9.0, ..protocol() }, "task.placement_range"),
         (TaskConfig { apples: 200, ..protocol() }, "task.apples"),

@@ -3,8 +3,8 @@
 //! goal, the bootstrap column, and the attended part recorded per goal — each checked against a
 //! slow re-derivation of the goal schedule written from the rules, not from the rollout.
 
+use goalrl_actor::body::{Body, BodyKind, PointMass};
 use goalrl_actor::embedding::{Embedding, Phi};
-use goalrl_actor::env::{Body, BodyKind, PointMass};
 use goalrl_actor::rollout::{Rollout, RolloutConfig, Sink};
 use goalrl_actor::task::{EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep};
 use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
@@ -81,7 +81,7 @@ impl Task for Scripted {
         self.stats = EpisodeCounters::default();
         self.refresh();
     }
-    fn step(&mut self, _: &[f32]) -> Result<TaskStep, goalrl_actor::env::EnvError> {
+    fn step(&mut self, _: &[f32]) -> Result<TaskStep, goalrl_actor::body::EnvError> {
         self.s += 1;
         self.stats.steps += 1;
         self.refresh();

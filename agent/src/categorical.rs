@@ -5,9 +5,9 @@
 use crate::activation::softmax;
 use rand::Rng;
 
-/// Samples an index from probabilities `p` (or takes the arg-max when `deterministic`).
-pub fn sample(p: &[f32], deterministic: bool, rng: &mut impl Rng) -> usize {
-    if deterministic {
+/// Samples an index from probabilities `p` (or takes the arg-max when `arg_max`).
+pub fn sample(p: &[f32], arg_max: bool, rng: &mut impl Rng) -> usize {
+    if arg_max {
         return p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|(i, _)| i).unwrap_or(0);
     }
     let u: f32 = rng.random();

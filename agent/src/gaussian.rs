@@ -44,10 +44,10 @@ impl Spherical {
         self.max_var * sigmoid(out[self.dim]) + self.var_floor
     }
 
-    /// Samples an action (or takes the mean when `deterministic`) into `action`; returns log π.
-    pub fn sample(&self, out: &[f32], action: &mut [f32], deterministic: bool, rng: &mut impl Rng) -> f32 {
+    /// Samples an action (or takes the mean when `mean`) into `action`; returns log π.
+    pub fn sample(&self, out: &[f32], action: &mut [f32], mean: bool, rng: &mut impl Rng) -> f32 {
         let var = self.params(out, action);
-        if !deterministic {
+        if !mean {
             let std = var.sqrt();
             for a in action.iter_mut() {
                 *a += std * rng.sample::<f32, _>(StandardNormal);

@@ -227,6 +227,7 @@ impl Lstm {
     /// Backward through time of the unroll in `cache`. `dh` (H × TB) is dL/dh_t from above.
     /// Accumulates dW, db into `g`; writes dL/dx (I × TB) into `dx` when asked. The gradient
     /// of the state given at t = 0 is dropped (truncated BPTT).
+    #[allow(clippy::too_many_arguments)] // the kernel's operands, each a different buffer
     pub fn backward(
         &self,
         p: &[f32],

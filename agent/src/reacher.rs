@@ -166,14 +166,15 @@ impl Reacher {
     }
 
     /// One step for B environments: inputs (input_dim × B) → actions, log π, V; the state
-    /// advances in place. `deterministic` takes the mean action (evaluation).
+    /// advances in place. `mean` takes the mean action (evaluation).
+    #[allow(clippy::too_many_arguments)] // the batched step's operands, each a different buffer
     pub fn act(
         &self,
         p: &[f32],
         inputs: &[f32],
         state: &mut ReacherState,
         scratch: &mut ActScratch,
-        deterministic: bool,
+        mean: bool,
         rng: &mut impl Rng,
         out: &mut ActOutput,
     ) {
@@ -195,7 +196,7 @@ impl Reacher {
         );
         for j in 0..b {
             let a = &mut out.actions[j * self.act_dim..(j + 1) * self.act_dim];
-            out.logp[j] = self.head.sample(&scratch.y[j * o..(j + 1) * o], a, deterministic, rng);
+            out.logp[j] = self.head.sample(&scratch.y[j * o..(j + 1) * o], a, mean, rng);
         }
         self.critic.step(
             p,

@@ -258,15 +258,9 @@ impl Setter {
     }
 
     /// Sets a goal for one environment. `z` is the fixed embedding (ignored with attention);
-    /// `x` the attention input (ignored without).
-    pub fn act(
-        &self,
-        p: &[f32],
-        z: &[f32],
-        x: &[f32],
-        deterministic: bool,
-        rng: &mut impl Rng,
-    ) -> SetterAction {
+    /// `x` the attention input (ignored without); `mean` takes the mean goal and the most
+    /// likely part (evaluation).
+    pub fn act(&self, p: &[f32], z: &[f32], x: &[f32], mean: bool, rng: &mut impl Rng) -> SetterAction {
         let k = self.goal_dim;
         let mut ws = SetterWorkspace::default();
         let mut out = SetterAction { var: p[self.var.offset], ..Default::default() };
@@ -277,7 +271,7 @@ impl Setter {
                 out.weights = vec![0.0; att.parts];
                 softmax(ws.logits.as_slice(), &mut out.weights);
                 // Soft attention records its arg-max as the choice (for the trace).
-                out.choice = categorical::sample(&out.weights, deterministic || !att.hard(), rng);
+                out.choice = categorical::sample(&out.weights, mean || !att.hard(), rng);
                 let mut z = vec![0.0; k];
                 attend(att.cfg.kind, att.cfg.goal_scale, x, &out.weights, out.choice, &mut z);
                 z
@@ -289,7 +283,7 @@ impl Setter {
         out.goal = out
             .mean
             .iter()
-            .map(|&m| if deterministic { m } else { m + std * rng.sample::<f32, _>(StandardNormal) })
+            .map(|&m| if mean { m } else { m + std * rng.sample::<f32, _>(StandardNormal) })
             .collect();
         self.critic_forward(p, &out.z, &mut ws.c_hidden, &mut ws.values);
         out.value = ws.values[0];

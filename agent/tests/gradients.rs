@@ -336,6 +336,7 @@ fn reference_unroll(
 
 /// The surrogate A3C loss in f64 with the targets and advantages held fixed (they are
 /// constants of the gradient: A3C does not differentiate through them).
+#[allow(clippy::too_many_arguments)] // a reference written out from its equation, every term named
 fn reacher_reference(
     q: &[f64],
     r: &Reacher,

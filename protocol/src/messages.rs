@@ -4,7 +4,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever a message or body layout changes.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The name of a run's service: `goalrl/<run-id>/<what>`.
 pub fn service_name(run_id: &str, what: &str) -> String {

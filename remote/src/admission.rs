@@ -3,7 +3,7 @@
 //! with the reason. A group that falls silent is marked lost (its late fragments are dropped);
 //! one that rejoins under its name gets its ids back.
 
-use crate::wire::{JoinReply, JoinRequest};
+use crate::wire::{JoinReply, JoinRequest, Traffic};
 use goalrl_protocol::PROTOCOL_VERSION;
 use std::time::{Duration, Instant};
 
@@ -16,6 +16,8 @@ pub struct Group {
     pub actors: u32,
     pub last_heard: Instant,
     pub lost: bool,
+    /// What the group last said it has sent and received (its heartbeat).
+    pub traffic: Traffic,
 }
 
 /// The learner side's table of remote actor groups.
@@ -103,6 +105,7 @@ impl Admission {
             actors: req.actors,
             last_heard: now,
             lost: false,
+            traffic: Traffic::default(),
         });
         Ok(self.groups.last().expect("just pushed"))
     }
@@ -129,6 +132,13 @@ impl Admission {
         let g = self.groups.iter_mut().find(|g| g.token == token && !g.lost)?;
         g.last_heard = now;
         Some(g)
+    }
+
+    /// A heartbeat from the group with this token: its traffic so far.
+    pub fn report(&mut self, token: &str, traffic: Traffic) {
+        if let Some(g) = self.groups.iter_mut().find(|g| g.token == token) {
+            g.traffic = traffic;
+        }
     }
 
     /// Marks groups silent for too long as lost; returns their names.

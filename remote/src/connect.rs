@@ -3,7 +3,8 @@
 //! publishes its spec), relaying their fragments and episodes to the learner and the learner's
 //! parameters, acknowledgements and shutdown to them.
 
-use crate::wire::{self, Alive, JoinReply, JoinRequest, ParamsRequest, params_reply};
+pub use crate::wire::Traffic;
+use crate::wire::{self, JoinReply, JoinRequest, ParamsRequest, params_reply};
 use crate::{GatewayError, ipc_err, keys, zerr};
 use goalrl_protocol::ipc::{Services, Sizes, node};
 use goalrl_protocol::ports::LearnerPorts;
@@ -107,23 +108,6 @@ pub enum RelayExit {
     Shutdown,
     /// The learner no longer knows this group or went silent: join again.
     Rejoin(String),
-}
-
-/// What a group has sent and received.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Traffic {
-    pub fragments: u64,
-    pub env_steps: u64,
-    pub snapshots: u64,
-    pub bytes_up: u64,
-    pub bytes_down: u64,
-}
-
-impl Traffic {
-    /// Bytes on the wire (both ways, payloads) per env step sent.
-    pub fn bytes_per_step(&self) -> f64 {
-        (self.bytes_up + self.bytes_down) as f64 / self.env_steps.max(1) as f64
-    }
 }
 
 /// What the parameter puller hands the relay loop.
@@ -322,13 +306,7 @@ fn relay_loop<S: iceoryx2::service::Service>(
         // ---- heartbeat; late local subscribers get the spec and snapshot on a refresh
         let now = Instant::now();
         if now.duration_since(last_alive) > Duration::from_millis(500) {
-            let alive = Alive {
-                fragments_sent: t.fragments,
-                env_steps_sent: t.env_steps,
-                bytes_sent: t.bytes_up,
-                bytes_received: t.bytes_down,
-            };
-            links.alive_out.put(wire::encode(&alive)).wait().map_err(zerr("alive"))?;
+            links.alive_out.put(wire::encode(&*t)).wait().map_err(zerr("alive"))?;
             last_alive = now;
         }
         if now.duration_since(last_refresh) > Duration::from_millis(100) {

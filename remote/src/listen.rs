@@ -39,9 +39,10 @@ pub struct Relayed {
     pub fragments: u64,
     pub env_steps: u64,
     pub episodes: u64,
-    pub snapshots_sent: u64,
-    pub bytes_in: u64,
-    pub bytes_out: u64,
+    /// As in [`Traffic`](crate::wire::Traffic): up toward the learner, down toward the actors.
+    pub snapshots: u64,
+    pub bytes_up: u64,
+    pub bytes_down: u64,
     /// Messages under unknown or lost tokens, of the wrong size, or from outside a group's ids.
     pub dropped: u64,
 }
@@ -209,6 +210,17 @@ pub fn serve<S: iceoryx2::service::Service>(
         if now.duration_since(last_status) > Duration::from_secs(10) {
             let (groups, live_actors) = (g.admission.groups.len(), g.admission.live_actors());
             tracing::info!(groups, live_actors, relayed = ?g.relayed, "gateway");
+            for grp in g.admission.groups.iter().filter(|grp| !grp.lost) {
+                let t = grp.traffic;
+                tracing::info!(
+                    group = %grp.name,
+                    fragments = t.fragments,
+                    env_steps = t.env_steps,
+                    snapshots = t.snapshots,
+                    bytes_per_env_step = format!("{:.1}", t.bytes_per_step()),
+                    "remote group traffic"
+                );
+            }
             last_status = now;
         }
         if !busy {
@@ -227,7 +239,7 @@ impl<S: iceoryx2::service::Service> Gateway<S> {
         while let Ok(Some(sample)) = links.groups.try_recv() {
             any = true;
             let bytes = sample.payload().to_bytes();
-            self.relayed.bytes_in += bytes.len() as u64;
+            self.relayed.bytes_up += bytes.len() as u64;
             if self.relay_in(sample.key_expr().as_str(), &bytes, now) {
                 sent = true;
             } else {
@@ -280,7 +292,13 @@ impl<S: iceoryx2::service::Service> Gateway<S> {
                 }
                 _ => false,
             },
-            "alive" => true,
+            "alive" => match wire::decode::<wire::Traffic>("heartbeat", bytes) {
+                Ok(t) => {
+                    self.admission.report(token, t);
+                    true
+                }
+                Err(_) => false,
+            },
             _ => false,
         }
     }
@@ -315,7 +333,7 @@ impl<S: iceoryx2::service::Service> Gateway<S> {
                     self.waiting.push(Waiting { query, have: r.have, since: now });
                 }
                 _ => {
-                    self.relayed.bytes_out += 1;
+                    self.relayed.bytes_down += 1;
                     let _ = query.reply(query.key_expr().clone(), vec![params_reply::UNKNOWN_GROUP]).wait();
                 }
             }
@@ -339,9 +357,9 @@ impl<S: iceoryx2::service::Service> Gateway<S> {
                 _ => return true,
             };
             if reply.len() > 1 {
-                relayed.snapshots_sent += 1;
+                relayed.snapshots += 1;
             }
-            relayed.bytes_out += reply.len() as u64;
+            relayed.bytes_down += reply.len() as u64;
             let _ = w.query.reply(w.query.key_expr().clone(), reply.to_vec()).wait();
             false
         });
@@ -355,7 +373,7 @@ impl<S: iceoryx2::service::Service> Gateway<S> {
             acks = Some(wire::encode_u64s(s.payload()));
         }
         if let Some(a) = acks {
-            self.relayed.bytes_out += a.len() as u64;
+            self.relayed.bytes_down += a.len() as u64;
             links.acks_out.put(a).wait().map_err(zerr(keys::ACKS))?;
         }
         Ok(())

@@ -221,13 +221,24 @@ pub mod params_reply {
     pub const UNKNOWN_GROUP: u8 = 2;
 }
 
-/// A group's heartbeat, with what it has sent so far.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Alive {
-    pub fragments_sent: u64,
-    pub env_steps_sent: u64,
-    pub bytes_sent: u64,
-    pub bytes_received: u64,
+/// What crossed the network between an actor group and the learner's host, counted the same
+/// way at both ends: "up" is toward the learner, "down" toward the actors; bytes are payloads.
+/// A group sends its own as its heartbeat.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Traffic {
+    pub fragments: u64,
+    /// Env steps in the πR fragments.
+    pub env_steps: u64,
+    pub snapshots: u64,
+    pub bytes_up: u64,
+    pub bytes_down: u64,
+}
+
+impl Traffic {
+    /// Bytes on the wire (both ways) per env step sent.
+    pub fn bytes_per_step(&self) -> f64 {
+        (self.bytes_up + self.bytes_down) as f64 / self.env_steps.max(1) as f64
+    }
 }
 
 pub fn encode<T: Serialize>(x: &T) -> Vec<u8> {

@@ -5,8 +5,8 @@ pub mod ipc;
 pub mod system;
 
 use anyhow::{Result, bail};
-use goalrl_actor::env::{Ant, AntVariant, Body, HalfCheetah, MujocoBody, PointMass, assets_dir};
-use goalrl_actor::env::{BodyConfig, BodyKind};
+use goalrl_actor::body::{Ant, AntVariant, Body, HalfCheetah, MujocoBody, PointMass, assets_dir};
+use goalrl_actor::body::{BodyConfig, BodyKind};
 use goalrl_actor::task::{TaskConfig, TaskKind, make_task};
 use rand::{Rng, SeedableRng};
 use serde_json::json;
@@ -64,7 +64,7 @@ fn envs(scale: f64) -> Result<Vec<serde_json::Value>> {
     rows.push(json!({"bench": "env.point_mass", "steps_per_s": r}));
 
     let cfg = TaskConfig { kind: TaskKind::Gather, ..Default::default() };
-    let mut gather = make_task(&BodyConfig { body: BodyKind::PointMass, ..Default::default() }, &cfg)?;
+    let mut gather = make_task(&BodyConfig { kind: BodyKind::PointMass, ..Default::default() }, &cfg)?;
     gather.reset(0);
     let mut episode = 0;
     let r = rate(budget, |n| {
@@ -117,7 +117,7 @@ fn mujoco_row<E: Body>(
             for (c, &a) in data.ctrl_mut().iter_mut().zip(&actions[n % 1024]) {
                 *c = a as f64;
             }
-            for _ in 0..goalrl_actor::env::FRAME_SKIP {
+            for _ in 0..goalrl_actor::body::FRAME_SKIP {
                 data.step();
             }
             if n % 1000 == 999 {

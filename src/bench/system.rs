@@ -14,7 +14,7 @@
 use crate::config::Config;
 use crate::run::{periodic_eval, setup};
 use anyhow::{Context, Result};
-use goalrl_actor::env::BodyKind;
+use goalrl_actor::body::BodyKind;
 use goalrl_actor::rollout::Sink;
 use goalrl_protocol::{FragmentHeader, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION};
 use serde_json::json;
@@ -31,7 +31,7 @@ fn thread_cpu_s() -> f64 {
 /// CPU µs per env step of the body's physics alone, random actions in [−1, 1], a reset every
 /// 1000 steps (and whenever the Ant falls, as an episode would).
 fn bare_physics_cpu_us(body: BodyKind, seconds: f64) -> Result<f64> {
-    use goalrl_actor::env::{
+    use goalrl_actor::body::{
         Ant, AntVariant, Body, FRAME_SKIP, HalfCheetah, MujocoBody, PointMass, assets_dir,
     };
     use rand::{Rng, SeedableRng};
@@ -319,9 +319,9 @@ pub fn run(scale: f64, only: Option<&str>) -> Result<Vec<serde_json::Value>> {
             // The bare physics just before and just after the run: this host's speed moves by
             // ±20% within minutes, and the two figures show whether it moved during the run.
             let bare_seconds = (seconds / 12.0).max(2.0);
-            let before = bare_physics_cpu_us(cfg.env.body, bare_seconds)?;
+            let before = bare_physics_cpu_us(cfg.body.kind, bare_seconds)?;
             let mut row = system(path, name, actors, remote, seconds)?;
-            let after = bare_physics_cpu_us(cfg.env.body, bare_seconds)?;
+            let after = bare_physics_cpu_us(cfg.body.kind, bare_seconds)?;
             let bare = 0.5 * (before + after);
             if actors == 2 && !remote {
                 local_2 = row["steps_per_s"].as_f64();

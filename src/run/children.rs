@@ -232,7 +232,7 @@ impl Spawner<'_> {
         remote_slots: usize,
     ) -> Result<tokio::process::Child> {
         let mut c = self.command("learner", run_id);
-        c.args(["--actors", &(self.actors + remote_slots).to_string()])
+        c.args(["--actor-slots", &(self.actors + remote_slots).to_string()])
             .arg("--log-file")
             .arg(self.run_dir.join("learner.log"));
         if resume {

@@ -178,13 +178,7 @@ fn group_sizes(a: &GroupArgs, joined: &Joined) -> Result<(Sizes, usize)> {
     let path = a.run_dir.join("config.toml");
     std::fs::write(&path, &joined.spec.config_toml).with_context(|| format!("writing {}", path.display()))?;
     let config = Config::load(&path, &[]).context("the learner's config does not load on this host")?;
-    let sizes = Sizes {
-        actors: joined.first_actor as usize + a.count,
-        envs_per_actor: config.run.envs_per_actor,
-        reacher_len: joined.spec.reacher_len,
-        setter_len: joined.spec.setter_len,
-        param_len: joined.spec.param_len,
-    };
+    let sizes = super::setup::sizes(&config, &joined.spec, joined.first_actor as usize + a.count);
     Ok((sizes, config.run.max_in_flight))
 }
 

@@ -1,12 +1,12 @@
 //! The processes `goalrl train` starts (`goalrl learner`, `goalrl actor`, `goalrl gateway`):
 //! each loads the run's config, builds its component and runs it until it is told to stop.
 
-use super::setup::{actor_args, batcher, learner, learner_args, rollout, setup};
+use super::setup::{LearnerRun, actor_args, batcher, learner, learner_args, rollout, setup};
 use crate::config::Config;
 use anyhow::{Context, Result, bail};
 use goalrl_actor::worker::ActorError;
 use goalrl_learner::worker::LearnerExit;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -47,34 +47,19 @@ pub(crate) fn exit_code(e: LearnerExit) -> i32 {
     }
 }
 
-/// What the supervisor passes to `goalrl learner`.
-#[derive(Clone, Debug)]
-pub struct LearnerProcessArgs {
-    pub run_dir: PathBuf,
-    pub run_id: String,
-    /// Actor ids the services have room for (local and remote).
-    pub actors: usize,
-    pub resume: bool,
-    pub deterministic: bool,
-    /// The run takes remote actors (see `LearnerArgs`).
-    pub publish_each_update: bool,
-}
-
 /// `goalrl learner`: returns the process exit code.
-pub fn learner_process(a: &LearnerProcessArgs) -> Result<i32> {
-    let LearnerProcessArgs { run_dir, run_id, actors, resume, deterministic, publish_each_update } = a;
-    let (run_dir, actors, resume, deterministic) = (run_dir.as_path(), *actors, *resume, *deterministic);
-    let publish_each_update = *publish_each_update;
+pub fn learner_process(run: &LearnerRun) -> Result<i32> {
+    let run_dir = run.run_dir.as_path();
     let config = Config::load(&run_dir.join("config.toml"), &[])?;
-    let s = setup(&config, run_id)?;
-    let (learner, wall) = learner(&config, &s, run_dir, resume)?;
+    let s = setup(&config, &run.run_id)?;
+    let (learner, wall) = learner(&config, &s, run_dir, run.resume)?;
     let batcher = batcher(&s, &learner);
     // For whoever needs to signal the learner itself (a user, a job system, the tests).
     std::fs::write(run_dir.join("learner.pid"), format!("{}\n", std::process::id()))
         .with_context(|| format!("writing {}/learner.pid", run_dir.display()))?;
     let stop = stop_on_signals();
     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
-    let args = learner_args(&config, &s, run_dir, run_id, actors, deterministic, wall, publish_each_update);
+    let args = learner_args(&config, &s, run, wall);
     let (exit, _) =
         goalrl_learner::worker::run::<iceoryx2::service::ipc::Service>(learner, batcher, &args, &stop)?;
     Ok(exit_code(exit))
@@ -98,16 +83,7 @@ pub fn actor_process(
     let s = setup(&config, run_id)?;
     let ro = rollout(&config, s.agent.clone(), actor_id)?;
     let stop = stop_on_signals();
-    let mut args = actor_args(&config, &s, run_id, actor_id, deterministic);
-    if let Some(m) = max_in_flight {
-        if m < config.run.envs_per_actor {
-            bail!(
-                "--max-in-flight {m} is below run.envs_per_actor ({}): no round could start",
-                config.run.envs_per_actor
-            );
-        }
-        args.max_in_flight = m;
-    }
+    let args = actor_args(&config, &s, run_id, actor_id, deterministic, max_in_flight)?;
     match goalrl_actor::worker::run::<iceoryx2::service::ipc::Service>(ro, &args, &stop) {
         Ok(_) => Ok(exit::OK),
         Err(e @ ActorError::Mismatch(_)) => {
@@ -122,7 +98,7 @@ pub fn actor_process(
 #[cfg(feature = "remote")]
 #[derive(Clone, Debug)]
 pub struct GatewayArgs {
-    pub run_dir: PathBuf,
+    pub run_dir: std::path::PathBuf,
     pub run_id: String,
     pub listen: String,
     pub first_remote_id: u32,
@@ -140,9 +116,21 @@ pub fn gateway_process(a: &GatewayArgs) -> Result<i32> {
         build: super::setup::BUILD.to_string(),
         first_remote_id: a.first_remote_id,
         remote_slots: a.remote_slots,
-        connect_timeout: std::time::Duration::from_secs_f64(config.run.connect_timeout_s),
+        connect_timeout: super::setup::connect_timeout(&config),
     };
     let stop = stop_on_signals();
-    goalrl_remote::listen::serve::<iceoryx2::service::ipc::Service>(&args, &stop)?;
+    let r = goalrl_remote::listen::serve::<iceoryx2::service::ipc::Service>(&args, &stop)?;
+    // What crossed the network for this learner incarnation (the counts start again with it).
+    let v = serde_json::json!({
+        "fragments": r.fragments,
+        "env_steps": r.env_steps,
+        "episodes": r.episodes,
+        "snapshots": r.snapshots,
+        "bytes_up": r.bytes_up,
+        "bytes_down": r.bytes_down,
+        "dropped": r.dropped,
+    });
+    let path = a.run_dir.join("gateway.json");
+    std::fs::write(&path, format!("{v}\n")).with_context(|| format!("writing {}", path.display()))?;
     Ok(exit::OK)
 }

@@ -2,7 +2,7 @@
 //! as supervised processes or (`--serial`) as threads of this one.
 
 use super::process::{exit_code, stop_on_signals};
-use super::setup::{actor_args, batcher, learner, learner_args, rollout, setup};
+use super::setup::{LearnerRun, actor_args, batcher, learner, learner_args, rollout, setup};
 use super::supervisor::{RunArgs, supervise};
 use crate::config::Config;
 use anyhow::{Context, Result, bail};
@@ -23,8 +23,16 @@ pub fn serial(config: &Config, a: &RunArgs) -> Result<i32> {
     let batcher = batcher(&s, &learner);
     let ro = rollout(config, s.agent.clone(), 0)?;
     let stop = stop_on_signals();
-    let largs = learner_args(config, &s, run_dir, run_id, 1, deterministic, wall, false);
-    let aargs = actor_args(config, &s, run_id, 0, deterministic);
+    let run = LearnerRun {
+        run_dir: run_dir.to_path_buf(),
+        run_id: run_id.clone(),
+        actor_slots: 1,
+        resume,
+        deterministic,
+        publish_each_update: false,
+    };
+    let largs = learner_args(config, &s, &run, wall);
+    let aargs = actor_args(config, &s, run_id, 0, deterministic, None)?;
     let actor_stop = Arc::new(AtomicBool::new(false));
     let result = std::thread::scope(|scope| {
         let a_stop = actor_stop.clone();
@@ -43,19 +51,31 @@ pub fn serial(config: &Config, a: &RunArgs) -> Result<i32> {
     Ok(exit_code(exit))
 }
 
+/// What `goalrl train` is asked for (its flags, the budgets and seed already in `sets`).
+#[derive(Clone, Debug, Default)]
+pub struct TrainArgs {
+    /// The experiment's TOML (default: point-mass gather with thesis defaults).
+    pub config: Option<PathBuf>,
+    /// Continue the run in this directory instead of starting one.
+    pub resume: Option<PathBuf>,
+    /// Where a new run's files go (default: `runs/<time>-<pid>`).
+    pub run_dir: Option<PathBuf>,
+    /// `--set key=value` overrides.
+    pub sets: Vec<String>,
+    /// Actor processes (default: the number of cores).
+    pub actors: Option<usize>,
+    pub serial: bool,
+    pub deterministic: bool,
+    /// Accept remote actor groups on this Zenoh locator.
+    pub listen: Option<String>,
+}
+
 /// `goalrl train`: resolves the config (a fresh run directory, or the one to resume), then runs
 /// the learner and actors serially or as supervised processes. Returns the exit code and the
 /// run directory.
-pub fn train(
-    config: Option<&Path>,
-    resume: Option<PathBuf>,
-    run_dir: Option<PathBuf>,
-    sets: &[String],
-    actors: Option<usize>,
-    serial: bool,
-    deterministic: bool,
-    listen: Option<String>,
-) -> Result<(i32, PathBuf)> {
+pub fn train(a: TrainArgs) -> Result<(i32, PathBuf)> {
+    let TrainArgs { config, resume, run_dir, sets, actors, serial, deterministic, listen } = a;
+    let sets = sets.as_slice();
     let (cfg, dir, resuming) = match resume {
         Some(dir) => {
             let c = Config::load(&dir.join("config.toml"), sets)?;
@@ -65,7 +85,7 @@ pub fn train(
         }
         None => {
             let c = match config {
-                Some(p) => Config::load(p, sets)?,
+                Some(p) => Config::load(&p, sets)?,
                 None => Config::parse("", sets)?,
             };
             let d = prepare_run_dir(&c, run_dir)?;

@@ -7,12 +7,12 @@
 //! then bombs, x then y). Extrinsic reward: +1 per apple, −1 per bomb, nothing else.
 
 use super::{EpisodeCounters, Object, Task, TaskConfig, TaskSpec, TaskStep, gather_step, task_rng};
-use crate::env::{Body, EnvError};
+use crate::body::{Body, EnvError};
 use rand::Rng;
 
 /// The gather task over a 2-D body.
 pub struct Gather<E: Body> {
-    env: E,
+    body: E,
     spec: TaskSpec,
     range: f64,
     min_distance: f64,
@@ -23,16 +23,16 @@ pub struct Gather<E: Body> {
 }
 
 impl<E: Body> Gather<E> {
-    pub fn new(env: E, cfg: &TaskConfig, episode_len: usize) -> Result<Self, EnvError> {
-        if env.pos_dim() != 2 {
+    pub fn new(body: E, cfg: &TaskConfig, episode_len: usize) -> Result<Self, EnvError> {
+        if body.pos_dim() != 2 {
             return Err(EnvError::Config(format!(
                 "gather needs a body that moves in the plane (point_mass or ant), not {}",
-                env.name()
+                body.name()
             )));
         }
-        let spec = TaskSpec::of_body(&env, 2 * (cfg.apples + cfg.bombs), episode_len, cfg.apples, cfg.bombs);
+        let spec = TaskSpec::of_body(&body, 2 * (cfg.apples + cfg.bombs), episode_len, cfg.apples, cfg.bombs);
         let mut task = Self {
-            env,
+            body,
             obs: vec![0.0; spec.obs_dim],
             spec,
             range: cfg.placement_range,
@@ -47,8 +47,8 @@ impl<E: Body> Gather<E> {
 
     fn refresh_obs(&mut self) {
         let n = self.spec.body_obs_dim;
-        self.obs[..n].copy_from_slice(self.env.observation());
-        let (x, y) = (self.env.position()[0], self.env.position()[1]);
+        self.obs[..n].copy_from_slice(self.body.observation());
+        let (x, y) = (self.body.position()[0], self.body.position()[1]);
         for (rel, o) in self.obs[n..].chunks_exact_mut(2).zip(&self.objects) {
             if o.collected {
                 rel.fill(0.0);
@@ -66,9 +66,9 @@ impl<E: Body> Task for Gather<E> {
     }
 
     fn reset(&mut self, seed: u64) {
-        self.env.reset(seed);
+        self.body.reset(seed);
         let mut rng = task_rng(seed);
-        let (x, y) = (self.env.position()[0], self.env.position()[1]);
+        let (x, y) = (self.body.position()[0], self.body.position()[1]);
         let min_sq = self.min_distance * self.min_distance;
         for o in &mut self.objects {
             // Rejection sampling; min_distance < range keeps the acceptance rate high.
@@ -89,7 +89,7 @@ impl<E: Body> Task for Gather<E> {
     fn step(&mut self, action: &[f32]) -> Result<TaskStep, EnvError> {
         let (len, radius) = (self.spec.episode_len, self.pickup_radius);
         let step =
-            gather_step(&mut self.env, action, &mut self.objects, radius, &mut self.stats, len, false)?;
+            gather_step(&mut self.body, action, &mut self.objects, radius, &mut self.stats, len, false)?;
         self.refresh_obs();
         Ok(step)
     }
@@ -98,7 +98,7 @@ impl<E: Body> Task for Gather<E> {
         &self.obs
     }
     fn body(&self) -> &dyn Body {
-        &self.env
+        &self.body
     }
     fn objects(&self) -> &[Object] {
         &self.objects

@@ -10,7 +10,7 @@ pub use gather::Gather;
 pub use random_goals::RandomGoals;
 pub use sensor_gather::SensorGather;
 
-use crate::env::{Body, BodyConfig, BodyKind, EndReason, EnvError, RewardTerms, make_body};
+use crate::body::{Body, BodyConfig, BodyKind, EndReason, EnvError, RewardTerms, make_body};
 use serde::{Deserialize, Serialize};
 
 /// Which task to run.
@@ -101,11 +101,12 @@ impl TaskConfig {
                 if !(self.goal_distance > 0.0 && self.goal_distance.is_finite()) {
                     return bad("goal_distance", "must be positive and finite");
                 }
+                // The goal rule is the agent's (see the fields' doc): name its keys.
                 if !(self.goal_threshold > 0.0 && self.goal_threshold.is_finite()) {
-                    return bad("goal_threshold", "must be positive and finite");
+                    return Err(EnvError::Config("agent.goal_threshold: must be positive and finite".into()));
                 }
                 if self.max_goal_steps == 0 {
-                    return bad("max_goal_steps", "must be at least 1");
+                    return Err(EnvError::Config("agent.g_max: must be at least 1".into()));
                 }
             }
             TaskKind::Gather | TaskKind::SensorGather => {
@@ -306,7 +307,7 @@ fn pick_up(objects: &mut [Object], pos: &[f64], radius: f64, step: &mut TaskStep
 /// the episode ends when the body ends it, when every object is taken (`end_when_cleared`), or
 /// at `episode_len` (a cut).
 pub(crate) fn gather_step<E: Body>(
-    env: &mut E,
+    body: &mut E,
     action: &[f32],
     objects: &mut [Object],
     pickup_radius: f64,
@@ -314,14 +315,14 @@ pub(crate) fn gather_step<E: Body>(
     episode_len: usize,
     end_when_cleared: bool,
 ) -> Result<TaskStep, EnvError> {
-    let body = env.step(action)?;
+    let moved = body.step(action)?;
     stats.steps += 1;
-    let mut step = TaskStep { body: body.reward, ..Default::default() };
-    pick_up(objects, env.position(), pickup_radius, &mut step);
+    let mut step = TaskStep { body: moved.reward, ..Default::default() };
+    pick_up(objects, body.position(), pickup_radius, &mut step);
     let cleared = end_when_cleared && objects.iter().all(|o| o.collected);
-    step.terminal = body.end.is_some() || cleared;
+    step.terminal = moved.end.is_some() || cleared;
     step.truncated = !step.terminal && stats.steps >= episode_len;
-    step.end = body.end;
+    step.end = moved.end;
     stats.apples += step.apples;
     stats.bombs += step.bombs;
     stats.ret += step.reward;
@@ -350,14 +351,14 @@ pub trait Task: Send {
 }
 
 /// Builds the task a config names on the body it names.
-pub fn make_task(body: &BodyConfig, task: &TaskConfig) -> Result<Box<dyn Task>, EnvError> {
+pub fn make_task(cfg: &BodyConfig, task: &TaskConfig) -> Result<Box<dyn Task>, EnvError> {
     task.validate()?;
-    let env = make_body(body)?;
-    let episode_len = task.episode_len_for(body.body);
+    let body = make_body(cfg)?;
+    let episode_len = task.episode_len_for(cfg.kind);
     Ok(match task.kind {
-        TaskKind::RandomGoals => Box::new(RandomGoals::new(env, task, episode_len)),
-        TaskKind::Gather => Box::new(Gather::new(env, task, episode_len)?),
-        TaskKind::SensorGather => Box::new(SensorGather::new(env, task, episode_len)?),
+        TaskKind::RandomGoals => Box::new(RandomGoals::new(body, task, episode_len)),
+        TaskKind::Gather => Box::new(Gather::new(body, task, episode_len)?),
+        TaskKind::SensorGather => Box::new(SensorGather::new(body, task, episode_len)?),
     })
 }
 

@@ -7,13 +7,13 @@
 //! measured against the goal that was active during the step.
 
 use super::{EpisodeCounters, Task, TaskConfig, TaskSpec, TaskStep, task_rng};
-use crate::env::{Body, EnvError};
+use crate::body::{Body, EnvError};
 use rand::Rng;
 use rand_pcg::Pcg64Mcg;
 
 /// The random-goals task over any body.
 pub struct RandomGoals<E: Body> {
-    env: E,
+    body: E,
     spec: TaskSpec,
     distance: f64,
     threshold: f64,
@@ -27,10 +27,10 @@ pub struct RandomGoals<E: Body> {
 }
 
 impl<E: Body> RandomGoals<E> {
-    pub fn new(env: E, cfg: &TaskConfig, episode_len: usize) -> Self {
-        let spec = TaskSpec::of_body(&env, env.pos_dim(), episode_len, 0, 0);
+    pub fn new(body: E, cfg: &TaskConfig, episode_len: usize) -> Self {
+        let spec = TaskSpec::of_body(&body, body.pos_dim(), episode_len, 0, 0);
         let mut task = Self {
-            env,
+            body,
             obs: vec![0.0; spec.obs_dim],
             spec,
             distance: cfg.goal_distance,
@@ -47,7 +47,7 @@ impl<E: Body> RandomGoals<E> {
     }
 
     fn new_goal(&mut self) {
-        let pos = self.env.position();
+        let pos = self.body.position();
         if self.spec.pos_dim == 1 {
             let sign = if self.rng.random::<bool>() { 1.0 } else { -1.0 };
             self.goal = [pos[0] + sign * self.distance, 0.0];
@@ -60,14 +60,14 @@ impl<E: Body> RandomGoals<E> {
     }
 
     fn distance_to_goal(&self) -> f64 {
-        let pos = self.env.position();
+        let pos = self.body.position();
         pos.iter().zip(&self.goal).map(|(p, g)| (g - p).powi(2)).sum::<f64>().sqrt()
     }
 
     fn refresh_obs(&mut self) {
         let n = self.spec.body_obs_dim;
-        self.obs[..n].copy_from_slice(self.env.observation());
-        for (i, p) in self.env.position().iter().enumerate() {
+        self.obs[..n].copy_from_slice(self.body.observation());
+        for (i, p) in self.body.position().iter().enumerate() {
             self.obs[n + i] = self.goal[i] - p;
         }
     }
@@ -79,7 +79,7 @@ impl<E: Body> Task for RandomGoals<E> {
     }
 
     fn reset(&mut self, seed: u64) {
-        self.env.reset(seed);
+        self.body.reset(seed);
         self.rng = task_rng(seed);
         self.stats = EpisodeCounters::default();
         self.new_goal();
@@ -88,7 +88,7 @@ impl<E: Body> Task for RandomGoals<E> {
 
     fn step(&mut self, action: &[f32]) -> Result<TaskStep, EnvError> {
         let d_before = self.distance_to_goal();
-        let body = self.env.step(action)?;
+        let body = self.body.step(action)?;
         let d_after = self.distance_to_goal();
         self.goal_steps += 1;
         self.stats.steps += 1;
@@ -120,7 +120,7 @@ impl<E: Body> Task for RandomGoals<E> {
         &self.obs
     }
     fn body(&self) -> &dyn Body {
-        &self.env
+        &self.body
     }
     fn goal(&self) -> Option<&[f64]> {
         Some(&self.goal[..self.spec.pos_dim])

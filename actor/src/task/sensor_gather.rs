@@ -12,7 +12,7 @@
 use super::{
     EpisodeCounters, Object, ObjectKind, Task, TaskConfig, TaskSpec, TaskStep, gather_step, task_rng,
 };
-use crate::env::{Body, EnvError};
+use crate::body::{Body, EnvError};
 use rand::Rng;
 use std::f64::consts::{PI, TAU};
 
@@ -21,7 +21,7 @@ const TIME_SCALE: f64 = 0.01;
 
 /// The rllab gather task over a 2-D body with a heading.
 pub struct SensorGather<E: Body> {
-    env: E,
+    body: E,
     spec: TaskSpec,
     /// Grid half-width in cells: x = 2·k, k ∈ [−cells, cells).
     cells: i64,
@@ -37,17 +37,17 @@ pub struct SensorGather<E: Body> {
 }
 
 impl<E: Body> SensorGather<E> {
-    pub fn new(env: E, cfg: &TaskConfig, episode_len: usize) -> Result<Self, EnvError> {
-        if env.pos_dim() != 2 || env.heading().is_none() {
+    pub fn new(body: E, cfg: &TaskConfig, episode_len: usize) -> Result<Self, EnvError> {
+        if body.pos_dim() != 2 || body.heading().is_none() {
             return Err(EnvError::Config(format!(
                 "task.kind = \"sensor_gather\" needs a body that moves in the plane and has a heading (ant_rllab, ant), not {}",
-                env.name()
+                body.name()
             )));
         }
-        let spec = TaskSpec::of_body(&env, 2 * cfg.sensor_bins + 1, episode_len, cfg.apples, cfg.bombs);
+        let spec = TaskSpec::of_body(&body, 2 * cfg.sensor_bins + 1, episode_len, cfg.apples, cfg.bombs);
         let objects = Object::apples_then_bombs(cfg.apples, cfg.bombs);
         let mut task = Self {
-            env,
+            body,
             obs: vec![0.0; spec.obs_dim],
             spec,
             cells: (cfg.placement_range / 2.0) as i64,
@@ -65,15 +65,15 @@ impl<E: Body> SensorGather<E> {
 
     /// The body, e.g. to place it (tests, scripted demonstrations).
     pub fn body_mut(&mut self) -> &mut E {
-        &mut self.env
+        &mut self.body
     }
 
     /// rllab's `get_readings`: farther objects first, so that a closer one overwrites them.
     fn refresh_obs(&mut self) {
         let n = self.spec.body_obs_dim;
-        self.obs[..n].copy_from_slice(self.env.observation());
-        let (x, y) = (self.env.position()[0], self.env.position()[1]);
-        let heading = self.env.heading().expect("checked in new");
+        self.obs[..n].copy_from_slice(self.body.observation());
+        let (x, y) = (self.body.position()[0], self.body.position()[1]);
+        let heading = self.body.heading().expect("checked in new");
         self.order.clear();
         for (i, o) in self.objects.iter().enumerate().filter(|(_, o)| !o.collected) {
             self.order.push((((o.pos[0] - x).powi(2) + (o.pos[1] - y).powi(2)).sqrt(), i));
@@ -110,7 +110,7 @@ impl<E: Body> Task for SensorGather<E> {
     }
 
     fn reset(&mut self, seed: u64) {
-        self.env.reset(seed);
+        self.body.reset(seed);
         let mut rng = task_rng(seed);
         let min_sq = self.min_distance * self.min_distance;
         for i in 0..self.objects.len() {
@@ -134,7 +134,8 @@ impl<E: Body> Task for SensorGather<E> {
 
     fn step(&mut self, action: &[f32]) -> Result<TaskStep, EnvError> {
         let (len, radius) = (self.spec.episode_len, self.pickup_radius);
-        let step = gather_step(&mut self.env, action, &mut self.objects, radius, &mut self.stats, len, true)?;
+        let step =
+            gather_step(&mut self.body, action, &mut self.objects, radius, &mut self.stats, len, true)?;
         self.refresh_obs();
         Ok(step)
     }
@@ -143,7 +144,7 @@ impl<E: Body> Task for SensorGather<E> {
         &self.obs
     }
     fn body(&self) -> &dyn Body {
-        &self.env
+        &self.body
     }
     fn objects(&self) -> &[Object] {
         &self.objects

@@ -174,11 +174,13 @@ pub enum BodyKind {
     AntRllab,
 }
 
-/// The `[env]` section of a config.
+/// The `[body]` section of a config.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BodyConfig {
-    pub body: BodyKind,
+    /// Earlier versions spelled it `env.body`; their run directories still load.
+    #[serde(alias = "body")]
+    pub kind: BodyKind,
     /// Ant only: include the 78 clipped contact forces in the observation (Gymnasium v5 default).
     pub ant_contact_forces: bool,
     /// Directory holding half_cheetah.xml and ant.xml; default: what scripts/setup.sh fetched.
@@ -187,14 +189,14 @@ pub struct BodyConfig {
 
 impl Default for BodyConfig {
     fn default() -> Self {
-        Self { body: BodyKind::PointMass, ant_contact_forces: true, assets_dir: None }
+        Self { kind: BodyKind::PointMass, ant_contact_forces: true, assets_dir: None }
     }
 }
 
 /// Builds the body a config names.
 pub fn make_body(cfg: &BodyConfig) -> Result<Box<dyn Body>, EnvError> {
     let dir = cfg.assets_dir.clone().unwrap_or_else(assets_dir);
-    Ok(match cfg.body {
+    Ok(match cfg.kind {
         BodyKind::PointMass => Box::new(PointMass::new()),
         BodyKind::HalfCheetah => Box::new(HalfCheetah::new(&dir.join("half_cheetah.xml"))?),
         BodyKind::Ant => Box::new(Ant::new(
