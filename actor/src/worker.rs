@@ -423,8 +423,11 @@ fn take_params<S: iceoryx2::service::Service>(
         snap.version = h.version;
         got = true;
     }
-    // A snapshot with a non-finite value would make every action NaN: refuse the run, naming it.
-    if got && let Err(e) = agent.check_params(&snap.params, hash) {
+    // A snapshot with a non-finite value would make every action NaN: refuse the run, naming
+    // it. The sum is the quick test (x·0 is 0 only for finite x; it vectorises), the names the
+    // slow one.
+    let all_finite = || snap.params.iter().map(|&v| v * 0.0).sum::<f32>() == 0.0;
+    if got && !all_finite() && let Err(e) = agent.check_params(&snap.params, hash) {
         return Err(ActorError::Mismatch(format!("parameter snapshot version {}: {e}", snap.version)));
     }
     Ok(got)
