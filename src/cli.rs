@@ -246,7 +246,8 @@ fn parse_name<T: serde::de::DeserializeOwned>(what: &str, name: &str) -> Result<
         .with_context(|| format!("unknown {what} {name:?}"))
 }
 
-/// Runs a subcommand; returns the process exit code.
+/// Runs a subcommand; returns the process exit code. A flat list: one arm per subcommand,
+/// each checking its flags and handing over to its module.
 pub fn run(cli: Cli) -> Result<i32> {
     match cli.command {
         Command::Env { body, task, steps, seed } => {

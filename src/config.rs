@@ -242,7 +242,6 @@ fn positive(x: f32) -> bool {
     x > 0.0 && x.is_finite()
 }
 
-/// Applies `key.path=value` overrides to a TOML document (value parsed as TOML, else a string).
 /// Removes `task.goal_threshold` and `task.max_goal_steps`, which configs resolved by earlier
 /// versions (run directories, checkpoints) carry, and returns their values: they are accepted
 /// where they agree with the agent's goal rule that replaced them.
@@ -252,6 +251,7 @@ fn take_legacy_goal_keys(doc: &mut toml::Table) -> (Option<f64>, Option<f64>) {
     (task.remove("goal_threshold").map(num), task.remove("max_goal_steps").map(num))
 }
 
+/// Applies `key.path=value` overrides to a TOML document (value parsed as TOML, else a string).
 pub fn apply_overrides(doc: &mut toml::Table, sets: &[String]) -> Result<()> {
     for s in sets {
         let (key, value) = s.split_once('=').with_context(|| format!("--set {s:?}: expected key=value"))?;

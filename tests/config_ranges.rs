@@ -1,15 +1,9 @@
 //! No setting can crash goalrl: every numeric key of the resolved configs, set to NaN, −1, 0 and
 //! 1e30 through `--set`, is either refused naming the key or trains briefly — never a panic.
 
-use std::process::Command;
-
-#[allow(dead_code)] // this file uses only the tiny settings
+#[allow(dead_code)] // this file uses only the tiny settings and the binary
 mod common;
-use common::TINY;
-
-fn goalrl() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_goalrl"))
-}
+use common::{TINY, goalrl};
 
 /// The dotted keys of every numeric value in `goalrl check-config FILE`'s resolved TOML.
 fn numeric_keys(config: &str) -> Vec<String> {

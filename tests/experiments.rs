@@ -2,15 +2,10 @@
 //! an actor; `goalrl eval` and `goalrl plot` produce what they promise.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-#[allow(dead_code)] // this file uses only the tiny settings
+#[allow(dead_code)] // this file uses only the tiny settings and the binary
 mod common;
-use common::TINY;
-
-fn goalrl() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_goalrl"))
-}
+use common::{TINY, goalrl};
 
 /// `goalrl eval --checkpoint CK ARGS…`.
 fn eval(ck: &Path, args: &[&str]) -> std::process::Output {

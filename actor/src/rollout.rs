@@ -504,7 +504,7 @@ impl Rollout {
     }
 
     /// A learned goal ended: write its goal-step, and set the next goal unless the episode is
-    /// over (then `fragment` sets it after the reset).
+    /// over (then `step_env` sets it after the reset).
     fn end_goal(
         &mut self,
         p: &[f32],

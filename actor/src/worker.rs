@@ -9,6 +9,7 @@ use goalrl_protocol::ipc::{FragmentPublisher, Services, TransportError, node};
 use goalrl_protocol::ports::{ActorPorts, told_to_stop};
 use goalrl_protocol::{
     EpisodeStats, FragmentHeader, KIND_REACHER, KIND_SETTER, PROTOCOL_VERSION, ParamHeader, RunSpec,
+    SetterLayout,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
@@ -52,6 +53,33 @@ struct FragmentSink<'a, S: iceoryx2::service::Service> {
     sent: u64,
     stats: Vec<EpisodeStats>,
     error: Option<String>,
+}
+
+impl<'a, S: iceoryx2::service::Service> FragmentSink<'a, S> {
+    /// πS fragments of actor `actor`'s `envs` environments, each loaned when its first goal
+    /// is set and sent when it is full.
+    fn new(
+        publisher: &'a FragmentPublisher<S>,
+        envs: usize,
+        sl: SetterLayout,
+        hash: u64,
+        actor: u32,
+        policy_version: u64,
+    ) -> Self {
+        let header = FragmentHeader {
+            protocol: PROTOCOL_VERSION,
+            kind: KIND_SETTER,
+            layout_hash: hash,
+            actor,
+            env: 0,
+            policy_version,
+            steps: sl.t as u32,
+            len: sl.len() as u32,
+            seq: 0,
+        };
+        let samples = (0..envs).map(|_| None).collect();
+        Self { publisher, samples, header, len: sl.len(), sent: 0, stats: Vec::new(), error: None }
+    }
 }
 
 impl<S: iceoryx2::service::Service> Sink for FragmentSink<'_, S> {
@@ -104,37 +132,14 @@ pub fn run<S: iceoryx2::service::Service>(
         stats_pub,
     } = ActorPorts::open(&services, envs, rl.len(), sl.len())?;
 
-    let wait_for = |what: &str, f: &mut dyn FnMut() -> Result<bool, ActorError>| {
-        wait_until(&listener, stop, args.connect_timeout, what, f)
-    };
     let hash = args.expected.layout_hash;
     let mut snap = Snapshot { params: vec![0.0f32; args.expected.param_len], version: 0 };
     if !handshake(&spec_sub, &params_sub, &listener, args, &rollout.agent, stop, &mut snap)? {
         return Ok(());
     }
-    let version = snap.version;
-    tracing::info!(actor = args.actor_id, envs, version, "connected to the learner");
+    tracing::info!(actor = args.actor_id, envs, version = snap.version, "connected to the learner");
 
-    let header = FragmentHeader {
-        protocol: PROTOCOL_VERSION,
-        kind: KIND_SETTER,
-        layout_hash: hash,
-        actor: args.actor_id,
-        env: 0,
-        policy_version: snap.version,
-        steps: sl.t as u32,
-        len: sl.len() as u32,
-        seq: 0,
-    };
-    let mut sink = FragmentSink {
-        publisher: &setter_pub,
-        samples: (0..envs).map(|_| None).collect(),
-        header,
-        len: sl.len(),
-        sent: 0,
-        stats: Vec::new(),
-        error: None,
-    };
+    let mut sink = FragmentSink::new(&setter_pub, envs, sl, hash, args.actor_id, snap.version);
     rollout.start(&snap.params, &mut sink);
     let mut reacher_sent = 0u64;
     let mut credits = Credits::default();
@@ -174,9 +179,8 @@ pub fn run<S: iceoryx2::service::Service>(
         // ---- newest parameters, at the fragment boundary
         if args.deterministic {
             let need = (reacher_sent, sink.sent);
-            if !wait_for("acknowledgement", &mut || {
-                take_params(&params_sub, &rollout.agent, hash, &mut snap, Some(need))
-            })? {
+            let mut acked = || take_params(&params_sub, &rollout.agent, hash, &mut snap, Some(need));
+            if !wait_until(&listener, stop, args.connect_timeout, "acknowledgement", &mut acked)? {
                 return Ok(());
             }
         } else {
@@ -427,7 +431,10 @@ fn take_params<S: iceoryx2::service::Service>(
     // it. The sum is the quick test (x·0 is 0 only for finite x; it vectorises), the names the
     // slow one.
     let all_finite = || snap.params.iter().map(|&v| v * 0.0).sum::<f32>() == 0.0;
-    if got && !all_finite() && let Err(e) = agent.check_params(&snap.params, hash) {
+    if got
+        && !all_finite()
+        && let Err(e) = agent.check_params(&snap.params, hash)
+    {
         return Err(ActorError::Mismatch(format!("parameter snapshot version {}: {e}", snap.version)));
     }
     Ok(got)

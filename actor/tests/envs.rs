@@ -176,7 +176,7 @@ fn random_goal_reward_is_progress_over_dt_plus_control_terms() {
     let expect =
         ((g - x0).abs() - (g - x1).abs()) / 0.05 - 0.1 * a.iter().map(|v| (*v as f64).powi(2)).sum::<f64>();
     assert!((s.reward - expect).abs() < 1e-9, "{} vs {expect}", s.reward);
-    assert!((g - x0).abs() - 5.0 < 1e-12);
+    assert!(((g - x0).abs() - 5.0).abs() < 1e-12, "the goal is 5 away, not {}", (g - x0).abs());
 }
 
 #[test]

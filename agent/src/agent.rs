@@ -2,8 +2,9 @@
 //! vector, and how that vector is initialised and checked.
 //!
 //! - Flat A3C: πR's networks on the task observation, no goal.
-//! - Hierarchical: πR on body observation ⧺ (g − z_t), plus πS (unless πS is random, whose goals
-//!   come from the task) and, for a learned embedding, the attention inside πS.
+//! - Hierarchical: πR on body observation ⧺ (g − z_t), plus πS (unless πS is random: then the
+//!   goals are the random-goals task's own, or near a random part of a learned embedding) and,
+//!   for a learned embedding, the attention inside πS.
 
 use crate::attention::{AttentionConfig, AttentionDims};
 use crate::params::{Layout, ParamError};

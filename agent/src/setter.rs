@@ -32,7 +32,8 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SetterKind {
-    /// Nothing to learn: the task's random goal is used (thesis 5.1).
+    /// Nothing to learn: a random goal, the random-goals task's own (thesis 5.1) or, with a
+    /// learned embedding's parts, one near a random part (`random_parts`).
     Random,
     Linear,
     /// z ⊙ σ(f(z)) (eq. 5.2).

@@ -182,6 +182,43 @@ fn take(
     Ok(batch?.and_then(|b| learner.learn(&b)))
 }
 
+/// Takes what waits in both fragment streams through the batcher into the learner (each level
+/// stops at its first update with `publish_each_update`), then the episode statistics.
+fn take_waiting<S: iceoryx2::service::Service>(
+    p: &LearnerPorts<S>,
+    learner: &mut Learner,
+    batcher: &mut Batcher,
+    window: &mut Window,
+    acked: &mut [u64],
+    args: &LearnerArgs,
+) -> Result<(Drained, Drained), TransportError> {
+    let each = args.publish_each_update;
+    let reacher = |h: &FragmentHeader, b: &[f32]| {
+        let batch = batcher.push_reacher(h, b, &mut learner.counters);
+        take(learner, batch)
+    };
+    let r = drain(&p.reacher_sub, "fragments/reacher", reacher, window, Some(acked), each)?;
+    let setter = |h: &FragmentHeader, b: &[f32]| {
+        let batch = batcher.push_setter(h, b, &mut learner.counters);
+        take(learner, batch)
+    };
+    let st = drain(&p.setter_sub, "fragments/setter", setter, window, None, each)?;
+    while let Some(s) = p.stats_sub.receive().map_err(t("stats"))? {
+        window.episode(s.payload());
+        learner.counters.episodes += 1;
+    }
+    Ok((r, st))
+}
+
+/// Stale drops show in the progress line; a mismatch means something is wrong: a warning
+/// whenever there are more than `logged`.
+fn warn_of_mismatches(c: &Counters, logged: &mut u64) {
+    if c.dropped_mismatch > *logged {
+        tracing::warn!(mismatched = c.dropped_mismatch, "fragments that do not match the run dropped so far");
+        *logged = c.dropped_mismatch;
+    }
+}
+
 /// Runs the learner until the budget is spent or `stop` is set; writes a final checkpoint.
 pub fn run<S: iceoryx2::service::Service>(
     mut learner: Learner,
@@ -217,32 +254,7 @@ pub fn run<S: iceoryx2::service::Service>(
             let _ = p.listener.timed_wait(|_| {}, Duration::from_millis(50));
         }
         // ---- drain both fragment streams, then the episode statistics
-        let r = drain(
-            &p.reacher_sub,
-            "fragments/reacher",
-            |h, b| {
-                let batch = batcher.push_reacher(h, b, &mut learner.counters);
-                take(&mut learner, batch)
-            },
-            &mut reporter.window,
-            Some(&mut acked),
-            args.publish_each_update,
-        )?;
-        let st = drain(
-            &p.setter_sub,
-            "fragments/setter",
-            |h, b| {
-                let batch = batcher.push_setter(h, b, &mut learner.counters);
-                take(&mut learner, batch)
-            },
-            &mut reporter.window,
-            None,
-            args.publish_each_update,
-        )?;
-        while let Some(s) = p.stats_sub.receive().map_err(t("stats"))? {
-            reporter.window.episode(s.payload());
-            learner.counters.episodes += 1;
-        }
+        let (r, st) = take_waiting(&p, &mut learner, &mut batcher, &mut reporter.window, &mut acked, args)?;
         // ---- tell the actors what was taken (flow control) and what changed
         if r.took {
             p.publish_acks(&acked)?;
@@ -254,14 +266,7 @@ pub fn run<S: iceoryx2::service::Service>(
             let _ = p.notifier.notify();
         }
         let c = learner.counters;
-        if c.dropped_mismatch > mismatches_logged {
-            // Stale drops show in the progress line; a mismatch means something is wrong.
-            tracing::warn!(
-                mismatched = c.dropped_mismatch,
-                "fragments that do not match the run dropped so far"
-            );
-            mismatches_logged = c.dropped_mismatch;
-        }
+        warn_of_mismatches(&c, &mut mismatches_logged);
         // ---- late subscribers get the spec and the newest snapshot only on a refresh
         if last_refresh.elapsed() > Duration::from_millis(100) {
             p.refresh();

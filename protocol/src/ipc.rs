@@ -103,7 +103,8 @@ impl<S: iceoryx2::service::Service> Services<S> {
     }
 
     /// Each service once: its name, its types and, where it is created (`sizes` given), its
-    /// sizing. An opener takes whatever the creator sized.
+    /// sizing. An opener takes whatever the creator sized. A flat list, one service after the
+    /// other.
     fn build(node: &Node<S>, run_id: &str, sizes: Option<Sizes>) -> Result<Self, TransportError> {
         // Restarted actors add publishers and nodes before the dead ones are cleaned up.
         let (pubs, nodes, frag_buffer, stats_buffer) = match sizes {

@@ -233,6 +233,33 @@ pub fn relay<S: iceoryx2::service::Service>(
     exit
 }
 
+/// This host's fragments and episode statistics to the learner; true when there were fragments.
+fn relay_up<S: iceoryx2::service::Service>(
+    p: &LearnerPorts<S>,
+    links: &Links,
+    t: &mut Traffic,
+) -> Result<bool, GatewayError> {
+    let mut any = false;
+    for (sub, out) in [(&p.reacher_sub, &links.reacher_out), (&p.setter_sub, &links.setter_out)] {
+        while let Some(s) = sub.receive().map_err(ipc_err("fragments"))? {
+            any = true;
+            let bytes = wire::encode_fragment(s.user_header(), s.payload());
+            t.bytes_up += bytes.len() as u64;
+            t.fragments += 1;
+            if s.user_header().kind == goalrl_protocol::KIND_REACHER {
+                t.env_steps += s.user_header().steps as u64;
+            }
+            out.put(bytes).wait().map_err(zerr("fragment"))?;
+        }
+    }
+    while let Some(s) = p.stats_sub.receive().map_err(ipc_err("stats"))? {
+        let bytes = wire::encode_stats(s.payload());
+        t.bytes_up += bytes.len() as u64;
+        links.stats_out.put(bytes).wait().map_err(zerr("stats"))?;
+    }
+    Ok(any)
+}
+
 fn relay_loop<S: iceoryx2::service::Service>(
     p: &LearnerPorts<S>,
     spec: &RunSpec,
@@ -244,25 +271,8 @@ fn relay_loop<S: iceoryx2::service::Service>(
 ) -> Result<RelayExit, GatewayError> {
     let (mut last_alive, mut last_refresh) = (Instant::now() - Duration::from_secs(1), Instant::now());
     loop {
-        let mut idle = true;
         // ---- this host's actors → the learner
-        for (sub, out) in [(&p.reacher_sub, &links.reacher_out), (&p.setter_sub, &links.setter_out)] {
-            while let Some(s) = sub.receive().map_err(ipc_err("fragments"))? {
-                idle = false;
-                let bytes = wire::encode_fragment(s.user_header(), s.payload());
-                t.bytes_up += bytes.len() as u64;
-                t.fragments += 1;
-                if s.user_header().kind == goalrl_protocol::KIND_REACHER {
-                    t.env_steps += s.user_header().steps as u64;
-                }
-                out.put(bytes).wait().map_err(zerr("fragment"))?;
-            }
-        }
-        while let Some(s) = p.stats_sub.receive().map_err(ipc_err("stats"))? {
-            let bytes = wire::encode_stats(s.payload());
-            t.bytes_up += bytes.len() as u64;
-            links.stats_out.put(bytes).wait().map_err(zerr("stats"))?;
-        }
+        let mut idle = !relay_up(p, links, t)?;
         // ---- the learner → this host's actors
         match rx.try_recv() {
             Ok(Pulled::Snapshot(bytes)) => {

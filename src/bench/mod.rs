@@ -169,7 +169,8 @@ fn net_flops(input: usize, hidden: usize, output: usize) -> f64 {
 /// `goalrl bench nn`: πR's forward (one env step, actor + critic) and A3C update (T = 50, with
 /// clipping and RMSprop) at HalfCheetah's sizes, and the GEMM underneath: ours with every kernel
 /// this CPU has, next to matrixmultiply (nalgebra's) on the same operands. `only` keeps the
-/// cases whose name contains it (names as `reacher.update.h128.b16`, `gemm.512x512x512`).
+/// cases whose name contains it (names as `reacher.update.h128.b16`, `gemm.512x512x512`). A
+/// flat list of cases, each measured and pushed as a row.
 fn nn(scale: f64, only: Option<&str>) -> Vec<serde_json::Value> {
     use goalrl_agent::a3c::A3cConfig;
     use goalrl_agent::params::Layout;

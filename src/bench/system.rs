@@ -183,7 +183,8 @@ fn single_process(cfg: &Config, seconds: f64) -> Result<f64> {
 
 /// A training run of `seconds` with `actors` local actor processes, or with `actors` remote ones
 /// (`remote`: a learner that listens on loopback and an actor group with its own iceoryx2
-/// root, so everything crosses Zenoh).
+/// root, so everything crosses Zenoh). A flat list of steps: start, wait, stop, read the
+/// counters and CPU times, one row.
 fn system(
     cfg_path: &std::path::Path,
     name: &str,

@@ -32,9 +32,10 @@ pub struct GroupArgs {
     pub max_in_flight: Option<usize>,
 }
 
-/// A remote actor's in-flight allowance, in multiples of the run's: measured on loopback with
-/// point-mass gather, 2 remote actors trained 79 k steps/s at 1×, 91 k at 2×, 111 k at 4×
-/// (local ones: 99 k at 1×), the policy lag rising from 2.6 to 6.8 of run.max_policy_lag's 100.
+/// A remote actor's in-flight allowance, in multiples of the run's: its acknowledgements cross
+/// the network twice, so a deeper pipe keeps the learner fed. On loopback (point-mass gather, 2
+/// remote actors, docs/RESULTS.md) 4× trained 0.98–1.09 × the local steps/s at a mean policy
+/// lag of 13.2 (1.0 for local actors), of run.max_policy_lag's 100.
 pub const REMOTE_IN_FLIGHT: usize = 4;
 
 /// `goalrl actors --connect`: joins the run, then relays and supervises until it ends.
@@ -85,17 +86,7 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
         let (sizes, config_in_flight) = group_sizes(a, &joined)?;
         tracing::info!(run = %joined.spec.run_id, first_actor = joined.first_actor, actors = a.count, "joined the run");
         // ---- relay on a thread of its own; actors as supervised processes
-        let (done_tx, mut done_rx) = tokio::sync::oneshot::channel();
-        let relay = {
-            let (session, joined, stop, timeout) = (session.clone(), joined.clone(), stop.clone(), a.timeout);
-            std::thread::spawn(move || {
-                let mut t = traffic;
-                let r =
-                    goalrl_remote::connect::relay::<Ipc>(&session, &joined, sizes, timeout, &stop, &mut t);
-                let _ = done_tx.send(r);
-                t
-            })
-        };
+        let (relay, mut done_rx) = start_relay(session, &joined, sizes, a.timeout, &stop, traffic);
         sup.spawner.first_actor = joined.first_actor;
         sup.spawner.max_in_flight = Some(a.max_in_flight.unwrap_or(REMOTE_IN_FLIGHT * config_in_flight));
         sup.start(&joined.spec.run_id)?;
@@ -139,6 +130,27 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
             }
         }
     }
+}
+
+/// The relay on a thread of its own (Zenoh's calls block): its outcome on the channel, the
+/// traffic so far (from `traffic` on) when it is joined.
+fn start_relay(
+    session: &zenoh::Session,
+    joined: &Joined,
+    sizes: Sizes,
+    timeout: Duration,
+    stop: &Arc<AtomicBool>,
+    traffic: Traffic,
+) -> (std::thread::JoinHandle<Traffic>, tokio::sync::oneshot::Receiver<Result<RelayExit, GatewayError>>) {
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    let (session, joined, stop) = (session.clone(), joined.clone(), stop.clone());
+    let relay = std::thread::spawn(move || {
+        let mut t = traffic;
+        let r = goalrl_remote::connect::relay::<Ipc>(&session, &joined, sizes, timeout, &stop, &mut t);
+        let _ = done_tx.send(r);
+        t
+    });
+    (relay, done_rx)
 }
 
 /// How joining ended: the run (`None` if interrupted), or whether the learner refused, and why.
