@@ -12,9 +12,9 @@ use std::time::Duration;
 mod common;
 use common::{Guard, newest, read, spawn_train, wait_for};
 
-/// The actor groups' iceoryx2 root: one for all tests (their run ids differ), so that runs
-/// leave no new files under /dev/shm (iceoryx2 keeps one small one per root).
-const GROUP_ROOT: &str = "goalrl-test-group";
+/// Every test's group has this name, so all share one iceoryx2 root (their run ids differ) and
+/// runs leave no new files under /dev/shm (iceoryx2 keeps one small one per root).
+const GROUP: &str = "test-group";
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
@@ -30,7 +30,8 @@ fn spawn_learner(dir: &Path, port: u16, local: usize, steps: u64) -> Guard {
     spawn_learner_on(dir, "127.0.0.1", port, local, steps, &[])
 }
 
-/// An actor group under [`GROUP_ROOT`], started through `wrapper` (e.g. `ip netns exec`).
+/// An actor group named [`GROUP`], started through `wrapper` (e.g. `ip netns exec`), with the
+/// iceoryx2 root it picks itself: on the learner's own host, as a first try would be.
 fn spawn_group_via(
     wrapper: &[&str],
     dir: &Path,
@@ -53,13 +54,13 @@ fn spawn_group_via(
         .env("RUST_LOG", "info")
         .arg("actors")
         .args(["--connect", &format!("tcp/{host}:{port}"), "--count", &count.to_string()])
-        .args(["--group", "test-group"])
+        .args(["--group", GROUP])
         .arg("--secret-file")
         .arg(secret)
         .arg("--run-dir")
         .arg(dir)
         .args(["--timeout-s", "30"])
-        .env(goalrl_protocol::ipc::IPC_ROOT_ENV, GROUP_ROOT)
+        .env_remove(goalrl_protocol::ipc::IPC_ROOT_ENV)
         .stdout(log.try_clone().unwrap())
         .stderr(log)
         .spawn()
@@ -111,7 +112,7 @@ fn remote_actors_alone_train_a_run_over_zenoh() {
         "{relayed}"
     );
     assert!(
-        Path::new(&format!("/tmp/iceoryx2-{GROUP_ROOT}")).exists(),
+        Path::new(&format!("/tmp/iceoryx2-{}", goalrl::run::group::ipc_root(GROUP))).exists(),
         "the group used its own iceoryx2 root"
     );
 }

@@ -8,7 +8,7 @@ use super::setup::BUILD;
 use super::supervisor::{Event, Supervisor};
 use crate::config::Config;
 use anyhow::{Context, Result, bail};
-use goalrl_protocol::ipc::Sizes;
+use goalrl_protocol::ipc::{IPC_ROOT_ENV, Sizes};
 use goalrl_remote::GatewayError;
 use goalrl_remote::connect::{ConnectArgs, Joined, RelayExit, Traffic};
 use std::path::{Path, PathBuf};
@@ -38,6 +38,15 @@ pub struct GroupArgs {
 /// lag of 13.2 (1.0 for local actors), of run.max_policy_lag's 100.
 pub const REMOTE_IN_FLIGHT: usize = 4;
 
+/// The iceoryx2 root of the group named `group` when none is given ([`IPC_ROOT_ENV`]): one
+/// per group name, so two groups on one host share nothing, and a group that restarts under
+/// its name finds its own again.
+pub fn ipc_root(group: &str) -> String {
+    // FNV-1a: a short, stable name from any group name.
+    let h = group.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
+    format!("goalrl-g{h:016x}")
+}
+
 /// `goalrl actors --connect`: joins the run, then relays and supervises until it ends.
 pub fn actor_group(a: &GroupArgs) -> Result<i32> {
     if a.count == 0 {
@@ -53,6 +62,15 @@ pub fn actor_group(a: &GroupArgs) -> Result<i32> {
         build: BUILD.to_string(),
         timeout: a.timeout,
     };
+    // The group's services carry the learner's run id: on the learner's own host (or one
+    // sharing /dev/shm) they would collide with the learner's. A root of the group's own,
+    // unless one is given, keeps them apart; the actor processes inherit it.
+    let root = std::env::var(IPC_ROOT_ENV).ok().filter(|r| !r.is_empty());
+    let root = root.unwrap_or_else(|| ipc_root(&args.group));
+    // SAFETY: no other thread runs yet (Zenoh's and tokio's start below), so nothing reads the
+    // environment while it changes.
+    unsafe { std::env::set_var(IPC_ROOT_ENV, &root) };
+    tracing::info!(group = %args.group, ipc_root = %root, "actor group");
     // Zenoh runs on its own runtime and refuses to be driven from a current-thread tokio one:
     // its session is opened here and used only from plain threads.
     let session = goalrl_remote::session::connect(&args.connect, a.timeout)?;
