@@ -241,3 +241,17 @@ fn a_group_in_its_own_network_namespace_trains_the_run() {
     let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 20_000, "{:?}", ck.counters);
 }
+
+/// A run that listens, has no local actors and no group joins says so, naming the command an
+/// actor host runs, instead of printing `steps 0` rows in silence.
+#[test]
+fn a_listen_only_run_without_groups_says_how_to_join() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("alone");
+    let _learner = spawn_learner(&dir, free_port(), 0, 1_000_000_000);
+    let wait = goalrl_remote::listen::NO_ACTORS_WARNING + Duration::from_secs(30);
+    wait_for("the warning of a run with no actors", wait, || {
+        let log = read(dir.join("gateway.log"));
+        log.contains("no actor for") && log.contains("goalrl actors --connect tcp/127.0.0.1:")
+    });
+}

@@ -31,7 +31,13 @@ pub struct ListenArgs {
     pub remote_slots: u32,
     /// How long to wait for the learner's services.
     pub connect_timeout: Duration,
+    /// The command an actor host runs to join, for the warning of a run with no actors.
+    pub join_hint: String,
 }
+
+/// A run with no local actors (`first_remote_id` 0) and no remote group for this long trains
+/// on nothing: the gateway says so, and how to join, every this often.
+pub const NO_ACTORS_WARNING: Duration = Duration::from_secs(30);
 
 /// What the gateway has relayed; logged now and then and at the end.
 #[derive(Clone, Copy, Debug, Default)]
@@ -185,9 +191,18 @@ pub fn serve<S: iceoryx2::service::Service>(
         waiting: Vec::new(),
         relayed: Relayed::default(),
     };
-    let (mut last_expire, mut last_status) = (Instant::now(), Instant::now());
+    let (mut last_expire, mut last_status, mut last_actor) = (Instant::now(), Instant::now(), Instant::now());
     loop {
         let now = Instant::now();
+        if args.first_remote_id > 0 || g.admission.live_actors() > 0 {
+            last_actor = now;
+        } else if now.duration_since(last_actor) > NO_ACTORS_WARNING {
+            tracing::warn!(
+                "no actor for {NO_ACTORS_WARNING:?}: this run has no local actors and no remote group has joined, so it trains on nothing; on an actor host run: {}",
+                args.join_hint
+            );
+            last_actor = now;
+        }
         let busy =
             g.relay_groups(&links, now) | g.answer_joins(&links, now) | g.answer_params(&links, now)?;
         g.relay_acks(&links)?;

@@ -117,6 +117,7 @@ pub fn gateway_process(a: &GatewayArgs) -> Result<i32> {
         first_remote_id: a.first_remote_id,
         remote_slots: a.remote_slots,
         connect_timeout: super::setup::connect_timeout(&config),
+        join_hint: super::secret::join_command(&a.listen, &a.run_dir.join("secret")),
     };
     let stop = stop_on_signals();
     let r = goalrl_remote::listen::serve::<iceoryx2::service::ipc::Service>(&args, &stop)?;

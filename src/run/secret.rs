@@ -23,6 +23,15 @@ pub fn ensure_secret(run_dir: &Path) -> Result<PathBuf> {
     Ok(path)
 }
 
+/// What an actor host runs to join a run listening on `locator` with the secret at `secret`.
+pub fn join_command(locator: &str, secret: &Path) -> String {
+    format!(
+        "goalrl actors --connect {} --count N --secret-file {} (copy the file to that host)",
+        locator.replace("0.0.0.0", "<this-host>"),
+        secret.display()
+    )
+}
+
 pub fn read_secret(path: &Path) -> Result<String> {
     let s = std::fs::read_to_string(path)
         .with_context(|| format!("reading the secret file {}", path.display()))?;

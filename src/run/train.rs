@@ -112,11 +112,7 @@ pub fn train(a: TrainArgs) -> Result<(i32, PathBuf)> {
         #[cfg(feature = "remote")]
         Some(l) => {
             let secret = super::secret::ensure_secret(&dir)?;
-            tracing::info!(
-                "remote actor groups join with: goalrl actors --connect {} --count N --secret-file {} (copy the file to their host)",
-                l.replace("0.0.0.0", "<this-host>"),
-                secret.display()
-            );
+            tracing::info!("remote actor groups join with: {}", super::secret::join_command(&l, &secret));
             Some((l, cfg.run.remote_actors))
         }
         None => None,
