@@ -123,7 +123,6 @@ fn band(curves: &[Vec<(f64, f64)>]) -> Vec<(f64, f64, f64)> {
 /// and over wall time, and the periodic evaluation's return where there is one, one line per
 /// group (its runs averaged, ±1 std shaded) into `out`. Returns the files written.
 pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
-    use plotters::prelude::*;
     if groups.iter().all(|g| g.runs.is_empty()) {
         bail!("give at least one run directory");
     }
@@ -170,41 +169,52 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
         if series.is_empty() || (*only_nonzero && all_zero) {
             continue;
         }
-        let pts = series.iter().flat_map(|s| &s.1);
-        let (mut x_max, mut y_min, mut y_max) = (1.0f64, f64::MAX, f64::MIN);
-        for p in pts {
-            x_max = x_max.max(p.0);
-            y_min = y_min.min(p.1 - p.2);
-            y_max = y_max.max(p.1 + p.2);
-        }
-        let pad = ((y_max - y_min) * 0.1).max(0.1);
         let path = figure(out, &format!("{file}{suffix}.png"), (900, 540), |root| {
-            let mut chart = ChartBuilder::on(root)
-                .caption(*label, ("sans-serif", 26))
-                .margin(16)
-                .x_label_area_size(44)
-                .y_label_area_size(64)
-                .build_cartesian_2d(0.0..x_max, (y_min - pad)..(y_max + pad))?;
-            chart.configure_mesh().x_desc(*x_desc).y_desc(*label).draw()?;
-            for (i, (name, b)) in series.iter().enumerate() {
-                let color = Palette99::pick(i).to_rgba();
-                let upper = b.iter().map(|p| (p.0, p.1 + p.2));
-                let lower = b.iter().rev().map(|p| (p.0, p.1 - p.2));
-                chart.draw_series(std::iter::once(Polygon::new(
-                    upper.chain(lower).collect::<Vec<_>>(),
-                    color.mix(0.2).filled(),
-                )))?;
-                chart
-                    .draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))?
-                    .label(name.clone())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
-            }
-            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
-            Ok(())
+            draw_bands(root, label, x_desc, &series)
         })?;
         written.push(path);
     }
     Ok(written)
+}
+
+/// One figure of `series` (name, points of (x, mean, std)), each a line with its ±1 std band.
+fn draw_bands(
+    root: &Canvas,
+    label: &str,
+    x_desc: &str,
+    series: &[(String, Vec<(f64, f64, f64)>)],
+) -> Result<()> {
+    use plotters::prelude::*;
+    let pts = series.iter().flat_map(|s| &s.1);
+    let (mut x_max, mut y_min, mut y_max) = (1.0f64, f64::MAX, f64::MIN);
+    for p in pts {
+        x_max = x_max.max(p.0);
+        y_min = y_min.min(p.1 - p.2);
+        y_max = y_max.max(p.1 + p.2);
+    }
+    let pad = ((y_max - y_min) * 0.1).max(0.1);
+    let mut chart = ChartBuilder::on(root)
+        .caption(label, ("sans-serif", 26))
+        .margin(16)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.0..x_max, (y_min - pad)..(y_max + pad))?;
+    chart.configure_mesh().x_desc(x_desc).y_desc(label).draw()?;
+    for (i, (name, b)) in series.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let upper = b.iter().map(|p| (p.0, p.1 + p.2));
+        let lower = b.iter().rev().map(|p| (p.0, p.1 - p.2));
+        chart.draw_series(std::iter::once(Polygon::new(
+            upper.chain(lower).collect::<Vec<_>>(),
+            color.mix(0.2).filled(),
+        )))?;
+        chart
+            .draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))?
+            .label(name.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    Ok(())
 }
 
 /// Blue (low) → red (high) for u in [0, 1].
@@ -237,6 +247,39 @@ pub fn trajectory(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf>
     figure(out, "trajectory.png", (900, 760), |root| draw_trajectory(t, root))
 }
 
+/// A 1-D body's episode: its position and each goal over time.
+fn draw_trajectory_1d(
+    t: &goalrl_actor::trace::Trace,
+    goals: &[(usize, &Vec<f64>)],
+    caption: String,
+    root: &Canvas,
+) -> Result<()> {
+    use plotters::prelude::*;
+    let ys = t.steps.iter().map(|s| s.pos[0]).chain(goals.iter().map(|g| g.1[0]));
+    let (lo, hi) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
+    let pad = ((hi - lo) * 0.05).max(0.5);
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, ("sans-serif", 24))
+        .margin(16)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.0..t.steps.len() as f64, (lo - pad)..(hi + pad))?;
+    chart.configure_mesh().x_desc("step").y_desc("x position (m)").draw()?;
+    chart
+        .draw_series(LineSeries::new(
+            t.steps.iter().enumerate().map(|(i, s)| (i as f64, s.pos[0])),
+            BLUE.stroke_width(2),
+        ))?
+        .label("body")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLUE.stroke_width(2)));
+    chart
+        .draw_series(goals.iter().map(|(i, g)| Circle::new((*i as f64, g[0]), 1, RED.filled())))?
+        .label("goal")
+        .legend(|(x, y)| Circle::new((x + 9, y), 3, RED.filled()));
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    Ok(())
+}
+
 fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> {
     use goalrl_actor::task::ObjectKind;
     use plotters::prelude::*;
@@ -251,30 +294,7 @@ fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> 
         format!("{} episode: {} steps, {apples} apples, {bombs} bombs", t.body, t.steps.len())
     };
     if t.steps[0].pos.len() == 1 {
-        // 1-D body: position and goal over time.
-        let ys = t.steps.iter().map(|s| s.pos[0]).chain(goals.iter().map(|g| g.1[0]));
-        let (lo, hi) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
-        let pad = ((hi - lo) * 0.05).max(0.5);
-        let mut chart = ChartBuilder::on(root)
-            .caption(caption, ("sans-serif", 24))
-            .margin(16)
-            .x_label_area_size(44)
-            .y_label_area_size(64)
-            .build_cartesian_2d(0.0..t.steps.len() as f64, (lo - pad)..(hi + pad))?;
-        chart.configure_mesh().x_desc("step").y_desc("x position (m)").draw()?;
-        chart
-            .draw_series(LineSeries::new(
-                t.steps.iter().enumerate().map(|(i, s)| (i as f64, s.pos[0])),
-                BLUE.stroke_width(2),
-            ))?
-            .label("body")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLUE.stroke_width(2)));
-        chart
-            .draw_series(goals.iter().map(|(i, g)| Circle::new((*i as f64, g[0]), 1, RED.filled())))?
-            .label("goal")
-            .legend(|(x, y)| Circle::new((x + 9, y), 3, RED.filled()));
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
-        return Ok(());
+        return draw_trajectory_1d(t, &goals, caption, root);
     }
     let r = t
         .steps

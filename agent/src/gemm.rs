@@ -211,17 +211,7 @@ pub fn gemm_with(kern: &Kernel, c: MatMut, a: MatRef, b: MatRef, beta: f32) {
     // below would pack all of B (the whole unroll's h) for one output per column. With more
     // rows the packed product wins again (7 rows: 53 against 90 µs).
     if m <= 2 && b.rs == 1 && k >= 16 {
-        BUFFERS.with(|bufs| {
-            let mut bufs = bufs.borrow_mut();
-            let rows = bufs.a.resize(m * k);
-            for (i, row) in rows.chunks_exact_mut(k).enumerate() {
-                for (kk, r) in row.iter_mut().enumerate() {
-                    *r = a.at(i, kk);
-                }
-            }
-            dots(rows, k, b.data, b.cs, n, c.data, c.rs, c.cs, beta);
-        });
-        return;
+        return few_rows(c, a, b, beta);
     }
     // A few rows and many columns (a head's output, dx of a narrow layer): Cᵀ = Bᵀ·Aᵀ puts the
     // long side under the kernel's MR rows instead of padding A's panels.
@@ -265,6 +255,21 @@ pub fn gemm_with(kern: &Kernel, c: MatMut, a: MatRef, b: MatRef, beta: f32) {
                 }
             }
         }
+    });
+}
+
+/// C = A·B + β·C for an A of one or two rows and a column-major B, as dot products.
+fn few_rows(c: MatMut, a: MatRef, b: MatRef, beta: f32) {
+    let (m, n, k) = (c.rows, c.cols, a.cols);
+    BUFFERS.with(|bufs| {
+        let mut bufs = bufs.borrow_mut();
+        let rows = bufs.a.resize(m * k);
+        for (i, row) in rows.chunks_exact_mut(k).enumerate() {
+            for (kk, r) in row.iter_mut().enumerate() {
+                *r = a.at(i, kk);
+            }
+        }
+        dots(rows, k, b.data, b.cs, n, c.data, c.rs, c.cs, beta);
     });
 }
 
