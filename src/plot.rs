@@ -96,8 +96,11 @@ fn at(c: &[(f64, f64)], x: f64) -> f64 {
     }
 }
 
+/// A curve's points: (x, mean, std) over the runs of a group.
+type Band = Vec<(f64, f64, f64)>;
+
 /// Mean and std of a group's curves on a common grid of env steps (up to the shortest run).
-fn band(curves: &[Vec<(f64, f64)>]) -> Vec<(f64, f64, f64)> {
+fn band(curves: &[Vec<(f64, f64)>]) -> Band {
     // A run without this metric (e.g. % of goals for the flat agent) contributes nothing.
     let curves: Vec<&Vec<(f64, f64)>> = curves.iter().filter(|c| !c.is_empty()).collect();
     if curves.is_empty() {
@@ -178,12 +181,7 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
 }
 
 /// One figure of `series` (name, points of (x, mean, std)), each a line with its ±1 std band.
-fn draw_bands(
-    root: &Canvas,
-    label: &str,
-    x_desc: &str,
-    series: &[(String, Vec<(f64, f64, f64)>)],
-) -> Result<()> {
+fn draw_bands(root: &Canvas, label: &str, x_desc: &str, series: &[(String, Band)]) -> Result<()> {
     use plotters::prelude::*;
     let pts = series.iter().flat_map(|s| &s.1);
     let (mut x_max, mut y_min, mut y_max) = (1.0f64, f64::MAX, f64::MIN);
