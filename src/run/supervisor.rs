@@ -17,7 +17,7 @@ use tokio::signal::unix::{Signal, SignalKind};
 #[derive(Clone, Debug)]
 pub struct RunArgs {
     pub run_dir: PathBuf,
-    /// Names the run's iceoryx2 services (see [`new_run_id`](super::train::new_run_id)).
+    /// Names the run's iceoryx2 services (`train::new_run_id` makes one per run).
     pub run_id: String,
     /// Actor processes (1 in serial and deterministic runs).
     pub actors: usize,
