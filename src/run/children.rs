@@ -107,6 +107,14 @@ impl Actors {
         }
         Ok(self.gone.iter().all(Option::is_some))
     }
+
+    /// One line per actor that is gone for good, and why.
+    pub(crate) fn gone_report(&self, spawner: &Spawner) -> String {
+        let line = |(i, g): (usize, &Option<String>)| {
+            format!("\n  actor {} {}", spawner.actor_id(i), g.as_deref().unwrap_or(""))
+        };
+        self.gone.iter().enumerate().map(line).collect()
+    }
 }
 
 /// The learner host's gateway process for remote actor groups (`--listen`): started with each
@@ -301,16 +309,6 @@ impl Restarts {
         }
         self.count += 1;
         Some(Duration::from_millis(200 << self.count.min(5)))
-    }
-}
-
-impl Actors {
-    /// One line per actor that is gone for good, and why.
-    pub(crate) fn gone_report(&self, spawner: &Spawner) -> String {
-        let line = |(i, g): (usize, &Option<String>)| {
-            format!("\n  actor {} {}", spawner.actor_id(i), g.as_deref().unwrap_or(""))
-        };
-        self.gone.iter().enumerate().map(line).collect()
     }
 }
 
