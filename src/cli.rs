@@ -110,9 +110,9 @@ pub enum Command {
         /// joins again.
         #[arg(long, default_value_t = 60.0)]
         timeout_s: f64,
-        /// πR fragments each actor here may have on their way to the learner (default: 4 ×
-        /// the run's run.max_in_flight, which is sized for shared memory: the network's round
-        /// trip needs a deeper pipe to keep the learner fed).
+        /// πR fragments each actor here may have on their way to the learner (default: the
+        /// run's run.max_in_flight; a deeper pipe keeps a slow link's learner fed, at the price
+        /// of policy lag).
         #[arg(long)]
         max_in_flight: Option<usize>,
     },

@@ -32,11 +32,13 @@ pub struct GroupArgs {
     pub max_in_flight: Option<usize>,
 }
 
-/// A remote actor's in-flight allowance, in multiples of the run's: its acknowledgements cross
-/// the network twice, so a deeper pipe keeps the learner fed. On loopback (point-mass gather, 2
-/// remote actors, docs/RESULTS.md) 4× trained 0.98–1.09 × the local steps/s at a mean policy
-/// lag of 13.2 (1.0 for local actors), of run.max_policy_lag's 100.
-pub const REMOTE_IN_FLIGHT: usize = 4;
+/// A remote actor's in-flight allowance, in multiples of the run's. Measured on loopback
+/// (point-mass gather, 2 remote actors against 2 local, seeds 1-3, 5 minutes, docs/RESULTS.md):
+/// at 4× the mean policy lag was 15.9 and one seed's final checkpoint evaluated 0.82; at 1× the
+/// lag was 3.5 at 0.97 × the local steps/s and 1.01 × the local evaluation return. The lag is
+/// what learning pays for, so the run's own allowance it is; `--max-in-flight` deepens it for a
+/// slower link.
+pub const REMOTE_IN_FLIGHT: usize = 1;
 
 /// The iceoryx2 root of the group named `group` when none is given ([`IPC_ROOT_ENV`]): one
 /// per group name, so two groups on one host share nothing, and a group that restarts under
