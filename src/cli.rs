@@ -26,11 +26,11 @@ pub struct Cli {
 pub enum Command {
     /// Runs one episode of a task with uniformly random actions and prints what happened.
     Env {
-        /// point_mass, half_cheetah, ant or ant_rllab
+        /// point_mass, half_cheetah, ant, ant_rllab, ant_maze, ant_push or ant_fall
         #[arg(long, default_value = "point_mass")]
         body: String,
-        /// random_goals, gather or sensor_gather, with [task]'s defaults (the thesis's; the
-        /// rllab protocol's are in configs/ant_gather_hiro.toml)
+        /// random_goals, gather, sensor_gather or target, with [task]'s defaults (the thesis's;
+        /// AntGather's protocol is in configs/ant_gather_hiro.toml; a target's are HIRO's)
         #[arg(long, default_value = "gather")]
         task: String,
         /// Stop after this many steps even if the episode goes on.
@@ -68,6 +68,10 @@ pub enum Command {
         /// eval.csv (sets run.eval_every_s; default: never; run.eval_episodes episodes each).
         #[arg(long)]
         eval_every_s: Option<f64>,
+        /// Evaluate at every multiple of this many trained env steps, each one, none skipped,
+        /// into eval.csv (sets run.eval_every_steps; HIRO's protocol: 500000).
+        #[arg(long)]
+        eval_every_steps: Option<u64>,
         /// Continue the run in this directory from its newest checkpoint; budgets are totals,
         /// so give a larger --max-minutes / --max-env-steps than it has already used.
         #[arg(long)]
@@ -326,12 +330,16 @@ pub fn run(cli: Cli) -> Result<i32> {
             max_minutes,
             seed,
             eval_every_s,
+            eval_every_steps,
             resume,
             serial,
             deterministic,
             mut sets,
             listen,
         } => {
+            if let Some(n) = eval_every_steps {
+                sets.push(format!("run.eval_every_steps={n}"));
+            }
             if let Some(s) = eval_every_s {
                 sets.push(format!("run.eval_every_s={s}"));
             }
@@ -432,5 +440,8 @@ fn run_env(body: BodyKind, kind: TaskKind, steps: Option<usize>, seed: u64) -> R
         "steps {}, return {:.3}, goals set {} reached {} discarded {}, apples {}, bombs {}, final position {:?}",
         st.steps, st.ret, st.goals_set, st.goals_reached, st.goals_discarded, st.apples, st.bombs, pos
     );
+    if kind == TaskKind::Target {
+        println!("target {:?}, success {}", task.context(), st.success);
+    }
     Ok(())
 }

@@ -43,6 +43,10 @@ pub struct AgentSection {
     /// its progress learns to end its episodes by falling; random goals' extrinsic reward (the
     /// flat baseline's) follows the same c_t.
     pub survival_bonus: bool,
+    /// πS's goals end when reached (the thesis; on). Off, each lasts exactly g_max steps, as
+    /// HIRO's do (a goal every 10 steps): a waypoint set next to the body would otherwise be
+    /// "reached" at once and replaced every step.
+    pub end_goals_when_reached: bool,
 }
 
 impl Default for AgentSection {
@@ -56,6 +60,7 @@ impl Default for AgentSection {
             setter_reward_scale: 1.0,
             goal_input_scale: 1.0,
             survival_bonus: false,
+            end_goals_when_reached: true,
         }
     }
 }
@@ -127,6 +132,11 @@ pub struct RunSection {
     /// `metrics.csv` (default: never). The evaluation is a child process at the lowest CPU
     /// priority, so it takes what training leaves.
     pub eval_every_s: Option<f64>,
+    /// Evaluate at every multiple of this many trained env steps instead (default: never): the
+    /// learner keeps a checkpoint in `evals/` at each, and every one is evaluated, in order,
+    /// none skipped; `goalrl train` ends once the last is. How HIRO scores ("the best within
+    /// 10 M steps").
+    pub eval_every_steps: Option<u64>,
     /// Episodes per periodic evaluation.
     pub eval_episodes: usize,
     /// Actor ids the learner keeps for remote actor groups when it listens (`--listen`).
@@ -164,6 +174,7 @@ impl Default for RunSection {
             checkpoint_every_s: 60.0,
             connect_timeout_s: 30.0,
             eval_every_s: None,
+            eval_every_steps: None,
             eval_episodes: 20,
             remote_actors: 8,
         }
@@ -242,6 +253,12 @@ fn positive(x: f32) -> bool {
     x > 0.0 && x.is_finite()
 }
 
+/// `[task]` keys of earlier versions and the `[agent]` keys that replaced them.
+const LEGACY_GOAL_KEYS: [(&str, &str); 2] =
+    [("task.goal_threshold", "agent.goal_threshold"), ("task.max_goal_steps", "agent.g_max")];
+/// Their defaults then, which every resolved config of those versions carries.
+const LEGACY_DEFAULTS: [f64; 2] = [0.1, 200.0];
+
 /// Removes `task.goal_threshold` and `task.max_goal_steps`, which configs resolved by earlier
 /// versions (run directories, checkpoints) carry, and returns their values: they are accepted
 /// where they agree with the agent's goal rule that replaced them.
@@ -284,6 +301,11 @@ impl Config {
 
     pub fn parse(text: &str, sets: &[String]) -> Result<Self> {
         let mut doc: toml::Table = toml::from_str(text)?;
+        for (old, now) in LEGACY_GOAL_KEYS {
+            if sets.iter().any(|s| s.split_once('=').is_some_and(|(k, _)| k.trim() == old)) {
+                bail!("--set {old}: the key is now {now} (one goal rule for both levels); set that");
+            }
+        }
         apply_overrides(&mut doc, sets)?;
         let legacy = take_legacy_goal_keys(&mut doc);
         let mut cfg: Config = toml::Value::Table(doc).try_into()?;
@@ -293,13 +315,16 @@ impl Config {
         cfg.task.max_goal_steps = cfg.g_max();
         cfg.task.survival_bonus = cfg.agent.survival_bonus;
         cfg.validate()?;
-        // Only random goals ever read them; they must agree with what replaced them.
+        // Random goals read them: they must agree with what replaced them. Other tasks never
+        // did: an earlier version's resolved config carries their old defaults, which load;
+        // any other value was meant to change something, and is refused.
         let random = cfg.task.kind == TaskKind::RandomGoals;
-        for (key, now, old, new) in [
-            ("task.goal_threshold", "agent.goal_threshold", legacy.0, cfg.task.goal_threshold),
-            ("task.max_goal_steps", "agent.g_max", legacy.1, cfg.task.max_goal_steps as f64),
-        ] {
-            if old.is_some_and(|v| random && ((v - new).abs() > 1e-6 * new.abs() || v.is_nan())) {
+        let resolved = [cfg.task.goal_threshold, cfg.task.max_goal_steps as f64];
+        for (((key, now), old), (new, default)) in
+            LEGACY_GOAL_KEYS.iter().zip([legacy.0, legacy.1]).zip(resolved.into_iter().zip(LEGACY_DEFAULTS))
+        {
+            let differs = |v: f64, from: f64| (v - from).abs() > 1e-6 * from.abs() || v.is_nan();
+            if old.is_some_and(|v| if random { differs(v, new) } else { differs(v, default) }) {
                 bail!("{key} is now {now} (one goal rule for both levels); move its value there");
             }
         }
@@ -324,6 +349,9 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         self.check_ranges()?;
         self.task.validate()?;
+        if self.task.kind == TaskKind::Target {
+            goalrl_actor::task::Targets::of(self.body.kind, &self.task)?;
+        }
         let r = &self.run;
         for (key, v) in [
             ("run.t_max", r.t_max),
@@ -332,6 +360,7 @@ impl Config {
             ("run.batch_fragments", r.batch_fragments),
             ("run.eval_episodes", r.eval_episodes),
             ("run.remote_actors", r.remote_actors),
+            ("run.eval_every_steps", r.eval_every_steps.map_or(1, |n| n as usize)),
             ("run.setter_batch_fragments", r.setter_batch_fragments),
             ("reacher.hidden", self.reacher.hidden),
             ("setter.hidden", self.setter.hidden),
@@ -345,6 +374,9 @@ impl Config {
             bail!("attention.hidden must be at least 1");
         }
         r.check_in_flight(r.max_in_flight, "run.max_in_flight")?;
+        if r.eval_every_s.is_some() && r.eval_every_steps.is_some() {
+            bail!("run.eval_every_s and run.eval_every_steps: give one schedule, not both");
+        }
         if !positive(self.reacher.max_var) {
             bail!("reacher.max_var must be positive");
         }
@@ -374,12 +406,21 @@ impl Config {
                     "setter.kind = \"random\" goes with task.kind = \"random_goals\", or with agent.embedding = \"attention\" (random goals on a random part)"
                 );
             }
+            if self.setter.kind == SetterKind::Mlp
+                && (attention || self.task.context_dim(self.body.kind) == 0)
+            {
+                bail!(
+                    "setter.kind = \"mlp\" reads the task's context beside a fixed embedding: it needs task.kind = \"target\" and agent.embedding = \"position\""
+                );
+            }
             if random_setter && attention && self.attention.is_some_and(|a| a.kind != AttentionKind::Hard) {
                 bail!("setter.kind = \"random\" over a learned embedding needs attention.kind = \"hard\"");
             }
             match self.agent.embedding {
-                Embedding::Position if !random_task => {
-                    bail!("agent.embedding = \"position\" is for random goals")
+                Embedding::Position if !random_task && self.setter.kind != SetterKind::Mlp => {
+                    bail!(
+                        "agent.embedding = \"position\" is for random goals, or for setter.kind = \"mlp\" (waypoints from the task's context)"
+                    )
                 }
                 Embedding::ClosestApple
                     if !matches!(self.task.kind, TaskKind::Gather | TaskKind::SensorGather) =>
@@ -415,6 +456,9 @@ impl Config {
             ("setter.init_var", self.setter.init_var as f64, Positive),
             ("setter.min_var", self.setter.min_var as f64, Positive),
             ("setter.var_decay", self.setter.var_decay as f64, PositiveUpToOne),
+            ("setter.input_scale", self.setter.input_scale as f64, Positive),
+            ("setter.context_scale", self.setter.context_scale as f64, Positive),
+            ("task.success_radius", t.success_radius, Distance),
             ("reacher_a3c.gamma", ra.gamma as f64, ZeroToOne),
             ("reacher_a3c.entropy_beta", ra.entropy_beta as f64, Finite),
             ("reacher_a3c.value_coef", ra.value_coef as f64, NonNegative),
@@ -458,7 +502,11 @@ impl Config {
         if self.agent.kind == AgentKind::Flat {
             return Ok(Phi::fixed(Embedding::Position));
         }
-        Ok(Phi::new(self.agent.embedding, self.body.kind, &self.task, self.attention.as_ref())?)
+        let phi = Phi::new(self.agent.embedding, self.body.kind, &self.task, self.attention.as_ref())?;
+        Ok(match self.setter.kind {
+            SetterKind::Mlp => phi.with_context(self.task.context_dim(self.body.kind)),
+            _ => phi,
+        })
     }
 
     /// The agent this config describes, for a task of the given sizes.
@@ -476,6 +524,7 @@ impl Config {
             task_obs_dim: task.obs_dim,
             act_dim: task.act_dim,
             goal_dim,
+            context_dim: phi.context(),
             reacher: self.reacher,
             setter: self.setter,
             attention,
@@ -493,6 +542,7 @@ impl Config {
             random_goal_var: self.setter.init_var,
             goal_input_scale: self.agent.goal_input_scale,
             survival_bonus: self.agent.survival_bonus,
+            end_goals_when_reached: self.agent.end_goals_when_reached,
             phi: self.phi()?,
         })
     }
@@ -554,5 +604,16 @@ mod tests {
         assert_eq!(Config::parse(&old, &[]).unwrap().task.max_goal_steps, 200);
         let c = Config::parse("[task]\ngoal_threshold = 0.1\nmax_goal_steps = 200\n", &[]).unwrap();
         assert_eq!(c.task.max_goal_steps, 20, "gather never read them");
+        // A renamed key meant to change something is refused with its new name on every task.
+        for (set, now) in
+            [("task.goal_threshold=0.3", "agent.goal_threshold"), ("task.max_goal_steps=50", "agent.g_max")]
+        {
+            for text in ["", text] {
+                let err = Config::parse(text, &[set.into()]).unwrap_err();
+                assert!(format!("{err:#}").contains(now), "{set}: {err:#}");
+            }
+        }
+        let err = Config::parse("[task]\ngoal_threshold = 0.3\n", &[]).unwrap_err();
+        assert!(format!("{err:#}").contains("agent.goal_threshold"), "{err:#}");
     }
 }

@@ -51,6 +51,7 @@ pub fn summary(eps: &[EpisodeStats]) -> serde_json::Value {
         "goals_reached_pct": if set > 0.0 { 100.0 * reached / set } else { 0.0 },
         "apples_mean": mean(&|e| e.apples as f64),
         "bombs_mean": mean(&|e| e.bombs as f64),
+        "success_pct": 100.0 * mean(&|e| e.success as f64),
     })
 }
 
@@ -67,7 +68,9 @@ fn load(path: &Path) -> Result<(Checkpoint, Config, setup::Setup)> {
 /// Evaluates a checkpoint for `episodes` episodes with the mean policy; with `trace`, writes the
 /// first episode of environment 0 there as JSON ([`Trace`]).
 pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<serde_json::Value> {
-    let (ck, cfg, s) = load(path)?;
+    let (ck, mut cfg, s) = load(path)?;
+    // HIRO's tasks train on their training targets and are scored on their evaluation target.
+    cfg.task.evaluation = true;
     let mut ro = setup::rollout(&cfg, s.agent.clone(), EVAL_ACTOR)?;
     ro.mean_policy = true;
     let (rl, sl) = (s.reacher_layout, s.setter_layout);
@@ -76,7 +79,13 @@ pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<
     let mut bodies = vec![vec![0.0f32; rl.len()]; envs];
     if trace.is_some() {
         let parts = ro.phi().attention().map(|a| a.names()).unwrap_or_default();
-        ro.trace = Some(Trace { body: format!("{:?}", cfg.body.kind), parts, ..Default::default() });
+        let mut t = Trace { body: format!("{:?}", cfg.body.kind), parts, ..Default::default() };
+        if let Some(maze) = cfg.body.kind.maze() {
+            t.arena = arena(maze);
+            let target = goalrl_actor::task::Targets::of(cfg.body.kind, &cfg.task)?.eval;
+            t.target = Some((target, cfg.task.success_radius));
+        }
+        ro.trace = Some(t);
     }
     ro.start(&ck.params, &mut sink);
     while sink.done.len() < episodes || ro.trace.as_ref().is_some_and(|t| !t.done) {
@@ -93,6 +102,20 @@ pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<
     out["checkpoint_wall_s"] = json!(ck.wall_s);
     out["env_steps_trained"] = json!(ck.counters.env_steps);
     Ok(out)
+}
+
+/// A HIRO arena's cells, for the trajectory plot.
+fn arena(maze: goalrl_actor::body::maze::Maze) -> Vec<goalrl_actor::trace::TraceCell> {
+    use goalrl_actor::body::maze::Cell;
+    let kind = |c: Cell| match c {
+        Cell::Wall => "wall",
+        Cell::Chasm => "chasm",
+        _ => "block",
+    };
+    maze.rects()
+        .into_iter()
+        .map(|(c, rect)| goalrl_actor::trace::TraceCell { kind: kind(c).into(), rect })
+        .collect()
 }
 
 /// The scripted gather policy: head for the nearest uncollected apple at full speed, braking

@@ -122,8 +122,8 @@ fn band(curves: &[Vec<(f64, f64)>]) -> Band {
         .collect()
 }
 
-/// Draws return, goals reached, % of goals reached and apples collected (gather) over env steps
-/// and over wall time, and the periodic evaluation's return where there is one, one line per
+/// Draws return, goals reached, % of goals reached, apples collected (gather) and successes
+/// (targets) over env steps and over wall time, and the periodic evaluation's where there is one, one line per
 /// group (its runs averaged, ±1 std shaded) into `out`. Returns the files written.
 pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
     if groups.iter().all(|g| g.runs.is_empty()) {
@@ -145,6 +145,8 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
             "curve_eval_goals",
             false,
         ),
+        ("metrics.csv", "success_pct", "training episodes succeeded (%)", "curve_success", true),
+        ("eval.csv", "success_pct", "evaluation success rate (%, mean policy)", "curve_eval_success", true),
     ];
     let axes = [
         (["env_steps", "env_steps_trained"], 1.0, "environment steps", ""),
@@ -299,8 +301,17 @@ fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> 
         .iter()
         .flat_map(|s| s.pos.iter().copied())
         .chain(t.objects.iter().flat_map(|o| o.pos))
+        .chain(t.arena.iter().flat_map(|c| c.rect))
         .fold(1.0f64, |m, v| m.max(v.abs()))
         * 1.05;
+    let caption = match &t.target {
+        Some((g, radius)) => {
+            let p = &t.steps.last().expect("a trace has steps").pos;
+            let d = g.iter().zip(p).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+            format!("{}: {} steps, ends {d:.1} from the target (success < {radius})", t.body, t.steps.len())
+        }
+        None => caption,
+    };
     let mut chart = ChartBuilder::on(root)
         .caption(caption, ("sans-serif", 24))
         .margin(16)
@@ -308,6 +319,26 @@ fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> 
         .y_label_area_size(56)
         .build_cartesian_2d(-r..r, -r..r)?;
     chart.configure_mesh().x_desc("x").y_desc("y").draw()?;
+    // HIRO's arenas under the path: walls grey, chasms blue, movable blocks (at their start) red.
+    chart.draw_series(t.arena.iter().map(|c| {
+        let colour = match c.kind.as_str() {
+            "wall" => RGBColor(110, 110, 110).filled(),
+            "chasm" => RGBColor(150, 190, 235).filled(),
+            _ => RGBColor(230, 120, 120).filled(),
+        };
+        Rectangle::new([(c.rect[0], c.rect[1]), (c.rect[2], c.rect[3])], colour)
+    }))?;
+    if let Some((g, radius)) = &t.target {
+        // The success region: within `radius` of the target (its x-y; Fall's z is not drawn).
+        let ring: Vec<(f64, f64)> = (0..=64)
+            .map(|i| i as f64 * std::f64::consts::TAU / 64.0)
+            .map(|a| (g[0] + radius * a.cos(), g[1] + radius * a.sin()))
+            .collect();
+        chart
+            .draw_series(std::iter::once(PathElement::new(ring, RGBColor(0, 150, 0).stroke_width(2))))?
+            .label("target, success radius")
+            .legend(|(x, y)| Circle::new((x + 9, y), 5, RGBColor(0, 150, 0).stroke_width(2)));
+    }
     let n = t.steps.len().max(2) as f64;
     // The path, coloured from blue (start) to red (end).
     chart.draw_series(t.steps.windows(2).enumerate().map(|(i, w)| {
@@ -324,6 +355,9 @@ fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> 
         [(ObjectKind::Apple, RGBColor(0, 150, 0), "apple"), (ObjectKind::Bomb, RGBColor(200, 0, 0), "bomb")]
     {
         let objs: Vec<_> = t.objects.iter().filter(|o| o.kind == kind).collect();
+        if objs.is_empty() {
+            continue;
+        }
         chart
             .draw_series(objs.iter().map(|o| {
                 let style = if o.collected_at.is_some() { colour.filled() } else { colour.stroke_width(2) };

@@ -238,6 +238,30 @@ fn eval_trace_records_an_episode_and_plot_draws_it() {
     }
 }
 
+/// HIRO's AntMaze: `eval` scores the evaluation target, with the success rate, and the trace
+/// carries the arena and target the trajectory is drawn over.
+#[test]
+fn a_maze_evaluation_scores_success_and_draws_the_walls() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ck = tiny_checkpoint(&tmp.path().join("maze"), "ant_maze_hiro.toml", &[]);
+    let trace = tmp.path().join("maze.trace.json");
+    let out = eval(&ck, &["--episodes", "2", "--json", "--trace", trace.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["success_pct"], 0.0, "an untrained Ant does not cross the maze: {v}");
+    // 500 steps at distance ≤ 16 + the way the Ant strays: the return is −Σ distance.
+    assert!(v["return_mean"].as_f64().unwrap() < -5000.0, "{v}");
+    let t: serde_json::Value = serde_json::from_slice(&std::fs::read(&trace).unwrap()).unwrap();
+    assert_eq!(t["steps"].as_array().unwrap().len(), 500);
+    assert_eq!(t["target"], serde_json::json!([[0.0, 16.0], 5.0]), "HIRO's evaluation target");
+    let walls = t["arena"].as_array().unwrap().iter().filter(|c| c["kind"] == "wall").count();
+    assert_eq!(walls, 18);
+    let figs = tmp.path().join("maze.figs");
+    let out = goalrl().arg("plot").arg("--trace").arg(&trace).arg("--out").arg(&figs).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(png_size(&figs.join("trajectory.png")), (900, 760));
+}
+
 /// `[reacher] obs_norm`: the learner's statistics reach the checkpoint, counting the steps
 /// trained on, with the observation's mean and spread; evaluation runs with them.
 #[test]

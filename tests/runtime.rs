@@ -410,6 +410,41 @@ fn killing_the_supervisor_ends_its_learner_and_actors() {
     assert!(read(dir.join("learner.log")).contains("learner done"), "the learner stopped cleanly");
 }
 
+/// `--eval-every-steps`: a checkpoint kept at every multiple of the interval, each evaluated,
+/// none skipped, before `train` returns; a resumed run evaluates only the new ones.
+#[test]
+fn evaluation_by_env_steps_evaluates_every_interval() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("by-steps");
+    let every = 20_000.0;
+    let args = ["--actors", "1", "--eval-every-steps", "20000", "--set", "run.eval_episodes=4"];
+    let out = train(&dir, &[&args[..], &["--max-env-steps", "100000"]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rows = |dir: &std::path::Path| -> Vec<Vec<f64>> {
+        let text = read(dir.join("eval.csv"));
+        text.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect()
+    };
+    let first = rows(&dir);
+    let kept = std::fs::read_dir(dir.join("evals")).unwrap().count();
+    let steps: Vec<f64> = first.iter().map(|r| r[1]).collect();
+    assert_eq!(first.len(), 5, "one row per 20 k steps of 100 k: {steps:?}");
+    assert_eq!(kept, 5, "every evaluation checkpoint kept");
+    for (k, s) in steps.iter().enumerate() {
+        // Each row is the first checkpoint at or past its multiple, within one update.
+        let due = every * (k + 1) as f64;
+        assert!(*s >= due && *s < due + every, "row {k}: {s} steps for the multiple {due}");
+        assert_eq!(first[k][3], 4.0, "run.eval_episodes episodes");
+    }
+    let out =
+        goalrl().args(["train", "--resume"]).arg(&dir).args(["--max-env-steps", "140000"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let after = rows(&dir);
+    assert_eq!(&after[..5], &first[..], "earlier rows stay");
+    let new: Vec<f64> = after[5..].iter().map(|r| r[1]).collect();
+    assert_eq!(new.len(), 2, "120 k and 140 k, each once: {new:?}");
+    assert!(new[0] >= 120_000.0 && new[1] >= 140_000.0);
+}
+
 /// `--eval-every-s`: the newest checkpoint is evaluated with the mean policy while training
 /// runs, one `eval.csv` row per new checkpoint, and `goalrl plot` draws it.
 #[test]

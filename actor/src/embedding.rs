@@ -150,13 +150,27 @@ impl AttentionInput {
 pub struct Phi {
     pub embedding: Embedding,
     attention: Option<AttentionInput>,
+    /// Values of the task's context πS sees beside z (MLP πS), carried where a learned
+    /// embedding carries its input.
+    context: usize,
 }
 
 impl Phi {
     /// A fixed embedding (position or closest apple).
     pub fn fixed(embedding: Embedding) -> Self {
         assert_ne!(embedding, Embedding::Attention, "a learned embedding needs its input: Phi::new");
-        Self { embedding, attention: None }
+        Self { embedding, attention: None, context: 0 }
+    }
+
+    /// The same φ, with πS also given the task's `context` values (MLP πS; fixed φ only).
+    pub fn with_context(self, context: usize) -> Self {
+        assert!(self.attention.is_none() || context == 0, "a learned embedding carries its own input");
+        Self { context, ..self }
+    }
+
+    /// Values of the task's context πS sees.
+    pub fn context(&self) -> usize {
+        self.context
     }
 
     /// φ for a config: `attention` is its `[attention]` section, required with
@@ -176,16 +190,17 @@ impl Phi {
             }
             (_, None) => None,
         };
-        Ok(Self { embedding, attention })
+        Ok(Self { embedding, attention, context: 0 })
     }
 
     pub fn attention(&self) -> Option<&AttentionInput> {
         self.attention.as_ref()
     }
 
-    /// The attention input's length (0 for a fixed embedding): a πS fragment's `parts`.
+    /// What a πS fragment's `parts` carry per goal: the attention input, or the task's
+    /// context (0 for neither).
     pub fn input_len(&self) -> usize {
-        self.attention.as_ref().map_or(0, AttentionInput::len)
+        self.attention.as_ref().map_or(self.context, AttentionInput::len)
     }
 
     /// Inputs πR gets besides its body observation and g − z: the attended part's one-hot

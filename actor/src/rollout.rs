@@ -41,6 +41,8 @@ pub struct RolloutConfig {
     pub goal_input_scale: f32,
     /// c_t takes the body's survival bonus too (`agent.survival_bonus`).
     pub survival_bonus: bool,
+    /// πS's goals end when reached, not only after g_max steps (`agent.end_goals_when_reached`).
+    pub end_goals_when_reached: bool,
     pub phi: Phi,
 }
 
@@ -95,6 +97,8 @@ struct GoalSlot {
     /// The attention input when the goal was set.
     parts: Vec<f32>,
     steps: usize,
+    /// The active goal has been reached (counted once, also when it goes on).
+    reached: bool,
     extrinsic: f32,
     /// Goal-steps written into the current πS fragment.
     setter_t: usize,
@@ -223,7 +227,13 @@ impl Rollout {
         let mut parts = std::mem::take(&mut self.goals[env].parts);
         match self.cfg.phi.attention() {
             Some(input) => input.write(task, &mut parts),
-            None => self.embed(env, &mut z),
+            None => {
+                self.embed(env, &mut z);
+                let task = self.tasks[env].as_ref();
+                for (x, &c) in parts.iter_mut().zip(task.context()) {
+                    *x = c as f32;
+                }
+            }
         }
         let action = match &self.agent.setter {
             Some(setter) => setter.act(p, &z, &parts, self.mean_policy, &mut self.rng),
@@ -232,6 +242,7 @@ impl Rollout {
         let slot = &mut self.goals[env];
         slot.goal = action.goal.clone();
         slot.steps = 0;
+        slot.reached = false;
         slot.extrinsic = 0.0;
         slot.goals_set += 1;
         if self.source == GoalSource::RandomPart {
@@ -418,8 +429,10 @@ impl Rollout {
             let slot = &mut self.goals[b];
             slot.steps += 1;
             slot.extrinsic += step.reward as f32;
-            slot.goals_reached += reached as u32;
-            let ended = reached || slot.steps >= self.cfg.g_max || step.done();
+            slot.goals_reached += (reached && !slot.reached) as u32;
+            slot.reached |= reached;
+            let ended =
+                (reached && self.cfg.end_goals_when_reached) || slot.steps >= self.cfg.g_max || step.done();
             match self.source {
                 GoalSource::Setter if ended => self.end_goal(p, b, &s.z_next, &step, sink),
                 GoalSource::RandomPart if ended && !step.done() => self.set_goal(p, b, sink),
@@ -583,6 +596,7 @@ impl Rollout {
                 Some(EndReason::Unhealthy) => episode_end::UNHEALTHY,
                 Some(EndReason::Unstable(_)) => episode_end::UNSTABLE,
             },
+            success: st.success as u32,
             ret: st.ret,
             policy_version: version,
         });

@@ -12,6 +12,14 @@ pub struct TraceObject {
     pub collected_at: Option<usize>,
 }
 
+/// One cell of a HIRO arena, as an x-y rectangle [x0, y0, x1, y1].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TraceCell {
+    /// "wall", "chasm" or "block" (a movable block where it starts).
+    pub kind: String,
+    pub rect: [f64; 4],
+}
+
 /// One environment step, recorded before the action is applied.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TraceStep {
@@ -44,4 +52,9 @@ pub struct Trace {
     pub steps: Vec<TraceStep>,
     /// The episode ended (a trace is written once it has).
     pub done: bool,
+    /// HIRO's arenas: their walls, chasms and blocks, and the target with its success radius.
+    #[serde(default)]
+    pub arena: Vec<TraceCell>,
+    #[serde(default)]
+    pub target: Option<(Vec<f64>, f64)>,
 }

@@ -87,6 +87,7 @@ fn fragments_episodes_and_lstm_state_line_up() {
         task_obs_dim: 2,
         act_dim: 2,
         goal_dim: 0,
+        context_dim: 0,
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
         setter: Default::default(),
         attention: None,
@@ -102,6 +103,7 @@ fn fragments_episodes_and_lstm_state_line_up() {
         random_goal_var: 0.0,
         goal_input_scale: 1.0,
         survival_bonus: false,
+        end_goals_when_reached: true,
         phi: Phi::fixed(Embedding::Position),
     };
     let mut ro = Rollout::new(agent.clone(), cfg, tasks, 0, 9);

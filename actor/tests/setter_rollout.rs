@@ -181,6 +181,7 @@ fn learned_setter_fragments_follow_the_goal_schedule() {
         task_obs_dim: 8,
         act_dim: 2,
         goal_dim: 2,
+        context_dim: 0,
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 4, max_var: 0.1, obs_norm: false },
         setter: SetterConfig {
             kind: SetterKind::Linear,
@@ -208,6 +209,7 @@ fn learned_setter_fragments_follow_the_goal_schedule() {
         random_goal_var: 0.0,
         goal_input_scale: 1.0,
         survival_bonus: false,
+        end_goals_when_reached: true,
         phi,
     };
     let tasks: Vec<Box<dyn Task>> = (0..2).map(|_| Box::new(Scripted::new()) as Box<dyn Task>).collect();
@@ -327,6 +329,7 @@ fn random_parts_give_reacher_the_attended_part_and_a_fixed_goal() {
         task_obs_dim: 8,
         act_dim: 2,
         goal_dim: 2,
+        context_dim: 0,
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 4, max_var: 0.1, obs_norm: false },
         setter: SetterConfig { kind: SetterKind::Random, ..Default::default() },
         attention: None,
@@ -343,6 +346,7 @@ fn random_parts_give_reacher_the_attended_part_and_a_fixed_goal() {
         random_goal_var: 0.04,
         goal_input_scale: 20.0,
         survival_bonus: false,
+        end_goals_when_reached: true,
         phi,
     };
     let mut ro = Rollout::new(agent, cfg, vec![Box::new(Scripted::new())], 0, 3);

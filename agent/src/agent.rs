@@ -34,6 +34,8 @@ pub struct AgentSpec {
     pub act_dim: usize,
     /// Goal-space dimension k.
     pub goal_dim: usize,
+    /// The task's context πS sees (HIRO's target; read by the MLP πS only).
+    pub context_dim: usize,
     pub reacher: ReacherConfig,
     pub setter: SetterConfig,
     /// A learned embedding, with the sizes of its input.
@@ -65,8 +67,10 @@ impl Agent {
                     spec.act_dim,
                     &spec.reacher,
                 );
-                let s = (spec.setter.kind != SetterKind::Random)
-                    .then(|| Setter::new(&mut layout, "setter", spec.goal_dim, &spec.setter, spec.attention));
+                let s = (spec.setter.kind != SetterKind::Random).then(|| {
+                    let (k, c) = (spec.goal_dim, spec.context_dim);
+                    Setter::new(&mut layout, "setter", k, c, &spec.setter, spec.attention)
+                });
                 (r, s)
             }
         };

@@ -4,7 +4,12 @@
 //! πS acts at the start of an episode and whenever a goal ended. Its input is the embedding
 //! z_t only; its output a goal g ~ N(μ(z_t), var·I) with a scheduled, state-independent
 //! variance. Mean: linear μ = W·z + b, or gated μ = z ⊙ σ(f(z)) (eq. 5.2) with f a 2-layer ELU
-//! network. Its critic V(z) is a 2-layer ELU network. The update rule takes log π of the goal
+//! network. Its critic V(z) is a 2-layer ELU network.
+//!
+//! Not in the thesis, for tasks that give a context c_t (HIRO's target): the MLP πS sees
+//! u = (z·`input_scale` ⧺ c·`context_scale`) and sets a waypoint relative to where it is, μ = z + f(u) with f
+//! a 2-layer ELU network; its critic is V(u). The thesis's linear πS in z cannot map (where
+//! the Ant is, where the target is) to a waypoint. The update rule takes log π of the goal
 //! set (`goals`) or of the point z_{t+k} actually reached (`states`, eq. 4.2).
 //!
 //! Learned embedding: the state is reshaped into P parts of `k` values, S_t ∈ R^{k×P}, and
@@ -38,6 +43,8 @@ pub enum SetterKind {
     Linear,
     /// z ⊙ σ(f(z)) (eq. 5.2).
     Gated,
+    /// z + f(z·input_scale ⧺ c·context_scale), c the task's context; not in the thesis.
+    Mlp,
 }
 
 /// Which point the policy gradient raises the probability of (eq. 4.2).
@@ -62,6 +69,11 @@ pub struct SetterConfig {
     pub min_var: f32,
     /// Multiplied into the variance after every πS update.
     pub var_decay: f32,
+    /// MLP πS: the scale of z in its input (positions of ±20 to about ±2).
+    pub input_scale: f32,
+    /// MLP πS: the scale of the context c in its input (HIRO's targets, positions: 0.1;
+    /// AntGather's sensors, already in [0, 1]: 1).
+    pub context_scale: f32,
 }
 
 impl Default for SetterConfig {
@@ -73,6 +85,8 @@ impl Default for SetterConfig {
             init_var: 4.0,
             min_var: 0.01,
             var_decay: 0.999,
+            input_scale: 0.1,
+            context_scale: 0.1,
         }
     }
 }
@@ -89,6 +103,8 @@ impl SetterConfig {
 enum Mean {
     Linear(Linear),
     Gated(Linear, Linear),
+    /// μ = z + l2(elu(l1(u))).
+    Mlp(Linear, Linear),
 }
 
 /// The goal-setting policy: where its tensors live and its dimensions.
@@ -97,6 +113,8 @@ pub struct Setter {
     pub cfg: SetterConfig,
     /// Goal-space dimension k.
     pub goal_dim: usize,
+    /// Length of the task's context c (MLP πS; 0 otherwise).
+    pub context: usize,
     mean: Mean,
     critic: (Linear, Linear),
     /// The scheduled variance, kept in the parameter vector (not trained) so actors see it.
@@ -144,6 +162,8 @@ pub struct SetterWorkspace {
     logits: DMatrix<f32>,
     probs: DMatrix<f32>,
     z: DMatrix<f32>,
+    /// The mean's and critic's input: z, or z·input_scale ⧺ c·context_scale for the MLP πS.
+    u: DMatrix<f32>,
     f_hidden: DMatrix<f32>,
     f_out: DMatrix<f32>,
     mean: DMatrix<f32>,
@@ -165,29 +185,59 @@ pub struct SetterWorkspace {
 }
 
 impl Setter {
-    /// Adds πS's tensors under `name`; `attention` is `Some` for a learned embedding.
+    /// Adds πS's tensors under `name`; `attention` is `Some` for a learned embedding,
+    /// `context` the length of the task's context (read by the MLP πS only).
     pub fn new(
         layout: &mut Layout,
         name: &str,
         goal_dim: usize,
+        context: usize,
         cfg: &SetterConfig,
         attention: Option<(AttentionConfig, AttentionDims)>,
     ) -> Self {
         let h = cfg.hidden;
+        let context = if cfg.kind == SetterKind::Mlp { context } else { 0 };
+        let u = goal_dim + context;
         let mean = match cfg.kind {
             SetterKind::Gated => Mean::Gated(
                 Linear::new(layout, &format!("{name}.gate1"), goal_dim, h),
                 Linear::new(layout, &format!("{name}.gate2"), h, goal_dim),
             ),
+            SetterKind::Mlp => Mean::Mlp(
+                Linear::new(layout, &format!("{name}.mlp1"), u, h),
+                Linear::new(layout, &format!("{name}.mlp2"), h, goal_dim),
+            ),
             _ => Mean::Linear(Linear::new(layout, &format!("{name}.mean"), goal_dim, goal_dim)),
         };
         let critic = (
-            Linear::new(layout, &format!("{name}.critic1"), goal_dim, h),
+            Linear::new(layout, &format!("{name}.critic1"), u, h),
             Linear::new(layout, &format!("{name}.critic2"), h, 1),
         );
         let var = layout.add_fixed(format!("{name}.var"), 1, 1);
         let attention = attention.map(|(acfg, dims)| Attention::new(layout, name, acfg, dims));
-        Self { cfg: *cfg, goal_dim, mean, critic, var, attention }
+        Self { cfg: *cfg, goal_dim, context, mean, critic, var, attention }
+    }
+
+    /// The mean's and critic's input for N columns of z (k × N) and context c (c × N): z
+    /// itself, or z·input_scale ⧺ c·context_scale for the MLP πS.
+    fn input(&self, z: &[f32], c: &[f32], u: &mut DMatrix<f32>) {
+        let (k, m) = (self.goal_dim, self.context);
+        let n = z.len() / k;
+        ensure(u, k + m, n);
+        if self.cfg.kind != SetterKind::Mlp {
+            u.as_mut_slice().copy_from_slice(z);
+            return;
+        }
+        let (sz, sc) = (self.cfg.input_scale, self.cfg.context_scale);
+        for (i, col) in u.as_mut_slice().chunks_exact_mut(k + m).enumerate() {
+            let (uz, uc) = col.split_at_mut(k);
+            for (o, &v) in uz.iter_mut().zip(&z[i * k..(i + 1) * k]) {
+                *o = v * sz;
+            }
+            for (o, &v) in uc.iter_mut().zip(&c[i * m..(i + 1) * m]) {
+                *o = v * sc;
+            }
+        }
     }
 
     pub fn init(&self, p: &mut [f32], rng: &mut impl Rng) {
@@ -204,6 +254,12 @@ impl Setter {
                 a.init(p, rng);
                 b.init(p, rng);
             }
+            // The output layer at zero: the first waypoints are where the body is (±var).
+            Mean::Mlp(a, b) => {
+                a.init(p, rng);
+                p[b.w.range()].fill(0.0);
+                p[b.b.range()].fill(0.0);
+            }
         }
         self.critic.0.init(p, rng);
         self.critic.1.init(p, rng);
@@ -218,11 +274,12 @@ impl Setter {
         p[self.var.offset] = self.cfg.variance(updates);
     }
 
-    /// μ (k × N) from z (k × N); keeps f's activations for the backward pass.
+    /// μ (k × N) from z (k × N) and the input u; keeps f's activations for the backward pass.
     fn mean_forward(
         &self,
         p: &[f32],
         z: &[f32],
+        u: &[f32],
         fh: &mut DMatrix<f32>,
         fo: &mut DMatrix<f32>,
         mean: &mut DMatrix<f32>,
@@ -245,22 +302,31 @@ impl Setter {
                     *m = zi * s;
                 }
             }
+            Mean::Mlp(l1, l2) => {
+                ensure(fh, l1.output, n);
+                l1.forward(p, u, fh.as_mut_slice());
+                elu_inplace(fh.as_mut_slice());
+                l2.forward(p, fh.as_slice(), mean.as_mut_slice());
+                for (m, &zi) in mean.as_mut_slice().iter_mut().zip(z) {
+                    *m += zi;
+                }
+            }
         }
     }
 
-    /// V (N) from z (k × N).
-    fn critic_forward(&self, p: &[f32], z: &[f32], ch: &mut DMatrix<f32>, v: &mut Vec<f32>) {
-        let n = z.len() / self.goal_dim;
+    /// V (N) from the input u ((k + c) × N).
+    fn critic_forward(&self, p: &[f32], u: &[f32], ch: &mut DMatrix<f32>, v: &mut Vec<f32>) {
+        let n = u.len() / self.critic.0.input;
         ensure(ch, self.cfg.hidden, n);
         v.resize(n, 0.0);
-        self.critic.0.forward(p, z, ch.as_mut_slice());
+        self.critic.0.forward(p, u, ch.as_mut_slice());
         elu_inplace(ch.as_mut_slice());
         self.critic.1.forward(p, ch.as_slice(), v);
     }
 
     /// Sets a goal for one environment. `z` is the fixed embedding (ignored with attention);
-    /// `x` the attention input (ignored without); `mean` takes the mean goal and the most
-    /// likely part (evaluation).
+    /// `x` the attention input, or the task's context for the MLP πS; `mean` takes the mean
+    /// goal and the most likely part (evaluation).
     pub fn act(&self, p: &[f32], z: &[f32], x: &[f32], mean: bool, rng: &mut impl Rng) -> SetterAction {
         let k = self.goal_dim;
         let mut ws = SetterWorkspace::default();
@@ -278,7 +344,8 @@ impl Setter {
                 z
             }
         };
-        self.mean_forward(p, &out.z, &mut ws.f_hidden, &mut ws.f_out, &mut ws.mean);
+        self.input(&out.z, &x[..self.context.min(x.len())], &mut ws.u);
+        self.mean_forward(p, &out.z, ws.u.as_slice(), &mut ws.f_hidden, &mut ws.f_out, &mut ws.mean);
         out.mean = ws.mean.as_slice().to_vec();
         let std = out.var.sqrt();
         out.goal = out
@@ -286,7 +353,7 @@ impl Setter {
             .iter()
             .map(|&m| if mean { m } else { m + std * rng.sample::<f32, _>(StandardNormal) })
             .collect();
-        self.critic_forward(p, &out.z, &mut ws.c_hidden, &mut ws.values);
+        self.critic_forward(p, ws.u.as_slice(), &mut ws.c_hidden, &mut ws.values);
         out.value = ws.values[0];
         out
     }
@@ -321,8 +388,10 @@ impl Setter {
         let var = p[self.var.offset];
         // ---- forward: z, then μ and V for every column (the last B are the bootstrap states)
         self.embed_batch(p, batch, ws);
-        self.mean_forward(p, ws.z.as_slice(), &mut ws.f_hidden, &mut ws.f_out, &mut ws.mean);
-        self.critic_forward(p, ws.z.as_slice(), &mut ws.c_hidden, &mut ws.values);
+        self.input(ws.z.as_slice(), batch.parts, &mut ws.u);
+        let (z, u) = (ws.z.as_slice(), ws.u.as_slice());
+        self.mean_forward(p, z, u, &mut ws.f_hidden, &mut ws.f_out, &mut ws.mean);
+        self.critic_forward(p, ws.u.as_slice(), &mut ws.c_hidden, &mut ws.values);
         let mut stats = LossStats { samples: tb, ..Default::default() };
         ws.log_rho.resize(tb, 0.0);
         for i in 0..tb {
@@ -351,7 +420,10 @@ impl Setter {
         let (k, tb, n) = (self.goal_dim, batch.steps.tb(), batch.steps.tb_boot());
         let mut sizes = vec![("goals", batch.goals.len(), k * tb), ("reached", batch.reached.len(), k * tb)];
         match &self.attention {
-            None => sizes.push(("z", batch.z.len(), k * n)),
+            None => {
+                sizes.push(("z", batch.z.len(), k * n));
+                sizes.push(("parts", batch.parts.len(), self.context * n));
+            }
             Some(att) => {
                 sizes.push(("parts", batch.parts.len(), att.input * n));
                 if att.hard() {
@@ -362,7 +434,10 @@ impl Setter {
         check_lengths(&sizes)?;
         check_finite("goals", batch.goals)?;
         match &self.attention {
-            None => check_finite("z", batch.z)?,
+            None => {
+                check_finite("z", batch.z)?;
+                check_finite("parts", batch.parts)?;
+            }
             Some(att) => {
                 check_finite("parts", batch.parts)?;
                 if let Some(&c) =
@@ -480,13 +555,27 @@ impl Setter {
                     dz[i] += dm[i] * s[i];
                 }
             }
+            // z is a fixed embedding here (no attention): no dL/dz is needed.
+            Mean::Mlp(l1, l2) => {
+                ensure(&mut ws.d_f_hidden, l1.output, n);
+                l2.backward(
+                    p,
+                    ws.f_hidden.as_slice(),
+                    ws.d_mean.as_slice(),
+                    g,
+                    Some(ws.d_f_hidden.as_mut_slice()),
+                );
+                elu_backward(ws.d_f_hidden.as_mut_slice(), ws.f_hidden.as_slice());
+                l1.backward(p, ws.u.as_slice(), ws.d_f_hidden.as_slice(), g, None);
+                ws.dz.fill(0.0);
+            }
         }
     }
 
     /// Backward through the critic into its tensors; with soft attention its dL/dz joins `ws.dz`.
     fn critic_backward(&self, p: &[f32], g: &mut [f32], ws: &mut SetterWorkspace) {
         let (k, n) = (self.goal_dim, ws.z.ncols());
-        ensure(&mut ws.dz_part, k, n);
+        ensure(&mut ws.dz_part, k + self.context, n);
         ensure(&mut ws.d_c_hidden, self.cfg.hidden, n);
         self.critic.1.backward(
             p,
@@ -498,7 +587,7 @@ impl Setter {
         elu_backward(ws.d_c_hidden.as_mut_slice(), ws.c_hidden.as_slice());
         self.critic.0.backward(
             p,
-            ws.z.as_slice(),
+            ws.u.as_slice(),
             ws.d_c_hidden.as_slice(),
             g,
             Some(ws.dz_part.as_mut_slice()),

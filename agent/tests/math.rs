@@ -140,6 +140,7 @@ fn agent() -> Agent {
         task_obs_dim: 24,
         act_dim: 2,
         goal_dim: 2,
+        context_dim: 0,
         reacher: Default::default(),
         setter: Default::default(),
         attention: None,

@@ -15,6 +15,8 @@ use rand::SeedableRng;
 const K: usize = 2;
 const PARTS: usize = 4;
 const IND: usize = 2;
+/// The MLP πS's context length (HIRO's target: 2 or 3).
+const CTX: usize = 3;
 
 fn lin(layout: &Layout, name: &str) -> Option<Linear> {
     let w = layout.find(&format!("{name}.weight"))?.slot;
@@ -46,6 +48,7 @@ fn case(cfg: SetterConfig, att: Option<AttentionConfig>) -> Case {
         &mut layout,
         "setter",
         K,
+        CTX,
         &cfg,
         att.map(|a| {
             (a, AttentionDims { parts: PARTS, input: PARTS * K + if a.indicator { IND } else { 0 } })
@@ -60,7 +63,7 @@ fn case(cfg: SetterConfig, att: Option<AttentionConfig>) -> Case {
     p[setter.var.offset] = 0.7;
     let (t, b) = (4, 3);
     let (tb, n) = (t * b, (t + 1) * b);
-    let input = setter.attention.map_or(0, |a| a.input);
+    let input = setter.attention.map_or(setter.context, |a| a.input);
     let mut terminal = vec![0.0; tb];
     terminal[b + 2] = 1.0;
     let mut truncated = vec![0.0; tb];
@@ -138,15 +141,30 @@ fn forward64(c: &Case, q: &[f64], i: usize) -> (Vec<f64>, Vec<f64>, f64, Vec<f64
             (z, pr)
         }
     };
-    let mean = match lin(l, "setter.mean") {
-        Some(m) => linear(q, &m, &z),
-        None => {
+    // The mean's and critic's input: z, or z·input_scale ⧺ c·context_scale for the MLP πS.
+    let u: Vec<f64> = match c.setter.cfg.kind {
+        SetterKind::Mlp => {
+            let ctx = &c.parts[i * CTX..(i + 1) * CTX];
+            let (sz, sc) = (c.setter.cfg.input_scale as f64, c.setter.cfg.context_scale as f64);
+            let uz = z.iter().map(|v| v * sz);
+            uz.chain(ctx.iter().map(|&v| v as f64 * sc)).collect()
+        }
+        _ => z.clone(),
+    };
+    let mean = match (lin(l, "setter.mean"), lin(l, "setter.mlp1")) {
+        (Some(m), _) => linear(q, &m, &z),
+        (None, Some(m1)) => {
+            let h: Vec<f64> = linear(q, &m1, &u).into_iter().map(elu).collect();
+            let f = linear(q, &lin(l, "setter.mlp2").unwrap(), &h);
+            z.iter().zip(&f).map(|(zi, fi)| zi + fi).collect()
+        }
+        (None, None) => {
             let h: Vec<f64> = linear(q, &lin(l, "setter.gate1").unwrap(), &z).into_iter().map(elu).collect();
             let f = linear(q, &lin(l, "setter.gate2").unwrap(), &h);
             z.iter().zip(&f).map(|(zi, fi)| zi * sigmoid(*fi)).collect()
         }
     };
-    let h: Vec<f64> = linear(q, &lin(l, "setter.critic1").unwrap(), &z).into_iter().map(elu).collect();
+    let h: Vec<f64> = linear(q, &lin(l, "setter.critic1").unwrap(), &u).into_iter().map(elu).collect();
     let v = linear(q, &lin(l, "setter.critic2").unwrap(), &h)[0];
     (z, mean, v, probs)
 }
@@ -245,6 +263,15 @@ fn gated_setter_both_rules_and_vtrace() {
     check(cfg(SetterKind::Gated, UpdateRule::States), None, a3c, "gated πS states");
     let vt = A3cConfig { correction: Correction::Vtrace, ..a3c };
     check(cfg(SetterKind::Gated, UpdateRule::Goals), None, vt, "gated πS V-trace");
+}
+
+#[test]
+fn mlp_setter_over_embedding_and_context() {
+    let a3c = A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() };
+    check(cfg(SetterKind::Mlp, UpdateRule::Goals), None, a3c, "MLP πS goals");
+    let vt = A3cConfig { correction: Correction::Vtrace, ..a3c };
+    let c = SetterConfig { input_scale: 0.5, context_scale: 2.0, ..cfg(SetterKind::Mlp, UpdateRule::States) };
+    check(c, None, vt, "MLP πS states, V-trace, input scales 0.5 and 2");
 }
 
 #[test]

@@ -44,6 +44,18 @@ pub enum CheckpointError {
 impl Checkpoint {
     /// Writes `dir/ckpt-<version>.bin` atomically and prunes old ones; returns the path.
     pub fn save(&self, dir: &Path) -> Result<PathBuf, CheckpointError> {
+        let path = self.write(dir)?;
+        let mut all = list(dir)?;
+        while all.len() > KEEP {
+            let old = all.remove(0);
+            let _ = std::fs::remove_file(old);
+        }
+        Ok(path)
+    }
+
+    /// Writes `dir/ckpt-<version>.bin` atomically and keeps every other one (the evaluation
+    /// checkpoints of `run.eval_every_steps`); returns the path.
+    pub fn write(&self, dir: &Path) -> Result<PathBuf, CheckpointError> {
         let io = |path: &Path| {
             let path = path.to_path_buf();
             move |error| CheckpointError::Io { path, error }
@@ -64,11 +76,6 @@ impl Checkpoint {
             f.sync_all().map_err(io(&tmp))?;
         }
         std::fs::rename(&tmp, &path).map_err(io(&path))?;
-        let mut all = list(dir)?;
-        while all.len() > KEEP {
-            let old = all.remove(0);
-            let _ = std::fs::remove_file(old);
-        }
         Ok(path)
     }
 

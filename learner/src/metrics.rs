@@ -14,6 +14,8 @@ pub struct Window {
     goals_reached: f64,
     apples: f64,
     bombs: f64,
+    /// Episodes the task counted a success (HIRO's targets).
+    successes: f64,
     /// Sums over πR updates (lag, losses, entropy) and their count.
     lag: f64,
     policy_loss: f64,
@@ -54,6 +56,7 @@ impl Window {
         self.goals_reached += s.goals_reached as f64;
         self.apples += s.apples as f64;
         self.bombs += s.bombs as f64;
+        self.successes += s.success as f64;
     }
 
     fn mean(&self, x: f64) -> f64 {
@@ -77,6 +80,9 @@ impl Window {
     }
     pub fn bombs_mean(&self) -> f64 {
         self.mean(self.bombs)
+    }
+    pub fn success_pct(&self) -> f64 {
+        100.0 * self.mean(self.successes)
     }
     pub fn lag_mean(&self) -> f64 {
         per(self.lag, self.reacher_updates)
@@ -122,6 +128,8 @@ const COLUMNS: &[Column] = &[
     ("dropped_stale", |r| r.counters.dropped_stale as f64),
     ("dropped_mismatch", |r| r.counters.dropped_mismatch as f64),
     ("skipped", |r| r.counters.skipped_updates as f64),
+    // Last, so that a resumed run's older metrics.csv keeps its columns in place.
+    ("success_pct", |r| r.window.success_pct()),
 ];
 
 /// The header line of `metrics.csv`.
@@ -140,7 +148,7 @@ impl Report<'_> {
             String::new()
         };
         format!(
-            "steps {} ({:.0}/s trained) | updates {} ({:.1}/s) | lag {} | episodes {} | return {} | goals reached {} ({}%) | apples {} bombs {}{drops}",
+            "steps {} ({:.0}/s trained) | updates {} ({:.1}/s) | lag {} | episodes {} | return {} | goals reached {} ({}%) | apples {} bombs {} | success {}%{drops}",
             c.env_steps,
             self.steps_per_s,
             c.version,
@@ -151,7 +159,8 @@ impl Report<'_> {
             f(w.goals_reached_mean(), 2),
             f(w.goals_reached_pct(), 0),
             f(w.apples_mean(), 2),
-            f(w.bombs_mean(), 2)
+            f(w.bombs_mean(), 2),
+            f(w.success_pct(), 0)
         )
     }
 }

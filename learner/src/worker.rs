@@ -26,6 +26,9 @@ pub struct LearnerArgs {
     pub checkpoint_every: Duration,
     pub max_env_steps: Option<u64>,
     pub max_time: Option<Duration>,
+    /// Also write a checkpoint into `evals/`, never pruned, each time the trained env steps
+    /// pass a multiple of this (`run.eval_every_steps`: the supervisor evaluates every one).
+    pub eval_every_steps: Option<u64>,
     /// Publish a snapshot after every drain, so a deterministic actor can continue.
     pub deterministic: bool,
     /// Wall time already spent (resume).
@@ -103,7 +106,11 @@ fn drain<S: iceoryx2::service::Service>(
 
 /// Writes the learner's state into the run's `checkpoints/` (temporary file, then renamed).
 fn save_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result<PathBuf, LearnerError> {
-    let ck = Checkpoint {
+    Ok(checkpoint_of(learner, args, wall_s).save(&args.run_dir.join("checkpoints"))?)
+}
+
+fn checkpoint_of(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Checkpoint {
+    Checkpoint {
         format_version: crate::checkpoint::FORMAT_VERSION,
         config_toml: args.spec.config_toml.clone(),
         layout: learner.agent.layout.clone(),
@@ -111,8 +118,12 @@ fn save_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result
         optimizer: learner.optimizer.clone(),
         counters: learner.counters,
         wall_s,
-    };
-    Ok(ck.save(&args.run_dir.join("checkpoints"))?)
+    }
+}
+
+/// The next multiple of `every` above `steps`: where the next evaluation checkpoint is due.
+fn next_multiple(steps: u64, every: u64) -> u64 {
+    (steps / every + 1) * every
 }
 
 /// The header of the learner's snapshot: its version and consumption counters.
@@ -247,6 +258,9 @@ pub fn run<S: iceoryx2::service::Service>(
     let (mut last_ckpt, mut last_refresh) = (Instant::now(), Instant::now());
     let mut mismatches_logged = 0u64;
     let mut more = false;
+    // A resumed run goes on from the next multiple, so no interval is evaluated twice.
+    let mut next_eval =
+        args.eval_every_steps.map_or(u64::MAX, |n| next_multiple(learner.counters.env_steps, n));
     let exit = loop {
         // ---- sleep until an actor says something (or a short timeout, for timers), unless the
         // last drain stopped at an update with fragments still waiting
@@ -283,6 +297,11 @@ pub fn run<S: iceoryx2::service::Service>(
             let p = save_checkpoint(&learner, args, wall(&start))?;
             tracing::debug!(path = %p.display(), "checkpoint");
             last_ckpt = Instant::now();
+        }
+        if let Some(every) = args.eval_every_steps.filter(|_| c.env_steps >= next_eval) {
+            let p = checkpoint_of(&learner, args, wall(&start)).write(&args.run_dir.join("evals"))?;
+            tracing::info!(path = %p.display(), steps = c.env_steps, "evaluation checkpoint");
+            next_eval = next_multiple(c.env_steps, every);
         }
         if stopping {
             break if budget_spent { LearnerExit::Budget } else { LearnerExit::Interrupted };

@@ -4,7 +4,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever a message or body layout changes.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// The name of a run's service: `goalrl/<run-id>/<what>`.
 pub fn service_name(run_id: &str, what: &str) -> String {
@@ -76,6 +76,8 @@ pub struct EpisodeStats {
     pub bombs: u32,
     /// Why it ended: one of [`episode_end`].
     pub end: u32,
+    /// 1 when the task counts the episode a success (HIRO's targets: it ended within 5).
+    pub success: u32,
     pub ret: f64,
     pub policy_version: u64,
 }

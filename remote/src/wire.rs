@@ -133,11 +133,11 @@ pub fn decode_params(bytes: &[u8]) -> Result<(ParamHeader, &[u8]), WireError> {
     Ok((h, r.bytes))
 }
 
-pub const STATS_BYTES: usize = 8 * 4 + 8 + 8;
+pub const STATS_BYTES: usize = 9 * 4 + 8 + 8;
 
 pub fn encode_stats(s: &EpisodeStats) -> Vec<u8> {
     let mut out = Vec::with_capacity(STATS_BYTES);
-    for x in [s.actor, s.env, s.steps, s.goals_set, s.goals_reached, s.apples, s.bombs, s.end] {
+    for x in [s.actor, s.env, s.steps, s.goals_set, s.goals_reached, s.apples, s.bombs, s.end, s.success] {
         out.extend_from_slice(&x.to_le_bytes());
     }
     out.extend_from_slice(&s.ret.to_le_bytes());
@@ -159,6 +159,7 @@ pub fn decode_stats(bytes: &[u8]) -> Result<EpisodeStats, WireError> {
         apples: r.u32(),
         bombs: r.u32(),
         end: r.u32(),
+        success: r.u32(),
         ret: r.f64(),
         policy_version: r.u64(),
     })
@@ -305,6 +306,7 @@ mod tests {
             apples: 6,
             bombs: 7,
             end: 1,
+            success: 1,
             ret: -1.25,
             policy_version: 9,
         };

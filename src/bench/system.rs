@@ -86,11 +86,15 @@ fn bare_physics_cpu_us(body: BodyKind, seconds: f64) -> Result<f64> {
                 act,
             )
         }
-        BodyKind::Ant | BodyKind::AntRllab => {
-            let rllab = body == BodyKind::AntRllab;
+        BodyKind::Ant | BodyKind::AntRllab | BodyKind::AntMaze | BodyKind::AntPush | BodyKind::AntFall => {
+            // rllab's and HIRO's Ants never end an episode by falling.
+            let rllab = body != BodyKind::Ant;
             // The observation's contact forces are not physics: the bare loop never reads them.
-            let variant =
-                if rllab { AntVariant::Rllab } else { AntVariant::Gymnasium { contact_forces: false } };
+            let variant = match body.maze() {
+                Some(m) => AntVariant::Maze(m),
+                None if rllab => AntVariant::Rllab,
+                None => AntVariant::Gymnasium { contact_forces: false },
+            };
             let mut env = Ant::new(&assets_dir().join("ant.xml"), variant)?;
             env.reset(0);
             let act = env.act_dim();

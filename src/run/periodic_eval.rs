@@ -1,26 +1,56 @@
-//! Periodic evaluation (`run.eval_every_s`): each new checkpoint evaluated by a `goalrl eval`
-//! child at the lowest CPU priority, one row of `eval.csv` each.
+//! Periodic evaluation: checkpoints evaluated by a `goalrl eval` child at the lowest CPU
+//! priority, one row of `eval.csv` each. On a timer (`run.eval_every_s`) the newest checkpoint
+//! when it is new; by env steps (`run.eval_every_steps`) every checkpoint the learner keeps in
+//! `evals/`, in order, none skipped.
 
 use anyhow::{Context, Result};
 use goalrl_learner::checkpoint;
+use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
-/// Periodic evaluation (`run.eval_every_s`): the newest checkpoint, when it is new, goes to a
-/// `goalrl eval` child at the lowest CPU priority, and its summary becomes a row of `eval.csv`.
+/// When periodic evaluations happen, and on how many episodes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalSchedule {
+    pub every: Every,
+    pub episodes: usize,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Every {
+    /// The newest checkpoint, this often, when it is new (`run.eval_every_s`).
+    Interval(Duration),
+    /// Each checkpoint in `evals/` (`run.eval_every_steps`).
+    Steps,
+}
+
+impl EvalSchedule {
+    /// How often the supervisor looks for something to evaluate.
+    pub(crate) fn tick(&self) -> Duration {
+        match self.every {
+            Every::Interval(d) => d,
+            Every::Steps => Duration::from_secs(2),
+        }
+    }
+}
+
+/// The evaluations of one run: what has been evaluated, and whether one is running.
 pub(crate) struct Evaluator {
     exe: PathBuf,
     run_dir: PathBuf,
-    episodes: usize,
-    /// The checkpoint last given to an evaluation, and whether one is still running.
+    schedule: EvalSchedule,
+    /// Timer: the checkpoint last given to an evaluation.
     last: Option<PathBuf>,
+    /// Steps: the versions of the checkpoints evaluated (those in eval.csv when it started).
+    evaluated: HashSet<u64>,
     busy: Arc<AtomicBool>,
 }
 
 /// `eval.csv`'s columns: fields of `goalrl eval --json`, then the evaluation's own wall and CPU
 /// seconds (what it cost the training it ran beside).
-pub const EVAL_COLUMNS: [&str; 12] = [
+pub const EVAL_COLUMNS: [&str; 13] = [
     "checkpoint_wall_s",
     "env_steps_trained",
     "checkpoint_version",
@@ -31,27 +61,67 @@ pub const EVAL_COLUMNS: [&str; 12] = [
     "apples_mean",
     "bombs_mean",
     "goals_reached_mean",
+    "success_pct",
     "eval_wall_s",
     "eval_cpu_s",
 ];
 
 impl Evaluator {
-    pub(crate) fn new(exe: &Path, run_dir: &Path, episodes: usize) -> Self {
+    pub(crate) fn new(exe: &Path, run_dir: &Path, schedule: EvalSchedule) -> Self {
         let (exe, run_dir) = (exe.to_path_buf(), run_dir.to_path_buf());
-        Self { exe, run_dir, episodes, last: None, busy: Arc::new(AtomicBool::new(false)) }
+        let evaluated = evaluated_versions(&run_dir.join("eval.csv"));
+        Self { exe, run_dir, schedule, last: None, evaluated, busy: Arc::new(AtomicBool::new(false)) }
     }
 
-    /// Starts an evaluation of the newest checkpoint unless one runs or it was evaluated.
+    /// The checkpoint to evaluate next, if any.
+    fn next(&self) -> Option<PathBuf> {
+        match self.schedule.every {
+            Every::Interval(_) => {
+                let newest = checkpoint::latest(&self.run_dir.join("checkpoints")).ok()?;
+                (self.last.as_ref() != Some(&newest)).then_some(newest)
+            }
+            Every::Steps => checkpoint::list(&self.run_dir.join("evals"))
+                .ok()?
+                .into_iter()
+                .find(|p| version_of(p).is_some_and(|v| !self.evaluated.contains(&v))),
+        }
+    }
+
+    /// Starts an evaluation of the next checkpoint unless one runs or there is none.
     pub(crate) fn tick(&mut self) {
-        let Ok(newest) = checkpoint::latest(&self.run_dir.join("checkpoints")) else { return };
-        if self.busy.load(Ordering::Relaxed) || self.last.as_ref() == Some(&newest) {
+        if self.busy.load(Ordering::Relaxed) {
             return;
         }
-        self.last = Some(newest.clone());
+        let Some(path) = self.next() else { return };
+        let job = self.start(path);
+        tokio::spawn(job);
+    }
+
+    /// After training: waits for the running evaluation, then evaluates what is still due
+    /// (by env steps: every checkpoint not yet evaluated; on a timer: nothing more).
+    pub(crate) async fn finish(&mut self) {
+        while self.busy.load(Ordering::Relaxed) {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        if self.schedule.every != Every::Steps {
+            return;
+        }
+        while let Some(path) = self.next() {
+            tracing::info!("evaluating {} before the run ends", path.display());
+            self.start(path).await;
+        }
+    }
+
+    /// Marks `path` as taken and returns the job that evaluates it into eval.csv.
+    fn start(&mut self, path: PathBuf) -> impl Future<Output = ()> + use<> {
+        self.last = Some(path.clone());
+        if let Some(v) = version_of(&path) {
+            self.evaluated.insert(v);
+        }
         self.busy.store(true, Ordering::Relaxed);
         let mut cmd = tokio::process::Command::new(&self.exe);
-        cmd.arg("eval").arg("--checkpoint").arg(&newest);
-        cmd.args(["--episodes", &self.episodes.to_string(), "--json"]);
+        cmd.arg("eval").arg("--checkpoint").arg(&path);
+        cmd.args(["--episodes", &self.schedule.episodes.to_string(), "--json"]);
         cmd.stdin(std::process::Stdio::null()).kill_on_drop(true);
         // SAFETY: nice(2) in the child before exec; it only lowers that process's priority.
         unsafe {
@@ -62,25 +132,40 @@ impl Evaluator {
         }
         let (busy, csv) = (self.busy.clone(), self.run_dir.join("eval.csv"));
         let (t0, cpu0) = (std::time::Instant::now(), children_cpu_s());
-        tokio::spawn(async move {
+        async move {
             match cmd.output().await {
                 Ok(out) if out.status.success() => {
                     // The children that end while an evaluation runs are evaluations (and
                     // rarely a dead actor, whose CPU time would count here too).
                     let cost = (t0.elapsed().as_secs_f64(), children_cpu_s() - cpu0);
                     if let Err(e) = append_eval_row(&csv, &out.stdout, cost) {
-                        tracing::warn!("periodic evaluation of {}: {e:#}", newest.display());
+                        tracing::warn!("periodic evaluation of {}: {e:#}", path.display());
                     }
                 }
                 Ok(out) => {
                     let err = String::from_utf8_lossy(&out.stderr);
-                    tracing::warn!("periodic evaluation of {} failed: {}", newest.display(), err.trim());
+                    tracing::warn!("periodic evaluation of {} failed: {}", path.display(), err.trim());
                 }
                 Err(e) => tracing::warn!("periodic evaluation could not start: {e}"),
             }
             busy.store(false, Ordering::Relaxed);
-        });
+        }
     }
+}
+
+/// The parameter version in a checkpoint's name (`ckpt-<version>.bin`).
+fn version_of(path: &Path) -> Option<u64> {
+    path.file_stem()?.to_str()?.strip_prefix("ckpt-")?.parse().ok()
+}
+
+/// The checkpoint versions eval.csv already has a row for (a resumed run's).
+fn evaluated_versions(csv: &Path) -> HashSet<u64> {
+    let Ok(text) = std::fs::read_to_string(csv) else { return HashSet::new() };
+    let mut lines = text.lines();
+    let Some(col) = lines.next().and_then(|h| h.split(',').position(|c| c == "checkpoint_version")) else {
+        return HashSet::new();
+    };
+    lines.filter_map(|l| l.split(',').nth(col)?.parse().ok()).collect()
 }
 
 /// CPU seconds of this process's ended and waited-for children (and theirs), user + system.
@@ -136,11 +221,11 @@ mod tests {
         let csv = dir.path().join("eval.csv");
         let json = br#"{"checkpoint_wall_s": 60.0, "env_steps_trained": 1000, "checkpoint_version": 7,
             "episodes": 20, "return_mean": 1.5, "return_std": 0.5, "goals_reached_pct": 50.0,
-            "apples_mean": 0.0, "bombs_mean": 0.0, "goals_reached_mean": 3.0}"#;
+            "apples_mean": 0.0, "bombs_mean": 0.0, "goals_reached_mean": 3.0, "success_pct": 10.0}"#;
         append_eval_row(&csv, json, (12.5, 20.25)).unwrap();
         let text = std::fs::read_to_string(&csv).unwrap();
         let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines, [EVAL_COLUMNS.join(",").as_str(), "60,1000,7,20,1.5,0.5,50,0,0,3,12.5,20.25"]);
+        assert_eq!(lines, [EVAL_COLUMNS.join(",").as_str(), "60,1000,7,20,1.5,0.5,50,0,0,3,10,12.5,20.25"]);
         let old = "checkpoint_wall_s,env_steps_trained,return_mean\n";
         std::fs::write(&csv, old).unwrap();
         append_eval_row(&csv, json, (12.5, 20.25)).unwrap();

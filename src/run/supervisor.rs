@@ -4,7 +4,7 @@
 //! watches what the run depends on: the learner process, or a remote group's relay.
 
 use super::children::{Actors, GatewayChild, Restarts, Spawner};
-use super::periodic_eval::Evaluator;
+use super::periodic_eval::{EvalSchedule, Evaluator};
 use super::process::exit;
 use anyhow::{Context, Result, bail};
 use goalrl_learner::checkpoint;
@@ -25,8 +25,8 @@ pub struct RunArgs {
     pub resume: bool,
     /// One actor that waits for every update: the run is a function of config and seed.
     pub deterministic: bool,
-    /// Periodic evaluation: every this often, this many episodes (`run.eval_every_s`).
-    pub eval: Option<(Duration, usize)>,
+    /// Periodic evaluation (`run.eval_every_s` or `run.eval_every_steps`).
+    pub eval: Option<EvalSchedule>,
     /// Accept remote actor groups on this Zenoh locator, with this many actor ids for them.
     pub listen: Option<(String, usize)>,
 }
@@ -95,10 +95,10 @@ impl<'a> Supervisor<'a> {
         self
     }
 
-    /// Also evaluates the newest checkpoint every `every`, on `episodes` episodes.
-    pub(crate) fn with_eval(mut self, every: Duration, episodes: usize) -> Self {
-        let e = Evaluator::new(&self.spawner.exe, self.spawner.run_dir, episodes);
-        let mut tick = tokio::time::interval(every);
+    /// Also evaluates checkpoints on `schedule`.
+    pub(crate) fn with_eval(mut self, schedule: EvalSchedule) -> Self {
+        let e = Evaluator::new(&self.spawner.exe, self.spawner.run_dir, schedule);
+        let mut tick = tokio::time::interval(schedule.tick());
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         self.eval = Some((e, tick));
         self
@@ -205,8 +205,8 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
     if let Some((l, slots)) = listen {
         sup = sup.with_gateway(l, *slots);
     }
-    if let Some((every, episodes)) = eval {
-        sup = sup.with_eval(*every, *episodes);
+    if let Some(schedule) = eval {
+        sup = sup.with_eval(*schedule);
     }
     let remote_slots = listen.as_ref().map_or(0, |l| l.1);
     // Each learner incarnation gets its own run id, so nothing of a dead one's shared memory
@@ -240,6 +240,11 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 let Some(backoff) = crashed.then(|| restarts.died()).flatten() else {
                     // The learner told the actors to stop; give them a moment, then end them.
                     sup.finish().await;
+                    if !sup.interrupted
+                        && let Some((e, _)) = sup.eval.as_mut()
+                    {
+                        e.finish().await;
+                    }
                     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
                     let deaths = crashed.then_some(restarts.count + 1);
                     return learner_outcome(status, deaths, sup.interrupted, run_dir);

@@ -1,6 +1,7 @@
 //! `goalrl train`: a fresh run directory or the one to resume, then the learner and actors,
 //! as supervised processes or (`--serial`) as threads of this one.
 
+use super::periodic_eval::{EvalSchedule, Every};
 use super::process::{exit_code, stop_on_signals};
 use super::setup::{LearnerRun, actor_args, batcher, learner, learner_args, rollout, setup};
 use super::supervisor::{RunArgs, supervise};
@@ -99,9 +100,16 @@ pub fn train(a: TrainArgs) -> Result<(i32, PathBuf)> {
         actors.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
     };
     tracing::info!(run_dir = %dir.display(), actors = n, serial, deterministic, "training");
-    let eval = cfg.run.eval_every_s.map(|s| (Duration::from_secs_f64(s), cfg.run.eval_episodes));
+    let every = match (cfg.run.eval_every_s, cfg.run.eval_every_steps) {
+        (Some(s), _) => Some(Every::Interval(Duration::from_secs_f64(s))),
+        (None, Some(_)) => Some(Every::Steps),
+        (None, None) => None,
+    };
+    let eval = every.map(|every| EvalSchedule { every, episodes: cfg.run.eval_episodes });
     if eval.is_some() && serial {
-        tracing::warn!("run.eval_every_s is ignored with --serial");
+        tracing::warn!(
+            "periodic evaluation (run.eval_every_s / run.eval_every_steps) is ignored with --serial"
+        );
     }
     if listen.is_some() && (serial || deterministic) {
         bail!("--listen needs supervised processes: drop --serial / --deterministic");

@@ -10,7 +10,13 @@
 //! and walls stand at ±11. Everything else is Gymnasium's ant.xml: its geometry, joints,
 //! contact defaults and RK4 integrator. Reward terms: −0.5·Σa² and rllab's survive reward 1
 //! (the gather task uses neither; πR's c_t takes the control cost).
+//!
+//! The maze variants (`ant_maze`, `ant_push`, `ant_fall`) are HIRO's Ant (efficient-hrl's
+//! `ant.py` and `assets/ant.xml`) in its arenas ([`super::maze`]): the rllab Ant without the
+//! ±11 walls, HIRO's contact `solimp`, observation qpos[..15] ⧺ qvel[..14] (the Ant's own: the
+//! blocks' joints are not observed), and a reset that puts the blocks back at rest.
 
+use super::maze::Maze;
 use super::mujoco::MujocoBody;
 use super::{Body, BodyStep, EndReason, EnvError, RewardTerms, check_action};
 use std::path::Path;
@@ -23,6 +29,8 @@ pub enum AntVariant {
     Gymnasium { contact_forces: bool },
     /// The Ant of rllab's AntGather.
     Rllab,
+    /// HIRO's Ant in one of its arenas.
+    Maze(Maze),
 }
 
 /// rllab's gather arena: walls at ±(activity range 10 + 1).
@@ -30,15 +38,34 @@ const RLLAB_WALLS: f64 = 11.0;
 /// rllab's motors: ctrlrange ±30 with gear 1, i.e. Gymnasium's ±1 with gear 30.
 const RLLAB_GEAR: &str = "30";
 
+fn edit(xml: String, from: &str, to: &str) -> Result<String, String> {
+    if xml.contains(from) {
+        Ok(xml.replace(from, to))
+    } else {
+        Err(format!("no `{from}` to edit for ant_rllab"))
+    }
+}
+
+/// Gymnasium's ant.xml made into rllab's Ant: timestep 0.02, motor gear 30.
+fn rllab_body_xml(xml: &str) -> Result<String, String> {
+    let xml = edit(xml.to_string(), r#"timestep="0.01""#, r#"timestep="0.02""#)?;
+    edit(xml, r#"gear="150""#, &format!(r#"gear="{RLLAB_GEAR}""#))
+}
+
+/// HIRO's arenas: the rllab Ant in the maze's walls and blocks (one fn per arena: model
+/// edits are plain fn pointers, named per variant in the model cache).
+fn maze_xml(xml: &str) -> Result<String, String> {
+    Maze::Maze.edit_ant_xml(&rllab_body_xml(xml)?)
+}
+fn push_xml(xml: &str) -> Result<String, String> {
+    Maze::Push.edit_ant_xml(&rllab_body_xml(xml)?)
+}
+fn fall_xml(xml: &str) -> Result<String, String> {
+    Maze::Fall.edit_ant_xml(&rllab_body_xml(xml)?)
+}
+
 /// Gymnasium's ant.xml made into rllab's: timestep 0.02, motor gear 30, the arena's walls.
 fn rllab_xml(xml: &str) -> Result<String, String> {
-    let edit = |xml: String, from: &str, to: &str| {
-        if xml.contains(from) {
-            Ok(xml.replace(from, to))
-        } else {
-            Err(format!("no `{from}` to edit for ant_rllab"))
-        }
-    };
     let w = RLLAB_WALLS;
     let walls = [(0.0, -w, w + 0.5, 0.5), (0.0, w, w + 0.5, 0.5), (-w, 0.0, 0.5, w + 0.5), (w, 0.0, 0.5, w + 0.5)]
         .iter()
@@ -50,9 +77,7 @@ fn rllab_xml(xml: &str) -> Result<String, String> {
             )
         })
         .collect::<String>();
-    let xml = edit(xml.to_string(), r#"timestep="0.01""#, r#"timestep="0.02""#)?;
-    let xml = edit(xml, r#"gear="150""#, &format!(r#"gear="{RLLAB_GEAR}""#))?;
-    edit(xml, "</worldbody>", &format!("{walls}</worldbody>"))
+    edit(rllab_body_xml(xml)?, "</worldbody>", &format!("{walls}</worldbody>"))
 }
 
 const CTRL_COST_WEIGHT: f64 = 0.5;
@@ -77,18 +102,25 @@ pub struct Ant {
 impl Ant {
     /// Loads Gymnasium's `ant.xml` from `path` (for the rllab variant, edited).
     pub fn new(path: &Path, variant: AntVariant) -> Result<Self, EnvError> {
+        let edited = |name: &str, edit| MujocoBody::load_edited(&path.with_extension(name), path, Some(edit));
         let sim = match variant {
             AntVariant::Gymnasium { .. } => MujocoBody::load(path)?,
-            AntVariant::Rllab => {
-                MujocoBody::load_edited(&path.with_extension("rllab.xml"), path, Some(rllab_xml))?
-            }
+            AntVariant::Rllab => edited("rllab.xml", rllab_xml)?,
+            AntVariant::Maze(Maze::Maze) => edited("maze.xml", maze_xml)?,
+            AntVariant::Maze(Maze::Push) => edited("push.xml", push_xml)?,
+            AntVariant::Maze(Maze::Fall) => edited("fall.xml", fall_xml)?,
         };
-        sim.check_sizes(path, "Ant", [NQ, NV, NU, NBODY])?;
+        // A movable block adds a body and two slide joints (Push: x-y, Fall: y-z).
+        let blocks = match variant {
+            AntVariant::Maze(m) if m.has_blocks() => 1,
+            _ => 0,
+        };
+        sim.check_sizes(path, "Ant", [NQ + 2 * blocks, NV + 2 * blocks, NU, NBODY + blocks])?;
         let obs_dim = match variant {
             AntVariant::Gymnasium { contact_forces } => {
                 NQ - 2 + NV + if contact_forces { (NBODY - 1) * 6 } else { 0 }
             }
-            AntVariant::Rllab => NQ + NV,
+            AntVariant::Rllab | AntVariant::Maze(_) => NQ + NV,
         };
         let mut env = Self { sim, variant, obs: vec![0.0; obs_dim], xy: [0.0; 2] };
         env.refresh();
@@ -111,9 +143,9 @@ impl Ant {
         let d = self.sim.data();
         let (qpos, qvel) = (d.qpos(), d.qvel());
         self.xy = [qpos[0], qpos[1]];
-        if self.variant == AntVariant::Rllab {
-            self.obs[..NQ].copy_from_slice(qpos);
-            self.obs[NQ..].copy_from_slice(qvel);
+        if matches!(self.variant, AntVariant::Rllab | AntVariant::Maze(_)) {
+            self.obs[..NQ].copy_from_slice(&qpos[..NQ]);
+            self.obs[NQ..].copy_from_slice(&qvel[..NV]);
             return;
         }
         self.obs[..NQ - 2].copy_from_slice(&qpos[2..]);
@@ -140,6 +172,9 @@ impl Body for Ant {
         match self.variant {
             AntVariant::Gymnasium { .. } => "ant",
             AntVariant::Rllab => "ant_rllab",
+            AntVariant::Maze(Maze::Maze) => "ant_maze",
+            AntVariant::Maze(Maze::Push) => "ant_push",
+            AntVariant::Maze(Maze::Fall) => "ant_fall",
         }
     }
     fn obs_dim(&self) -> usize {
@@ -155,13 +190,14 @@ impl Body for Ant {
         self.sim.dt()
     }
     fn reset(&mut self, seed: u64) {
-        self.sim.reset_with_noise(seed);
+        // Only the Ant's own joints get noise: blocks go back to where they stand, at rest.
+        self.sim.reset_with_noise(seed, NQ, NV);
         self.refresh();
     }
     fn step(&mut self, action: &[f32]) -> Result<BodyStep, EnvError> {
         check_action(self.name(), action, NU)?;
         let control = -CTRL_COST_WEIGHT * action.iter().map(|&a| (a as f64) * (a as f64)).sum::<f64>();
-        if self.variant == AntVariant::Rllab {
+        if !matches!(self.variant, AntVariant::Gymnasium { .. }) {
             // No contact cost, so no cfrc_ext to compute; no health check.
             let x_before = self.sim.data().xpos()[TORSO][0];
             let unstable = self.sim.simulate(action, false);

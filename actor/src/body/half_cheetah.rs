@@ -66,7 +66,7 @@ impl Body for HalfCheetah {
         self.sim.dt()
     }
     fn reset(&mut self, seed: u64) {
-        self.sim.reset_with_noise(seed);
+        self.sim.reset_with_noise(seed, usize::MAX, usize::MAX);
         self.refresh();
     }
     fn step(&mut self, action: &[f32]) -> Result<BodyStep, EnvError> {

@@ -7,6 +7,7 @@
 
 mod ant;
 mod half_cheetah;
+pub mod maze;
 mod mujoco;
 pub mod point_mass;
 
@@ -172,6 +173,22 @@ pub enum BodyKind {
     Ant,
     /// The Ant of rllab's AntGather (SNN4HRL, HIRO, HRAC): see `ant.rs`.
     AntRllab,
+    /// HIRO's Ant in its AntMaze, AntPush and AntFall arenas: see `maze.rs`.
+    AntMaze,
+    AntPush,
+    AntFall,
+}
+
+impl BodyKind {
+    /// The HIRO arena the body stands in, if any.
+    pub fn maze(self) -> Option<maze::Maze> {
+        match self {
+            BodyKind::AntMaze => Some(maze::Maze::Maze),
+            BodyKind::AntPush => Some(maze::Maze::Push),
+            BodyKind::AntFall => Some(maze::Maze::Fall),
+            _ => None,
+        }
+    }
 }
 
 /// The `[body]` section of a config.
@@ -204,5 +221,9 @@ pub fn make_body(cfg: &BodyConfig) -> Result<Box<dyn Body>, EnvError> {
             AntVariant::Gymnasium { contact_forces: cfg.ant_contact_forces },
         )?),
         BodyKind::AntRllab => Box::new(Ant::new(&dir.join("ant.xml"), AntVariant::Rllab)?),
+        BodyKind::AntMaze | BodyKind::AntPush | BodyKind::AntFall => {
+            let maze = cfg.kind.maze().expect("a maze body");
+            Box::new(Ant::new(&dir.join("ant.xml"), AntVariant::Maze(maze))?)
+        }
     })
 }

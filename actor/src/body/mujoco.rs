@@ -112,14 +112,15 @@ impl MujocoBody {
     }
 
     /// Gymnasium's reset: `mj_resetData`, then qpos = qpos0 + U(−0.1, 0.1) and
-    /// qvel = 0.1·N(0, 1), then `mj_forward`. The noise comes from `seed` alone.
-    pub fn reset_with_noise(&mut self, seed: u64) {
+    /// qvel = 0.1·N(0, 1), then `mj_forward`; the noise only on the first `nq` qpos and `nv`
+    /// qvel values (the rest stay at qpos0, at rest: HIRO's blocks). From `seed` alone.
+    pub fn reset_with_noise(&mut self, seed: u64, nq: usize, nv: usize) {
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
         self.data.reset();
-        for (q, q0) in self.data.qpos_mut().iter_mut().zip(&self.init_qpos) {
+        for (q, q0) in self.data.qpos_mut().iter_mut().zip(&self.init_qpos).take(nq) {
             *q = q0 + rng.random_range(-RESET_NOISE..RESET_NOISE);
         }
-        for v in self.data.qvel_mut() {
+        for v in self.data.qvel_mut().iter_mut().take(nv) {
             *v = RESET_NOISE * rng.sample::<f64, _>(StandardNormal);
         }
         self.data.forward();

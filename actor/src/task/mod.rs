@@ -5,10 +5,12 @@
 mod gather;
 mod random_goals;
 mod sensor_gather;
+mod target;
 
 pub use gather::Gather;
 pub use random_goals::RandomGoals;
 pub use sensor_gather::SensorGather;
+pub use target::{Target, Targets};
 
 use crate::body::{Body, BodyConfig, BodyKind, EndReason, EnvError, RewardTerms, make_body};
 use serde::{Deserialize, Serialize};
@@ -21,6 +23,8 @@ pub enum TaskKind {
     Gather,
     /// rllab's gather (the AntGather of SNN4HRL, HIRO, HRAC): grid layout, sensors.
     SensorGather,
+    /// HIRO's AntMaze, AntPush and AntFall: reach a target given as context (`target.rs`).
+    Target,
 }
 
 /// The `[task]` section of a config; defaults are thesis tables 5.1 and 5.2.
@@ -58,6 +62,17 @@ pub struct TaskConfig {
     pub sensor_bins: usize,
     /// Sensor gather: how far the sensors see (rllab: 6).
     pub sensor_range: f64,
+    /// Target: training targets are uniform over [target_low, target_high] (default: HIRO's
+    /// for the body's arena; see `target.rs`).
+    pub target_low: Option<Vec<f64>>,
+    pub target_high: Option<Vec<f64>>,
+    /// Target: the evaluation target (default HIRO's).
+    pub eval_target: Option<Vec<f64>>,
+    /// Target: an episode succeeds when it ends within this distance of the target (HIRO: 5).
+    pub success_radius: f64,
+    /// Target: episodes take the evaluation target (`goalrl eval` sets it; not a key).
+    #[serde(skip)]
+    pub evaluation: bool,
 }
 
 impl Default for TaskConfig {
@@ -76,6 +91,11 @@ impl Default for TaskConfig {
             pickup_radius: 0.1,
             sensor_bins: 10,
             sensor_range: 6.0,
+            target_low: None,
+            target_high: None,
+            eval_target: None,
+            success_radius: 5.0,
+            evaluation: false,
         }
     }
 }
@@ -85,9 +105,18 @@ impl TaskConfig {
     pub fn episode_len_for(&self, body: BodyKind) -> usize {
         self.episode_len.unwrap_or(match (self.kind, body) {
             (TaskKind::Gather, BodyKind::PointMass) => 400,
-            (TaskKind::SensorGather, _) => 500,
+            (TaskKind::SensorGather | TaskKind::Target, _) => 500,
             _ => 1000,
         })
+    }
+
+    /// Values the task gives the agent as context ([`Task::context`]) on `body`.
+    pub fn context_dim(&self, body: BodyKind) -> usize {
+        match self.kind {
+            TaskKind::Target => Targets::of(body, self).map_or(0, |t| t.eval.len()),
+            TaskKind::SensorGather => 2 * self.sensor_bins,
+            _ => 0,
+        }
     }
 
     /// Refuses values no task can run with, naming the key.
@@ -124,6 +153,11 @@ impl TaskConfig {
                 }
                 if self.kind == TaskKind::SensorGather {
                     self.validate_sensor_gather()?;
+                }
+            }
+            TaskKind::Target => {
+                if !(self.success_radius > 0.0 && self.success_radius.is_finite()) {
+                    return bad("success_radius", "must be positive and finite");
                 }
             }
         }
@@ -243,6 +277,8 @@ pub struct EpisodeCounters {
     pub goals_discarded: u32,
     pub apples: u32,
     pub bombs: u32,
+    /// Target: the last step ended within the success radius.
+    pub success: bool,
 }
 
 /// Whether an object is an apple (+1) or a bomb (−1).
@@ -347,6 +383,11 @@ pub trait Task: Send {
     fn objects(&self) -> &[Object] {
         &[]
     }
+    /// What the task tells the agent besides the body (HIRO's target), for πS; also the last
+    /// values of [`Task::observation`].
+    fn context(&self) -> &[f64] {
+        &[]
+    }
     fn stats(&self) -> &EpisodeCounters;
 }
 
@@ -359,6 +400,7 @@ pub fn make_task(cfg: &BodyConfig, task: &TaskConfig) -> Result<Box<dyn Task>, E
         TaskKind::RandomGoals => Box::new(RandomGoals::new(body, task, episode_len)),
         TaskKind::Gather => Box::new(Gather::new(body, task, episode_len)?),
         TaskKind::SensorGather => Box::new(SensorGather::new(body, task, episode_len)?),
+        TaskKind::Target => Box::new(Target::new(body, cfg.kind, task, episode_len)?),
     })
 }
 

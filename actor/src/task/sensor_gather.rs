@@ -149,6 +149,11 @@ impl<E: Body> Task for SensorGather<E> {
     fn objects(&self) -> &[Object] {
         &self.objects
     }
+    /// The apple and bomb sensors: what the protocol's agents see of the objects.
+    fn context(&self) -> &[f64] {
+        let n = self.spec.body_obs_dim;
+        &self.obs[n..n + 2 * self.bins]
+    }
     fn stats(&self) -> &EpisodeCounters {
         &self.stats
     }

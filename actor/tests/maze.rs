@@ -1,0 +1,283 @@
+//! HIRO's AntMaze, AntPush and AntFall against their definition (efficient-hrl's
+//! `maze_env.py`, `maze_env_utils.py`, `ant.py` and the `ant_*.gin` contexts): the arena's
+//! start, walls, chasm and blocks; the body's observation and reset; the task's targets,
+//! reward, success, episode length and lack of termination.
+
+use goalrl_actor::body::maze::Maze;
+use goalrl_actor::body::{Ant, AntVariant, Body, BodyKind, assets_dir};
+use goalrl_actor::task::{Target, Task, TaskConfig, TaskKind};
+
+fn ant(maze: Maze) -> Ant {
+    Ant::new(&assets_dir().join("ant.xml"), AntVariant::Maze(maze)).unwrap()
+}
+
+fn kind(maze: Maze) -> BodyKind {
+    match maze {
+        Maze::Maze => BodyKind::AntMaze,
+        Maze::Push => BodyKind::AntPush,
+        Maze::Fall => BodyKind::AntFall,
+    }
+}
+
+fn task(maze: Maze, evaluation: bool) -> Target<Ant> {
+    let cfg = TaskConfig { kind: TaskKind::Target, evaluation, ..Default::default() };
+    Target::new(ant(maze), kind(maze), &cfg, 500).unwrap()
+}
+
+fn action(t: usize) -> Vec<f32> {
+    (0..8).map(|i| ((t * 7 + i * 13) as f32 * 0.37).sin()).collect()
+}
+
+/// The Ant's qpos (15) and qvel (14) with its torso at `xyz`, upright and at rest, and every
+/// block joint at `blocks` (qpos) and at rest.
+fn place(body: &mut Ant, xyz: [f64; 3], blocks: &[f64]) {
+    let mut qpos = vec![0.0; 15 + blocks.len()];
+    qpos[..3].copy_from_slice(&xyz);
+    qpos[3] = 1.0;
+    qpos[15..].copy_from_slice(blocks);
+    body.set_state(&qpos, &vec![0.0; 14 + blocks.len()]).unwrap();
+}
+
+fn run(body: &mut Ant, steps: usize) {
+    for _ in 0..steps {
+        body.step(&[0.0; 8]).unwrap();
+    }
+}
+
+#[test]
+fn every_arena_starts_the_ant_at_the_origin_and_observes_only_the_ant() {
+    for (maze, z0, nq) in [(Maze::Maze, 0.75, 15), (Maze::Push, 0.75, 17), (Maze::Fall, 4.75, 17)] {
+        let mut a = ant(maze);
+        assert_eq!((a.obs_dim(), a.act_dim(), a.pos_dim()), (29, 8, 2), "{maze:?}");
+        assert!((a.dt() - 0.1).abs() < 1e-12, "timestep 0.02 × frame skip 5");
+        assert_eq!(a.sim_mut().data().qpos().len(), nq, "{maze:?}: the blocks' slide joints");
+        for seed in 0..5 {
+            a.reset(seed);
+            let o = a.observation();
+            assert!(
+                o[0].abs() <= 0.1 && o[1].abs() <= 0.1,
+                "{maze:?}: starts at the origin ± the reset noise"
+            );
+            assert!((o[2] - z0).abs() <= 0.1, "{maze:?}: torso height {} against {z0}", o[2]);
+            let d = a.sim_mut().data();
+            // Blocks go back where they stand, at rest (`reset_model`: qpos[15:] = init, qvel[14:] = 0).
+            assert!(d.qpos()[15..].iter().chain(&d.qvel()[14..]).all(|&v| v == 0.0), "{maze:?}");
+        }
+    }
+}
+
+#[test]
+fn walls_stop_the_ant_and_free_cells_do_not() {
+    // AntMaze: cell (2, 1) is a wall centred at (0, 8). An Ant dropped from 1 unit above its
+    // top (z = 4 + 1) stays on it; one over the free cell (8, 0) falls to the floor.
+    let mut a = ant(Maze::Maze);
+    place(&mut a, [0.0, 8.0, 5.0], &[]);
+    run(&mut a, 20);
+    assert!(a.observation()[2] > 4.0, "on the wall's top: z = {}", a.observation()[2]);
+    place(&mut a, [8.0, 0.0, 5.0], &[]);
+    run(&mut a, 20);
+    assert!(a.observation()[2] < 1.5, "on the floor: z = {}", a.observation()[2]);
+}
+
+#[test]
+fn the_fall_arena_is_a_platform_with_a_chasm_the_block_can_fill() {
+    let mut a = ant(Maze::Fall);
+    // On the platform at the start cell the Ant stands at ~4.5; over the chasm it falls.
+    place(&mut a, [0.0, 0.0, 4.8], &[0.0, 0.0]);
+    run(&mut a, 20);
+    assert!(a.observation()[2] > 4.2, "on the platform: z = {}", a.observation()[2]);
+    place(&mut a, [0.0, 16.0, 4.8], &[0.0, 0.0]);
+    run(&mut a, 20);
+    assert!(a.observation()[2] < 1.5, "into the chasm: z = {}", a.observation()[2]);
+    // The block (y, z slides) pushed by 8 over the chasm drops into it, by at most 4.
+    place(&mut a, [0.0, 0.0, 4.8], &[8.0, 0.0]);
+    run(&mut a, 30);
+    let (y, z) = (a.sim_mut().data().qpos()[15], a.sim_mut().data().qpos()[16]);
+    assert!((y - 8.0).abs() < 0.5 && (-4.0 - 0.02..-3.5).contains(&z), "block at y {y}, z {z}");
+    // On the platform it stays up.
+    place(&mut a, [0.0, 0.0, 4.8], &[0.0, 0.0]);
+    run(&mut a, 30);
+    assert!(a.sim_mut().data().qpos()[16].abs() < 0.05);
+}
+
+#[test]
+fn the_push_block_blocks_the_way_until_it_is_moved_aside() {
+    let mut a = ant(Maze::Push);
+    // The block stands in cell (2, 2) at (0, 8), 4 high: an Ant dropped on it stays on top.
+    place(&mut a, [0.0, 8.0, 5.0], &[0.0, 0.0]);
+    run(&mut a, 20);
+    assert!(a.observation()[2] > 3.5, "on the block: z = {}", a.observation()[2]);
+    // Slid by 8 along x (no joint limit) into the free cell (8, 8), it stays there, and the
+    // way to (0, 16) is open: the Ant reaches the floor.
+    place(&mut a, [0.0, 8.0, 1.0], &[8.0, 0.0]);
+    run(&mut a, 20);
+    let q = a.sim_mut().data().qpos().to_vec();
+    assert!(a.observation()[2] < 1.5, "on the floor: z = {}", a.observation()[2]);
+    assert!((q[15] - 8.0).abs() < 0.05 && q[16].abs() < 0.05, "the block stays at ({}, {})", q[15], q[16]);
+    // Pushed, it moves.
+    let mut qpos = vec![0.0; 17];
+    (qpos[2], qpos[3]) = (0.75, 1.0);
+    let mut qvel = vec![0.0; 16];
+    qvel[14] = 5.0;
+    a.set_state(&qpos, &qvel).unwrap();
+    run(&mut a, 5);
+    assert!(a.sim_mut().data().qpos()[15] > 0.05, "x = {}", a.sim_mut().data().qpos()[15]);
+}
+
+#[test]
+fn targets_reward_success_and_episodes_are_hiros() {
+    // Training targets: AntMaze uniform over [−4, 20]², seeded; AntPush and AntFall fixed.
+    let mut t = task(Maze::Maze, false);
+    assert_eq!(t.spec().obs_dim, 29 + 1 + 2);
+    let mut seen = Vec::new();
+    for seed in 0..50 {
+        t.reset(seed);
+        let g = t.target().to_vec();
+        assert!(g.iter().all(|v| (-4.0..20.0).contains(v)), "{g:?}");
+        assert_eq!(t.context(), g.as_slice());
+        assert_eq!(&t.observation()[30..], g.as_slice(), "the target ends the observation");
+        seen.push(g);
+    }
+    t.reset(3);
+    assert_eq!(t.target(), seen[3].as_slice(), "the target is a function of the seed");
+    assert!(seen.iter().any(|g| g[0] < 4.0) && seen.iter().any(|g| g[0] > 12.0));
+    let mut e = task(Maze::Maze, true);
+    e.reset(11);
+    assert_eq!(e.target(), &[0.0, 16.0], "evaluated on (0, 16)");
+    let mut p = task(Maze::Push, false);
+    p.reset(5);
+    assert_eq!(p.target(), &[0.0, 19.0]);
+    let mut f = task(Maze::Fall, false);
+    f.reset(5);
+    assert_eq!((f.target(), f.spec().obs_dim), (&[0.0, 27.0, 4.5][..], 29 + 1 + 3));
+
+    // 500 steps, none terminal, the last a cut; reward −‖(x, y) − target‖; t·0.001 observed.
+    e.reset(2);
+    for step in 1..=500 {
+        let s = e.step(&action(step)).unwrap();
+        let o = e.observation();
+        let d = ((o[0] - 0.0).powi(2) + (o[1] - 16.0).powi(2)).sqrt();
+        assert!((s.reward + d).abs() < 1e-12, "step {step}");
+        assert!((o[29] - step as f64 * 0.001).abs() < 1e-12);
+        assert!(!s.terminal, "step {step}: HIRO's episodes never terminate");
+        assert_eq!(s.truncated, step == 500, "step {step}");
+        assert_eq!(e.stats().success, d < 5.0);
+    }
+    assert!(!e.stats().success, "a random Ant does not cross the maze");
+
+    // Success: within 5 of the target after the last step. Fall's distance counts z.
+    let mut f = task(Maze::Fall, true);
+    f.reset(0);
+    place(f.body_mut(), [0.0, 24.0, 4.75], &[0.0, 0.0]);
+    let s = f.step(&[0.0; 8]).unwrap();
+    let o = f.body().observation().to_vec();
+    let d = (o[0].powi(2) + (o[1] - 27.0).powi(2) + (o[2] - 4.5).powi(2)).sqrt();
+    assert!((s.reward + d).abs() < 1e-12 && d < 5.0 && f.stats().success, "d = {d}");
+    place(f.body_mut(), [0.0, 24.0, 0.75], &[0.0, 0.0]);
+    f.step(&[0.0; 8]).unwrap();
+    let o = f.body().observation().to_vec();
+    let d = (o[0].powi(2) + (o[1] - 27.0).powi(2) + (o[2] - 4.5).powi(2)).sqrt();
+    assert!(d > 3.0, "below the platform the distance counts the height: {d}");
+}
+
+#[test]
+fn a_target_task_needs_one_of_hiros_arenas_and_consistent_targets() {
+    let cfg = TaskConfig { kind: TaskKind::Target, ..Default::default() };
+    let err = goalrl_actor::task::Targets::of(BodyKind::AntRllab, &cfg).unwrap_err().to_string();
+    assert!(err.contains("ant_maze"), "{err}");
+    let bad = TaskConfig { eval_target: Some(vec![1.0, 2.0, 3.0]), ..cfg.clone() };
+    let err = goalrl_actor::task::Targets::of(BodyKind::AntMaze, &bad).unwrap_err().to_string();
+    assert!(err.contains("task.target_low: has 2 values"), "{err}");
+    let bad = TaskConfig { target_low: Some(vec![30.0, 0.0]), ..cfg };
+    let err = goalrl_actor::task::Targets::of(BodyKind::AntMaze, &bad).unwrap_err().to_string();
+    assert!(err.contains("above target_high"), "{err}");
+}
+
+/// πS fragment bodies and finished episodes of a rollout.
+struct Collect {
+    layout: goalrl_protocol::SetterLayout,
+    filling: Vec<Vec<f32>>,
+    done: Vec<Vec<f32>>,
+    episodes: Vec<goalrl_protocol::EpisodeStats>,
+}
+
+impl goalrl_actor::rollout::Sink for Collect {
+    fn setter_body(&mut self, env: usize) -> &mut [f32] {
+        &mut self.filling[env]
+    }
+    fn setter_done(&mut self, env: usize) {
+        let fresh = vec![f32::NAN; self.layout.len()];
+        self.done.push(std::mem::replace(&mut self.filling[env], fresh));
+    }
+    fn episode(&mut self, s: goalrl_protocol::EpisodeStats) {
+        self.episodes.push(s);
+    }
+}
+
+/// One AntMaze episode of the hierarchical agent with the MLP πS: goals `g_max` = 10 steps
+/// long, every one "reached" at once (threshold 100). Returns ([goals set, goals reached] in
+/// the episode, the πS fragments written).
+fn maze_episode(end_goals_when_reached: bool) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout) {
+    use goalrl_actor::embedding::{Embedding, Phi};
+    use goalrl_actor::rollout::{Rollout, RolloutConfig};
+    use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
+    use goalrl_agent::setter::{SetterConfig, SetterKind};
+    let tasks: Vec<Box<dyn Task>> = vec![Box::new(task(Maze::Maze, false))];
+    let spec = tasks[0].spec().clone();
+    let agent = Agent::new(&AgentSpec {
+        kind: AgentKind::Hierarchical,
+        body_obs_dim: spec.body_obs_dim,
+        reacher_extra_dim: 0,
+        task_obs_dim: spec.obs_dim,
+        act_dim: 8,
+        goal_dim: 2,
+        context_dim: 2,
+        reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
+        setter: SetterConfig { kind: SetterKind::Mlp, hidden: 8, ..Default::default() },
+        attention: None,
+    });
+    let cfg = RolloutConfig {
+        t_max: 25,
+        setter_t_max: 5,
+        g_max: 10,
+        goal_threshold: 100.0,
+        reward_scale: 0.1,
+        setter_reward_scale: 0.01,
+        random_goal_var: 0.0,
+        goal_input_scale: 1.0,
+        survival_bonus: false,
+        end_goals_when_reached,
+        phi: Phi::fixed(Embedding::Position).with_context(2),
+    };
+    let p = agent.init_params(1);
+    let mut ro = Rollout::new(agent, cfg, tasks, 0, 3);
+    let (rl, sl) = (ro.reacher_layout, ro.setter_layout);
+    assert_eq!(sl.parts_len, 2, "the πS fragment carries the target");
+    let mut sink =
+        Collect { layout: sl, filling: vec![vec![f32::NAN; sl.len()]], done: vec![], episodes: vec![] };
+    ro.start(&p, &mut sink);
+    while sink.episodes.is_empty() {
+        let mut body = vec![0.0f32; rl.len()];
+        ro.fragment(&p, 0, &mut [body.as_mut_slice()], &mut sink);
+    }
+    let e = &sink.episodes[0];
+    ([e.goals_set, e.goals_reached], sink.done, sl)
+}
+
+#[test]
+fn the_mlp_setter_sees_the_target_and_hiros_goals_last_their_horizon() {
+    // HIRO's schedule: 500 steps, a goal every 10, whether or not it is reached.
+    let (goals, frags, sl) = maze_episode(false);
+    assert_eq!(goals, [50, 50], "each goal counted reached once, though it goes on");
+    // Every goal of the episode was set seeing its one target, as πS's context.
+    let contexts: Vec<&[f32]> = frags
+        .iter()
+        .flat_map(|f| sl.fields(f).parts.chunks_exact(2).take(sl.t).collect::<Vec<_>>())
+        .collect();
+    assert_eq!(contexts.len(), 50, "10 fragments of 5 goal-steps");
+    assert!(contexts[0].iter().all(|v| (-4.0..20.0).contains(v)), "{:?}", contexts[0]);
+    assert!(contexts.iter().all(|c| c == &contexts[0]), "{contexts:?}");
+    // The thesis's rule: a goal reached ends at once, and a new one is set each step.
+    let (goals, _, _) = maze_episode(true);
+    assert_eq!(goals, [500, 500]);
+}
