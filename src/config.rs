@@ -410,7 +410,7 @@ impl Config {
                 && (attention || self.task.context_dim(self.body.kind) == 0)
             {
                 bail!(
-                    "setter.kind = \"mlp\" reads the task's context beside a fixed embedding: it needs task.kind = \"target\" and agent.embedding = \"position\""
+                    "setter.kind = \"mlp\" reads the task's context beside a fixed embedding: it needs a task that gives one (task.kind = \"target\": the target; \"sensor_gather\": the sensors) and agent.embedding = \"position\""
                 );
             }
             if random_setter && attention && self.attention.is_some_and(|a| a.kind != AttentionKind::Hard) {
