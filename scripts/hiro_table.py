@@ -43,7 +43,7 @@ def main():
     if bests:
         sd = statistics.stdev(bests) if len(bests) > 1 else float("nan")
         se = sd / len(bests) ** 0.5
-        print(f"\n{len(bests)} seeds: mean {statistics.mean(bests):.3f} ± {sd:.3f} (std), ± {se:.3f} (s.e.); HIRO {figure}")
+        print(f"\n{len(bests)} runs (give one configuration's seeds): mean {statistics.mean(bests):.3f} ± {sd:.3f} (std), ± {se:.3f} (s.e.); HIRO {figure}")
 
 
 if __name__ == "__main__":

@@ -94,16 +94,6 @@ impl Maze {
         self.structure().iter().flatten().any(|c| c.movable())
     }
 
-    /// The cell (row, column) that world point (x, y) lies in, if inside the grid.
-    pub fn cell_at(self, x: f64, y: f64) -> Option<(usize, usize)> {
-        let (ri, rj) = self.robot();
-        let s = self.structure();
-        let col = ((x / SCALING) + 0.5).floor() + rj as f64;
-        let row = ((y / SCALING) + 0.5).floor() + ri as f64;
-        (row >= 0.0 && col >= 0.0 && (row as usize) < s.len() && (col as usize) < s[0].len())
-            .then_some((row as usize, col as usize))
-    }
-
     /// Every wall, chasm and movable cell, as (cell, [x0, y0, x1, y1]) in world x-y.
     pub fn rects(self) -> Vec<(Cell, [f64; 4])> {
         let h = SCALING / 2.0;
@@ -213,9 +203,6 @@ mod tests {
         // AntMaze: the robot at row 1, column 1; the U's far end (row 3, column 1) at (0, 16).
         assert_eq!(Maze::Maze.robot(), (1, 1));
         assert_eq!(Maze::Maze.cell_centre(3, 1), [0.0, 16.0]);
-        assert_eq!(Maze::Maze.cell_at(0.0, 16.0), Some((3, 1)));
-        assert_eq!(Maze::Maze.cell_at(3.9, -3.9), Some((1, 1)));
-        assert_eq!(Maze::Maze.cell_at(4.1, 0.0), Some((1, 2)));
         // AntPush: the robot at row 1, column 2; the block right below it, at (0, 8).
         assert_eq!(Maze::Push.robot(), (1, 2));
         assert_eq!(Maze::Push.structure()[2][2], Cell::MovableXy);
