@@ -393,46 +393,46 @@ impl Config {
             bail!("agent.g_max must be at least 1");
         }
         if self.agent.kind == AgentKind::Hierarchical {
-            let random_task = self.task.kind == TaskKind::RandomGoals;
-            let random_setter = self.setter.kind == SetterKind::Random;
-            let attention = self.agent.embedding == Embedding::Attention;
-            if random_task && !random_setter {
-                bail!(
-                    "task.kind = \"random_goals\" needs setter.kind = \"random\": its goals are the task's"
-                );
-            }
-            if random_setter && !random_task && !attention {
-                bail!(
-                    "setter.kind = \"random\" goes with task.kind = \"random_goals\", or with agent.embedding = \"attention\" (random goals on a random part)"
-                );
-            }
-            if self.setter.kind == SetterKind::Mlp
-                && (attention || self.task.context_dim(self.body.kind) == 0)
-            {
-                bail!(
-                    "setter.kind = \"mlp\" reads the task's context beside a fixed embedding: it needs a task that gives one (task.kind = \"target\": the target; \"sensor_gather\": the sensors) and agent.embedding = \"position\""
-                );
-            }
-            if random_setter && attention && self.attention.is_some_and(|a| a.kind != AttentionKind::Hard) {
-                bail!("setter.kind = \"random\" over a learned embedding needs attention.kind = \"hard\"");
-            }
-            match self.agent.embedding {
-                Embedding::Position if !random_task && self.setter.kind != SetterKind::Mlp => {
-                    bail!(
-                        "agent.embedding = \"position\" is for random goals, or for setter.kind = \"mlp\" (waypoints from the task's context)"
-                    )
-                }
-                Embedding::ClosestApple
-                    if !matches!(self.task.kind, TaskKind::Gather | TaskKind::SensorGather) =>
-                {
-                    bail!(
-                        "agent.embedding = \"closest_apple\" needs task.kind = \"gather\" or \"sensor_gather\""
-                    )
-                }
-                _ => {}
-            }
-            self.phi()?;
+            self.validate_hierarchical()?;
         }
+        Ok(())
+    }
+
+    /// What the two-level agent's parts need of each other and of the task, naming the keys.
+    fn validate_hierarchical(&self) -> Result<()> {
+        let random_task = self.task.kind == TaskKind::RandomGoals;
+        let random_setter = self.setter.kind == SetterKind::Random;
+        let attention = self.agent.embedding == Embedding::Attention;
+        if random_task && !random_setter {
+            bail!("task.kind = \"random_goals\" needs setter.kind = \"random\": its goals are the task's");
+        }
+        if random_setter && !random_task && !attention {
+            bail!(
+                "setter.kind = \"random\" goes with task.kind = \"random_goals\", or with agent.embedding = \"attention\" (random goals on a random part)"
+            );
+        }
+        if self.setter.kind == SetterKind::Mlp && (attention || self.task.context_dim(self.body.kind) == 0) {
+            bail!(
+                "setter.kind = \"mlp\" reads the task's context beside a fixed embedding: it needs a task that gives one (task.kind = \"target\": the target; \"sensor_gather\": the sensors) and agent.embedding = \"position\""
+            );
+        }
+        if random_setter && attention && self.attention.is_some_and(|a| a.kind != AttentionKind::Hard) {
+            bail!("setter.kind = \"random\" over a learned embedding needs attention.kind = \"hard\"");
+        }
+        match self.agent.embedding {
+            Embedding::Position if !random_task && self.setter.kind != SetterKind::Mlp => {
+                bail!(
+                    "agent.embedding = \"position\" is for random goals, or for setter.kind = \"mlp\" (waypoints from the task's context)"
+                )
+            }
+            Embedding::ClosestApple
+                if !matches!(self.task.kind, TaskKind::Gather | TaskKind::SensorGather) =>
+            {
+                bail!("agent.embedding = \"closest_apple\" needs task.kind = \"gather\" or \"sensor_gather\"")
+            }
+            _ => {}
+        }
+        self.phi()?;
         Ok(())
     }
 

@@ -285,14 +285,7 @@ fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> 
     use plotters::prelude::*;
     let goals: Vec<(usize, &Vec<f64>)> =
         t.steps.iter().enumerate().filter_map(|(i, s)| s.goal_world.as_ref().map(|g| (i, g))).collect();
-    let reached = t.steps.iter().filter(|s| s.reached).count();
-    let apples = t.objects.iter().filter(|o| o.kind == ObjectKind::Apple && o.collected_at.is_some()).count();
-    let bombs = t.objects.iter().filter(|o| o.kind == ObjectKind::Bomb && o.collected_at.is_some()).count();
-    let caption = if t.objects.is_empty() {
-        format!("{} episode: {} steps, {reached} goals reached", t.body, t.steps.len())
-    } else {
-        format!("{} episode: {} steps, {apples} apples, {bombs} bombs", t.body, t.steps.len())
-    };
+    let caption = trajectory_caption(t);
     if t.steps[0].pos.len() == 1 {
         return draw_trajectory_1d(t, &goals, caption, root);
     }
@@ -304,14 +297,6 @@ fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> 
         .chain(t.arena.iter().flat_map(|c| c.rect))
         .fold(1.0f64, |m, v| m.max(v.abs()))
         * 1.05;
-    let caption = match &t.target {
-        Some((g, radius)) => {
-            let p = &t.steps.last().expect("a trace has steps").pos;
-            let d = g.iter().zip(p).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
-            format!("{}: {} steps, ends {d:.1} from the target (success < {radius})", t.body, t.steps.len())
-        }
-        None => caption,
-    };
     let mut chart = ChartBuilder::on(root)
         .caption(caption, ("sans-serif", 24))
         .margin(16)
@@ -319,26 +304,7 @@ fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> 
         .y_label_area_size(56)
         .build_cartesian_2d(-r..r, -r..r)?;
     chart.configure_mesh().x_desc("x").y_desc("y").draw()?;
-    // HIRO's arenas under the path: walls grey, chasms blue, movable blocks (at their start) red.
-    chart.draw_series(t.arena.iter().map(|c| {
-        let colour = match c.kind.as_str() {
-            "wall" => RGBColor(110, 110, 110).filled(),
-            "chasm" => RGBColor(150, 190, 235).filled(),
-            _ => RGBColor(230, 120, 120).filled(),
-        };
-        Rectangle::new([(c.rect[0], c.rect[1]), (c.rect[2], c.rect[3])], colour)
-    }))?;
-    if let Some((g, radius)) = &t.target {
-        // The success region: within `radius` of the target (its x-y; Fall's z is not drawn).
-        let ring: Vec<(f64, f64)> = (0..=64)
-            .map(|i| i as f64 * std::f64::consts::TAU / 64.0)
-            .map(|a| (g[0] + radius * a.cos(), g[1] + radius * a.sin()))
-            .collect();
-        chart
-            .draw_series(std::iter::once(PathElement::new(ring, RGBColor(0, 150, 0).stroke_width(2))))?
-            .label("target, success radius")
-            .legend(|(x, y)| Circle::new((x + 9, y), 5, RGBColor(0, 150, 0).stroke_width(2)));
-    }
+    draw_arena(t, &mut chart)?;
     let n = t.steps.len().max(2) as f64;
     // The path, coloured from blue (start) to red (end).
     chart.draw_series(t.steps.windows(2).enumerate().map(|(i, w)| {
@@ -390,6 +356,60 @@ fn draw_trajectory(t: &goalrl_actor::trace::Trace, root: &Canvas) -> Result<()> 
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()?;
+    Ok(())
+}
+
+/// What a trajectory's caption says: objects caught, goals reached, or how far from its target
+/// a HIRO task's episode ended.
+fn trajectory_caption(t: &goalrl_actor::trace::Trace) -> String {
+    use goalrl_actor::task::ObjectKind;
+    let (body, n) = (&t.body, t.steps.len());
+    let caught = |kind| t.objects.iter().filter(|o| o.kind == kind && o.collected_at.is_some()).count();
+    if let Some((g, radius)) = &t.target {
+        let p = &t.steps.last().expect("a trace has steps").pos;
+        let d = g.iter().zip(p).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+        return format!("{body}: {n} steps, ends {d:.1} from the target (success < {radius})");
+    }
+    if t.objects.is_empty() {
+        let reached = t.steps.iter().filter(|s| s.reached).count();
+        return format!("{body} episode: {n} steps, {reached} goals reached");
+    }
+    let (apples, bombs) = (caught(ObjectKind::Apple), caught(ObjectKind::Bomb));
+    format!("{body} episode: {n} steps, {apples} apples, {bombs} bombs")
+}
+
+type XyChart<'a, 'b> = plotters::chart::ChartContext<
+    'a,
+    plotters::backend::BitMapBackend<'b>,
+    plotters::coord::cartesian::Cartesian2d<
+        plotters::coord::types::RangedCoordf64,
+        plotters::coord::types::RangedCoordf64,
+    >,
+>;
+
+/// A HIRO arena's cells and the target's success region, under the path.
+fn draw_arena(t: &goalrl_actor::trace::Trace, chart: &mut XyChart) -> Result<()> {
+    use plotters::prelude::*;
+    // HIRO's arenas under the path: walls grey, chasms blue, movable blocks (at their start) red.
+    chart.draw_series(t.arena.iter().map(|c| {
+        let colour = match c.kind.as_str() {
+            "wall" => RGBColor(110, 110, 110).filled(),
+            "chasm" => RGBColor(150, 190, 235).filled(),
+            _ => RGBColor(230, 120, 120).filled(),
+        };
+        Rectangle::new([(c.rect[0], c.rect[1]), (c.rect[2], c.rect[3])], colour)
+    }))?;
+    if let Some((g, radius)) = &t.target {
+        // The success region: within `radius` of the target (its x-y; Fall's z is not drawn).
+        let ring: Vec<(f64, f64)> = (0..=64)
+            .map(|i| i as f64 * std::f64::consts::TAU / 64.0)
+            .map(|a| (g[0] + radius * a.cos(), g[1] + radius * a.sin()))
+            .collect();
+        chart
+            .draw_series(std::iter::once(PathElement::new(ring, RGBColor(0, 150, 0).stroke_width(2))))?
+            .label("target, success radius")
+            .legend(|(x, y)| Circle::new((x + 9, y), 5, RGBColor(0, 150, 0).stroke_width(2)));
+    }
     Ok(())
 }
 

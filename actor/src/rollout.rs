@@ -107,6 +107,14 @@ struct GoalSlot {
     goals_reached: u32,
 }
 
+impl GoalSlot {
+    /// Counts the active goal reached once, however long it goes on after.
+    fn count_reached(&mut self, reached: bool) {
+        self.goals_reached += (reached && !self.reached) as u32;
+        self.reached |= reached;
+    }
+}
+
 /// The actor-side state of `envs` environments.
 pub struct Rollout {
     pub agent: Agent,
@@ -429,8 +437,7 @@ impl Rollout {
             let slot = &mut self.goals[b];
             slot.steps += 1;
             slot.extrinsic += step.reward as f32;
-            slot.goals_reached += (reached && !slot.reached) as u32;
-            slot.reached |= reached;
+            slot.count_reached(reached);
             let ended =
                 (reached && self.cfg.end_goals_when_reached) || slot.steps >= self.cfg.g_max || step.done();
             match self.source {

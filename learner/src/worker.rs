@@ -121,6 +121,20 @@ fn checkpoint_of(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Checkpoi
     }
 }
 
+/// Keeps a checkpoint in `evals/` (`run.eval_every_steps`); returns where the next is due.
+fn save_eval_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result<u64, LearnerError> {
+    let steps = learner.counters.env_steps;
+    let p = checkpoint_of(learner, args, wall_s).write(&args.run_dir.join("evals"))?;
+    tracing::info!(path = %p.display(), steps, "evaluation checkpoint");
+    Ok(next_eval_due(args, steps))
+}
+
+/// Where the next evaluation checkpoint is due after `steps` (never without
+/// `run.eval_every_steps`); a resumed run goes on from there, so no interval is kept twice.
+fn next_eval_due(args: &LearnerArgs, steps: u64) -> u64 {
+    args.eval_every_steps.map_or(u64::MAX, |n| next_multiple(steps, n))
+}
+
 /// The next multiple of `every` above `steps`: where the next evaluation checkpoint is due.
 fn next_multiple(steps: u64, every: u64) -> u64 {
     (steps / every + 1) * every
@@ -258,9 +272,7 @@ pub fn run<S: iceoryx2::service::Service>(
     let (mut last_ckpt, mut last_refresh) = (Instant::now(), Instant::now());
     let mut mismatches_logged = 0u64;
     let mut more = false;
-    // A resumed run goes on from the next multiple, so no interval is evaluated twice.
-    let mut next_eval =
-        args.eval_every_steps.map_or(u64::MAX, |n| next_multiple(learner.counters.env_steps, n));
+    let mut next_eval = next_eval_due(args, learner.counters.env_steps);
     let exit = loop {
         // ---- sleep until an actor says something (or a short timeout, for timers), unless the
         // last drain stopped at an update with fragments still waiting
@@ -298,10 +310,8 @@ pub fn run<S: iceoryx2::service::Service>(
             tracing::debug!(path = %p.display(), "checkpoint");
             last_ckpt = Instant::now();
         }
-        if let Some(every) = args.eval_every_steps.filter(|_| c.env_steps >= next_eval) {
-            let p = checkpoint_of(&learner, args, wall(&start)).write(&args.run_dir.join("evals"))?;
-            tracing::info!(path = %p.display(), steps = c.env_steps, "evaluation checkpoint");
-            next_eval = next_multiple(c.env_steps, every);
+        if c.env_steps >= next_eval {
+            next_eval = save_eval_checkpoint(&learner, args, wall(&start))?;
         }
         if stopping {
             break if budget_spent { LearnerExit::Budget } else { LearnerExit::Interrupted };

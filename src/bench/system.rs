@@ -31,9 +31,7 @@ fn thread_cpu_s() -> f64 {
 /// CPU µs per env step of the body's physics alone, random actions in [−1, 1], a reset every
 /// 1000 steps (and whenever the Ant falls, as an episode would).
 fn bare_physics_cpu_us(body: BodyKind, seconds: f64) -> Result<f64> {
-    use goalrl_actor::body::{
-        Ant, AntVariant, Body, FRAME_SKIP, HalfCheetah, MujocoBody, PointMass, assets_dir,
-    };
+    use goalrl_actor::body::{Ant, Body, FRAME_SKIP, HalfCheetah, MujocoBody, PointMass, assets_dir};
     use rand::{Rng, SeedableRng};
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
     let mut run = |step: &mut dyn FnMut(&[f32], u64), act: usize| {
@@ -87,14 +85,10 @@ fn bare_physics_cpu_us(body: BodyKind, seconds: f64) -> Result<f64> {
             )
         }
         BodyKind::Ant | BodyKind::AntRllab | BodyKind::AntMaze | BodyKind::AntPush | BodyKind::AntFall => {
-            // rllab's and HIRO's Ants never end an episode by falling.
+            // rllab's and HIRO's Ants never end an episode by falling. The observation's
+            // contact forces are not physics: the bare loop never reads them.
             let rllab = body != BodyKind::Ant;
-            // The observation's contact forces are not physics: the bare loop never reads them.
-            let variant = match body.maze() {
-                Some(m) => AntVariant::Maze(m),
-                None if rllab => AntVariant::Rllab,
-                None => AntVariant::Gymnasium { contact_forces: false },
-            };
+            let variant = body.ant_variant(false).expect("an Ant");
             let mut env = Ant::new(&assets_dir().join("ant.xml"), variant)?;
             env.reset(0);
             let act = env.act_dim();

@@ -134,11 +134,15 @@ impl<'a> Supervisor<'a> {
         }
     }
 
-    /// Gives every child a moment to see the run's shutdown, then ends it.
+    /// Gives every child a moment to see the run's shutdown, then ends it; unless a signal
+    /// came, evaluates what is still due (`run.eval_every_steps`: every checkpoint kept).
     pub(crate) async fn finish(&mut self) {
         self.crew.finish().await;
         if let Some(g) = self.gateway.as_mut() {
             g.finish().await;
+        }
+        if let Some((e, _)) = self.eval.as_mut().filter(|_| !self.interrupted) {
+            e.finish().await;
         }
     }
 
@@ -240,11 +244,6 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
                 let Some(backoff) = crashed.then(|| restarts.died()).flatten() else {
                     // The learner told the actors to stop; give them a moment, then end them.
                     sup.finish().await;
-                    if !sup.interrupted
-                        && let Some((e, _)) = sup.eval.as_mut()
-                    {
-                        e.finish().await;
-                    }
                     goalrl_protocol::ipc::clean_dead_nodes::<iceoryx2::service::ipc::Service>();
                     let deaths = crashed.then_some(restarts.count + 1);
                     return learner_outcome(status, deaths, sup.interrupted, run_dir);

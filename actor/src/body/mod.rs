@@ -180,6 +180,15 @@ pub enum BodyKind {
 }
 
 impl BodyKind {
+    /// Which Ant the kind is (`contact_forces`: Gymnasium's only), or `None` for another body.
+    pub fn ant_variant(self, contact_forces: bool) -> Option<AntVariant> {
+        match self {
+            BodyKind::Ant => Some(AntVariant::Gymnasium { contact_forces }),
+            BodyKind::AntRllab => Some(AntVariant::Rllab),
+            _ => self.maze().map(AntVariant::Maze),
+        }
+    }
+
     /// The HIRO arena the body stands in, if any.
     pub fn maze(self) -> Option<maze::Maze> {
         match self {
@@ -216,14 +225,9 @@ pub fn make_body(cfg: &BodyConfig) -> Result<Box<dyn Body>, EnvError> {
     Ok(match cfg.kind {
         BodyKind::PointMass => Box::new(PointMass::new()),
         BodyKind::HalfCheetah => Box::new(HalfCheetah::new(&dir.join("half_cheetah.xml"))?),
-        BodyKind::Ant => Box::new(Ant::new(
-            &dir.join("ant.xml"),
-            AntVariant::Gymnasium { contact_forces: cfg.ant_contact_forces },
-        )?),
-        BodyKind::AntRllab => Box::new(Ant::new(&dir.join("ant.xml"), AntVariant::Rllab)?),
-        BodyKind::AntMaze | BodyKind::AntPush | BodyKind::AntFall => {
-            let maze = cfg.kind.maze().expect("a maze body");
-            Box::new(Ant::new(&dir.join("ant.xml"), AntVariant::Maze(maze))?)
+        ant => {
+            let variant = ant.ant_variant(cfg.ant_contact_forces).expect("every other body is an Ant");
+            Box::new(Ant::new(&dir.join("ant.xml"), variant)?)
         }
     })
 }
