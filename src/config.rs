@@ -43,6 +43,10 @@ pub struct AgentSection {
     /// its progress learns to end its episodes by falling; random goals' extrinsic reward (the
     /// flat baseline's) follows the same c_t.
     pub survival_bonus: bool,
+    /// Not in the thesis (1): c_t's action and contact costs are scaled by this. The Gymnasium
+    /// cost 0.5·Σa² on the rllab and HIRO Ant (5× weaker motors, 0.1 s steps) is as large as
+    /// the progress it buys; rllab's own Ant charges 0.005·Σa² (0.01 of it).
+    pub control_cost_scale: f32,
     /// πS's goals end when reached (the thesis; on). Off, each lasts exactly g_max steps, as
     /// HIRO's do (a goal every 10 steps): a waypoint set next to the body would otherwise be
     /// "reached" at once and replaced every step.
@@ -60,6 +64,7 @@ impl Default for AgentSection {
             setter_reward_scale: 1.0,
             goal_input_scale: 1.0,
             survival_bonus: false,
+            control_cost_scale: 1.0,
             end_goals_when_reached: true,
         }
     }
@@ -314,6 +319,7 @@ impl Config {
         cfg.task.goal_threshold = cfg.agent.goal_threshold as f64;
         cfg.task.max_goal_steps = cfg.g_max();
         cfg.task.survival_bonus = cfg.agent.survival_bonus;
+        cfg.task.control_cost_scale = cfg.agent.control_cost_scale as f64;
         cfg.validate()?;
         // Random goals read them: they must agree with what replaced them. Other tasks never
         // did: an earlier version's resolved config carries their old defaults, which load;
@@ -452,6 +458,7 @@ impl Config {
             ("agent.reward_scale", a.reward_scale as f64, Finite),
             ("agent.setter_reward_scale", a.setter_reward_scale as f64, Finite),
             ("agent.goal_input_scale", a.goal_input_scale as f64, Distance),
+            ("agent.control_cost_scale", a.control_cost_scale as f64, NonNegative),
             ("reacher.max_var", self.reacher.max_var as f64, Positive),
             ("setter.init_var", self.setter.init_var as f64, Positive),
             ("setter.min_var", self.setter.min_var as f64, Positive),
@@ -542,6 +549,7 @@ impl Config {
             random_goal_var: self.setter.init_var,
             goal_input_scale: self.agent.goal_input_scale,
             survival_bonus: self.agent.survival_bonus,
+            control_cost_scale: self.agent.control_cost_scale,
             end_goals_when_reached: self.agent.end_goals_when_reached,
             phi: self.phi()?,
         })

@@ -443,6 +443,31 @@ fn evaluation_by_env_steps_evaluates_every_interval() {
     let new: Vec<f64> = after[5..].iter().map(|r| r[1]).collect();
     assert_eq!(new.len(), 2, "120 k and 140 k, each once: {new:?}");
     assert!(new[0] >= 120_000.0 && new[1] >= 140_000.0);
+    // TensorBoard: an event file per session of the learner (the file version, the config,
+    // one event per metrics.csv row) and of the evaluator, under eval/ (one per eval.csv row).
+    let events = |d: &std::path::Path| -> Vec<Vec<Vec<u8>>> {
+        let mut files: Vec<_> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.file_name().unwrap().to_str().unwrap().starts_with("events.out.tfevents."))
+            .collect();
+        files.sort();
+        let records = |p: &std::path::PathBuf| {
+            let bytes = std::fs::read(p).unwrap();
+            goalrl_tensorboard::read::records(&bytes).unwrap().into_iter().map(<[u8]>::to_vec).collect()
+        };
+        files.iter().map(records).collect()
+    };
+    let has = |r: &[u8], s: &str| r.windows(s.len()).any(|w| w == s.as_bytes());
+    let (train, eval) = (events(&dir), events(&dir.join("eval")));
+    let metric_rows = read(dir.join("metrics.csv")).lines().count() - 1;
+    assert_eq!(train.len(), 2, "one event file per session");
+    assert_eq!(train.iter().map(Vec::len).sum::<usize>(), metric_rows + 2 * 2);
+    assert!(has(&train[0][1], "config") && has(&train[0][1], "eval_every_steps"), "the config as text");
+    assert!(has(&train[1][2], "train/return_mean"));
+    assert_eq!(eval.len(), 2);
+    assert_eq!(eval.iter().map(Vec::len).sum::<usize>(), after.len() + 2);
+    assert!(has(&eval[1][1], "eval/success_pct"));
 }
 
 /// `--eval-every-s`: the newest checkpoint is evaluated with the mean policy while training

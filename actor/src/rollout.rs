@@ -41,6 +41,8 @@ pub struct RolloutConfig {
     pub goal_input_scale: f32,
     /// c_t takes the body's survival bonus too (`agent.survival_bonus`).
     pub survival_bonus: bool,
+    /// c_t's action and contact costs are scaled by this (`agent.control_cost_scale`).
+    pub control_cost_scale: f32,
     /// πS's goals end when reached, not only after g_max steps (`agent.end_goals_when_reached`).
     pub end_goals_when_reached: bool,
     pub phi: Phi,
@@ -403,7 +405,7 @@ impl Rollout {
         let reward = if self.hierarchical() {
             self.embed(b, &mut s.z_next);
             let g = &self.goals[b].goal;
-            let c_t = step.body.c_t(self.cfg.survival_bonus) as f32;
+            let c_t = step.body.c_t(self.cfg.survival_bonus, self.cfg.control_cost_scale as f64) as f32;
             intrinsic(&s.z_t, &s.z_next, g, self.alpha, c_t, self.cfg.reward_scale)
         } else {
             step.reward as f32 * self.cfg.reward_scale

@@ -145,11 +145,13 @@ fn random_goals_follow_the_definition() {
     assert_eq!(t.stats().goals_discarded, discards);
 }
 
-/// `agent.survival_bonus`: the Ant's c_t takes Gymnasium's +1 per healthy step.
+/// `agent.survival_bonus`: the Ant's c_t takes Gymnasium's +1 per healthy step;
+/// `agent.control_cost_scale` scales its action and contact costs.
 #[test]
-fn random_goal_reward_takes_the_survival_bonus_when_asked() {
-    for survival in [false, true] {
-        let cfg = TaskConfig { survival_bonus: survival, ..task(TaskKind::RandomGoals) };
+fn random_goal_reward_takes_the_survival_bonus_and_cost_scale_when_asked() {
+    for (survival, scale) in [(false, 1.0), (true, 1.0), (false, 0.01)] {
+        let cfg =
+            TaskConfig { survival_bonus: survival, control_cost_scale: scale, ..task(TaskKind::RandomGoals) };
         let mut t = make_task(&body(BodyKind::Ant), &cfg).unwrap();
         t.reset(5);
         let g = t.goal().unwrap().to_vec();
@@ -157,8 +159,9 @@ fn random_goal_reward_takes_the_survival_bonus_when_asked() {
         let d0 = d(t.body().position());
         let s = t.step(&action(0, 8)).unwrap();
         let b = &s.body;
-        let want =
-            (d0 - d(t.body().position())) / 0.05 + b.control + b.contact + if survival { 1.0 } else { 0.0 };
+        let want = (d0 - d(t.body().position())) / 0.05
+            + scale * (b.control + b.contact)
+            + if survival { 1.0 } else { 0.0 };
         assert!(b.healthy == 1.0 && b.control < 0.0 && b.contact <= 0.0, "{b:?}");
         assert!((s.reward - want).abs() < 1e-9, "survival {survival}: {} vs {want}", s.reward);
     }

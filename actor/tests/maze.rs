@@ -218,6 +218,15 @@ impl goalrl_actor::rollout::Sink for Collect {
 /// long, every one "reached" at once (threshold 100). Returns ([goals set, goals reached] in
 /// the episode, the πS fragments written).
 fn maze_episode(end_goals_when_reached: bool) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout) {
+    let (goals, frags, sl, _) = maze_episode_costing(end_goals_when_reached, 1.0);
+    (goals, frags, sl)
+}
+
+/// [`maze_episode`] with c_t's costs scaled by `control_cost_scale`; also returns πR's rewards.
+fn maze_episode_costing(
+    end_goals_when_reached: bool,
+    control_cost_scale: f32,
+) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout, Vec<f32>) {
     use goalrl_actor::embedding::{Embedding, Phi};
     use goalrl_actor::rollout::{Rollout, RolloutConfig};
     use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
@@ -246,6 +255,7 @@ fn maze_episode(end_goals_when_reached: bool) -> ([u32; 2], Vec<Vec<f32>>, goalr
         random_goal_var: 0.0,
         goal_input_scale: 1.0,
         survival_bonus: false,
+        control_cost_scale,
         end_goals_when_reached,
         phi: Phi::fixed(Embedding::Position).with_context(2),
     };
@@ -256,12 +266,33 @@ fn maze_episode(end_goals_when_reached: bool) -> ([u32; 2], Vec<Vec<f32>>, goalr
     let mut sink =
         Collect { layout: sl, filling: vec![vec![f32::NAN; sl.len()]], done: vec![], episodes: vec![] };
     ro.start(&p, &mut sink);
+    let mut rewards = vec![];
     while sink.episodes.is_empty() {
         let mut body = vec![0.0f32; rl.len()];
         ro.fragment(&p, 0, &mut [body.as_mut_slice()], &mut sink);
+        rewards.extend_from_slice(rl.fields(&body).rewards);
     }
     let e = &sink.episodes[0];
-    ([e.goals_set, e.goals_reached], sink.done, sl)
+    ([e.goals_set, e.goals_reached], sink.done, sl, rewards)
+}
+
+/// `agent.control_cost_scale`: πR's reward is progress + scale × the Ant's costs, the same
+/// episode otherwise (the policy's noise does not depend on the reward).
+#[test]
+fn the_control_cost_scale_scales_only_the_reachers_costs() {
+    let r = |scale| maze_episode_costing(false, scale).3;
+    let (full, none, half) = (r(1.0), r(0.0), r(0.5));
+    assert_eq!(full.len(), 500);
+    for t in 0..500 {
+        let cost = full[t] - none[t];
+        assert!(cost < 0.0, "step {t}: a moving Ant pays for its actions ({cost})");
+        assert!(
+            (half[t] - (none[t] + 0.5 * cost)).abs() < 1e-4,
+            "step {t}: {} vs {}",
+            half[t],
+            none[t] + 0.5 * cost
+        );
+    }
 }
 
 #[test]

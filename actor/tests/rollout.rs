@@ -103,6 +103,7 @@ fn fragments_episodes_and_lstm_state_line_up() {
         random_goal_var: 0.0,
         goal_input_scale: 1.0,
         survival_bonus: false,
+        control_cost_scale: 1.0,
         end_goals_when_reached: true,
         phi: Phi::fixed(Embedding::Position),
     };

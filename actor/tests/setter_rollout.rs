@@ -209,6 +209,7 @@ fn learned_setter_fragments_follow_the_goal_schedule() {
         random_goal_var: 0.0,
         goal_input_scale: 1.0,
         survival_bonus: false,
+        control_cost_scale: 1.0,
         end_goals_when_reached: true,
         phi,
     };
@@ -346,6 +347,7 @@ fn random_parts_give_reacher_the_attended_part_and_a_fixed_goal() {
         random_goal_var: 0.04,
         goal_input_scale: 20.0,
         survival_bonus: false,
+        control_cost_scale: 1.0,
         end_goals_when_reached: true,
         phi,
     };

@@ -1,7 +1,10 @@
-//! `metrics.csv`: one row per report interval, and the running episode statistics behind it.
+//! `metrics.csv`: one row per report interval, and the running episode statistics behind it;
+//! the same rows as TensorBoard scalars (`train/<column>` at the env steps trained), with the
+//! run's config as text, in an event file beside it.
 
 use crate::learner::{Counters, UpdateStats};
 use goalrl_protocol::EpisodeStats;
+use goalrl_tensorboard::EventWriter;
 use std::io::Write;
 use std::path::Path;
 
@@ -165,22 +168,34 @@ impl Report<'_> {
     }
 }
 
-/// Appends rows to `metrics.csv` (header written when the file is new).
+/// Appends rows to `metrics.csv` (header written when the file is new) and to a new
+/// TensorBoard event file in the same directory (one per session of a resumed run).
 pub struct MetricsWriter {
     file: std::fs::File,
+    events: EventWriter,
 }
 
 impl MetricsWriter {
-    pub fn open(path: &Path) -> std::io::Result<Self> {
+    /// Opens `path`; the event file starts with the directory's `config.toml`, if any, as the
+    /// text `config` at env step `env_steps`.
+    pub fn open(path: &Path, env_steps: u64) -> std::io::Result<Self> {
         let new = !path.exists();
         let mut file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
         if new {
             writeln!(file, "{}", header())?;
         }
-        Ok(Self { file })
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let mut events = EventWriter::create(dir)?;
+        if let Ok(config) = std::fs::read_to_string(dir.join("config.toml")) {
+            // Indented: Markdown's code block, so TensorBoard shows the TOML as written.
+            let block: String = config.lines().map(|l| format!("    {l}\n")).collect();
+            events.text(goalrl_tensorboard::now(), env_steps as i64, "config", &block)?;
+            events.flush()?;
+        }
+        Ok(Self { file, events })
     }
 
-    /// Appends one row (NaN as an empty cell) and flushes it.
+    /// Appends one row (NaN as an empty cell) and its scalars, and flushes both.
     pub fn write(&mut self, r: &Report) -> std::io::Result<()> {
         let line: Vec<String> = COLUMNS
             .iter()
@@ -190,7 +205,12 @@ impl MetricsWriter {
             })
             .collect();
         writeln!(self.file, "{}", line.join(","))?;
-        self.file.flush()
+        self.file.flush()?;
+        let tags: Vec<String> = COLUMNS.iter().map(|(name, _)| format!("train/{name}")).collect();
+        let scalars: Vec<(&str, f64)> =
+            tags.iter().zip(COLUMNS).map(|(t, (_, value))| (t.as_str(), value(r))).collect();
+        self.events.scalars(goalrl_tensorboard::now(), r.counters.env_steps as i64, &scalars)?;
+        self.events.flush()
     }
 }
 
@@ -213,7 +233,7 @@ mod tests {
             counters: &counters,
             window: &window,
         };
-        MetricsWriter::open(&path).unwrap().write(&report).unwrap();
+        MetricsWriter::open(&path, 0).unwrap().write(&report).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         let (head, row): (Vec<&str>, Vec<&str>) =

@@ -165,7 +165,8 @@ struct Reporter {
 
 impl Reporter {
     fn open(path: &Path, every: Duration, c: &Counters) -> Result<Self, LearnerError> {
-        let metrics = MetricsWriter::open(path).map_err(|e| LearnerError::Io(format!("metrics.csv: {e}")))?;
+        let metrics = MetricsWriter::open(path, c.env_steps)
+            .map_err(|e| LearnerError::Io(format!("metrics.csv and its TensorBoard events: {e}")))?;
         let (steps_at_last, updates_at_last) = (c.env_steps, c.version);
         Ok(Self {
             metrics,
@@ -190,7 +191,9 @@ impl Reporter {
             counters: c,
             window: &self.window,
         };
-        self.metrics.write(&report).map_err(|e| LearnerError::Io(format!("metrics.csv: {e}")))?;
+        self.metrics
+            .write(&report)
+            .map_err(|e| LearnerError::Io(format!("metrics.csv and its TensorBoard events: {e}")))?;
         tracing::info!("{}", report.progress_line());
         self.window = Window::default();
         (self.steps_at_last, self.updates_at_last) = (c.env_steps, c.version);

@@ -1,14 +1,17 @@
 //! Periodic evaluation: checkpoints evaluated by a `goalrl eval` child at the lowest CPU
 //! priority, one row of `eval.csv` each. On a timer (`run.eval_every_s`) the newest checkpoint
 //! when it is new; by env steps (`run.eval_every_steps`) every checkpoint the learner keeps in
-//! `evals/`, in order, none skipped.
+//! `evals/`, in order, none skipped. Each row is also written as TensorBoard scalars
+//! (`eval/<column>` at the env steps trained) into `eval/`, a run of its own beside the
+//! learner's `train/` scalars.
 
 use anyhow::{Context, Result};
 use goalrl_learner::checkpoint;
+use goalrl_tensorboard::EventWriter;
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 /// When periodic evaluations happen, and on how many episodes.
@@ -46,6 +49,8 @@ pub(crate) struct Evaluator {
     /// Steps: the versions of the checkpoints evaluated (those in eval.csv when it started).
     evaluated: HashSet<u64>,
     busy: Arc<AtomicBool>,
+    /// The evaluations' TensorBoard events, opened with the first row.
+    events: Arc<Mutex<Option<EventWriter>>>,
 }
 
 /// `eval.csv`'s columns: fields of `goalrl eval --json`, then the evaluation's own wall and CPU
@@ -70,7 +75,8 @@ impl Evaluator {
     pub(crate) fn new(exe: &Path, run_dir: &Path, schedule: EvalSchedule) -> Self {
         let (exe, run_dir) = (exe.to_path_buf(), run_dir.to_path_buf());
         let evaluated = evaluated_versions(&run_dir.join("eval.csv"));
-        Self { exe, run_dir, schedule, last: None, evaluated, busy: Arc::new(AtomicBool::new(false)) }
+        let (busy, events) = (Arc::new(AtomicBool::new(false)), Arc::new(Mutex::new(None)));
+        Self { exe, run_dir, schedule, last: None, evaluated, busy, events }
     }
 
     /// The checkpoint to evaluate next, if any.
@@ -130,7 +136,8 @@ impl Evaluator {
                 Ok(())
             });
         }
-        let (busy, csv) = (self.busy.clone(), self.run_dir.join("eval.csv"));
+        let (busy, csv, events) = (self.busy.clone(), self.run_dir.join("eval.csv"), self.events.clone());
+        let events_dir = self.run_dir.join("eval");
         let (t0, cpu0) = (std::time::Instant::now(), children_cpu_s());
         async move {
             match cmd.output().await {
@@ -138,7 +145,9 @@ impl Evaluator {
                     // The children that end while an evaluation runs are evaluations (and
                     // rarely a dead actor, whose CPU time would count here too).
                     let cost = (t0.elapsed().as_secs_f64(), children_cpu_s() - cpu0);
-                    if let Err(e) = append_eval_row(&csv, &out.stdout, cost) {
+                    let written = append_eval_row(&csv, &out.stdout, cost)
+                        .and_then(|row| write_eval_events(&events, &events_dir, &row));
+                    if let Err(e) = written {
                         tracing::warn!("periodic evaluation of {}: {e:#}", path.display());
                     }
                 }
@@ -180,10 +189,25 @@ pub(crate) fn children_cpu_s() -> f64 {
     s(u.ru_utime) + s(u.ru_stime)
 }
 
+/// One evaluation's row as TensorBoard scalars, `eval/<column>` at its env steps trained.
+fn write_eval_events(events: &Mutex<Option<EventWriter>>, dir: &Path, row: &serde_json::Value) -> Result<()> {
+    let mut events = events.lock().unwrap_or_else(|p| p.into_inner());
+    if events.is_none() {
+        *events = Some(EventWriter::create(dir).with_context(|| format!("creating {}", dir.display()))?);
+    }
+    let w = events.as_mut().expect("opened above");
+    let step = row["env_steps_trained"].as_f64().unwrap_or(0.0) as i64;
+    let tags: Vec<String> = EVAL_COLUMNS.iter().map(|c| format!("eval/{c}")).collect();
+    let scalars: Vec<(&str, f64)> =
+        tags.iter().zip(EVAL_COLUMNS).filter_map(|(t, c)| Some((t.as_str(), row[c].as_f64()?))).collect();
+    w.scalars(goalrl_tensorboard::now(), step, &scalars)?;
+    w.flush().context("writing the evaluation's TensorBoard events")
+}
+
 /// Appends `goalrl eval --json`'s summary and the evaluation's (wall, CPU) seconds to
-/// `eval.csv`, writing the header first if new. A file an earlier version began (a resumed
-/// run) keeps its own columns.
-fn append_eval_row(csv: &Path, json: &[u8], (wall_s, cpu_s): (f64, f64)) -> Result<()> {
+/// `eval.csv`, writing the header first if new, and returns the row. A file an earlier
+/// version began (a resumed run) keeps its own columns.
+fn append_eval_row(csv: &Path, json: &[u8], (wall_s, cpu_s): (f64, f64)) -> Result<serde_json::Value> {
     use std::io::Write;
     let mut v: serde_json::Value = serde_json::from_slice(json).context("reading goalrl eval's JSON")?;
     v["eval_wall_s"] = serde_json::json!(wall_s);
@@ -207,7 +231,7 @@ fn append_eval_row(csv: &Path, json: &[u8], (wall_s, cpu_s): (f64, f64)) -> Resu
         cell("return_mean"),
         cell("episodes")
     );
-    Ok(())
+    Ok(v)
 }
 
 #[cfg(test)]

@@ -37,10 +37,11 @@ impl RewardTerms {
     pub fn total(&self) -> f64 {
         self.forward + self.control + self.contact + self.healthy
     }
-    /// The control-based terms ("c_t" of thesis eq. 5.1): action and contact costs, and with
-    /// `survival` the survival bonus (`agent.survival_bonus`).
-    pub fn c_t(&self, survival: bool) -> f64 {
-        self.control + self.contact + if survival { self.healthy } else { 0.0 }
+    /// The control-based terms ("c_t" of thesis eq. 5.1): action and contact costs × `cost_scale`
+    /// (`agent.control_cost_scale`), and with `survival` the survival bonus
+    /// (`agent.survival_bonus`).
+    pub fn c_t(&self, survival: bool, cost_scale: f64) -> f64 {
+        cost_scale * (self.control + self.contact) + if survival { self.healthy } else { 0.0 }
     }
 }
 

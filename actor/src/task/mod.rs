@@ -46,6 +46,9 @@ pub struct TaskConfig {
     /// Random goals: c_t of the reward takes the survival bonus (from `agent.survival_bonus`).
     #[serde(skip)]
     pub survival_bonus: bool,
+    /// Random goals: c_t's costs are scaled by this (from `agent.control_cost_scale`).
+    #[serde(skip)]
+    pub control_cost_scale: f64,
     /// Gather: number of apples (+1 each).
     pub apples: usize,
     /// Gather: number of bombs (−1 each).
@@ -84,6 +87,7 @@ impl Default for TaskConfig {
             goal_threshold: 0.1,
             max_goal_steps: 200,
             survival_bonus: false,
+            control_cost_scale: 1.0,
             apples: 5,
             bombs: 5,
             placement_range: 10.0,

@@ -19,6 +19,7 @@ pub struct RandomGoals<E: Body> {
     threshold: f64,
     max_goal_steps: usize,
     survival_bonus: bool,
+    control_cost_scale: f64,
     rng: Pcg64Mcg,
     goal: [f64; 2],
     goal_steps: usize,
@@ -37,6 +38,7 @@ impl<E: Body> RandomGoals<E> {
             threshold: cfg.goal_threshold,
             max_goal_steps: cfg.max_goal_steps,
             survival_bonus: cfg.survival_bonus,
+            control_cost_scale: cfg.control_cost_scale,
             rng: task_rng(0),
             goal: [0.0; 2],
             goal_steps: 0,
@@ -92,7 +94,8 @@ impl<E: Body> Task for RandomGoals<E> {
         let d_after = self.distance_to_goal();
         self.goal_steps += 1;
         self.stats.steps += 1;
-        let reward = (d_before - d_after) / self.spec.dt + body.reward.c_t(self.survival_bonus);
+        let reward = (d_before - d_after) / self.spec.dt
+            + body.reward.c_t(self.survival_bonus, self.control_cost_scale);
         let mut step = TaskStep {
             reward,
             body: body.reward,
