@@ -255,3 +255,25 @@ fn a_listen_only_run_without_groups_says_how_to_join() {
         log.contains("no actor for") && log.contains("goalrl actors --connect tcp/127.0.0.1:")
     });
 }
+
+/// Ctrl-C while the learner is not up yet ends the group at once, with the interrupted exit
+/// code and a log line saying so, rather than by the signal (or, where SIGINT arrives ignored,
+/// as in a script's background job, not at all until the connect timeout).
+#[test]
+fn an_interrupted_group_stops_while_it_waits_for_its_learner() {
+    let tmp = tempfile::tempdir().unwrap();
+    let secret = tmp.path().join("secret");
+    std::fs::write(&secret, "not-the-runs-secret").unwrap();
+    let dir = tmp.path().join("group");
+    let log = dir.with_extension("log");
+    let mut group = spawn_group(&dir, free_port(), 1, &secret);
+    wait_for("the group to start", Duration::from_secs(20), || {
+        std::fs::read_to_string(&log).unwrap_or_default().contains("actor group")
+    });
+    std::thread::sleep(Duration::from_secs(1));
+    // SAFETY: kill(2) on the child this test started and still holds.
+    unsafe { libc::kill(group.0.id() as i32, libc::SIGINT) };
+    let status = group.exit_within(Duration::from_secs(10), "the group ends on SIGINT");
+    assert_eq!(status.code(), Some(130), "{status:?}: {}", read(&log));
+    assert!(read(&log).contains("interrupted before reaching the learner"), "{}", read(&log));
+}

@@ -173,6 +173,8 @@ impl Report<'_> {
 pub struct MetricsWriter {
     file: std::fs::File,
     events: EventWriter,
+    /// `train/<column>` for each of [`COLUMNS`].
+    tags: Vec<String>,
 }
 
 impl MetricsWriter {
@@ -192,7 +194,8 @@ impl MetricsWriter {
             events.text(goalrl_tensorboard::now(), env_steps as i64, "config", &block)?;
             events.flush()?;
         }
-        Ok(Self { file, events })
+        let tags = COLUMNS.iter().map(|(name, _)| format!("train/{name}")).collect();
+        Ok(Self { file, events, tags })
     }
 
     /// Appends one row (NaN as an empty cell) and its scalars, and flushes both.
@@ -206,9 +209,8 @@ impl MetricsWriter {
             .collect();
         writeln!(self.file, "{}", line.join(","))?;
         self.file.flush()?;
-        let tags: Vec<String> = COLUMNS.iter().map(|(name, _)| format!("train/{name}")).collect();
         let scalars: Vec<(&str, f64)> =
-            tags.iter().zip(COLUMNS).map(|(t, (_, value))| (t.as_str(), value(r))).collect();
+            self.tags.iter().zip(COLUMNS).map(|(t, (_, value))| (t.as_str(), value(r))).collect();
         self.events.scalars(goalrl_tensorboard::now(), r.counters.env_steps as i64, &scalars)?;
         self.events.flush()
     }

@@ -36,15 +36,23 @@ pub fn listen(listen: &str) -> Result<Session, GatewayError> {
 }
 
 /// A remote group: connects to the learner at `connect`, trying again while it is not up yet
-/// (for up to `timeout`); once connected, Zenoh reconnects by itself when the link is lost.
-pub fn connect(connect: &str, timeout: std::time::Duration) -> Result<Session, GatewayError> {
+/// (for up to `timeout`, or until `stop` is set: `None`); once connected, Zenoh reconnects by
+/// itself when the link is lost.
+pub fn connect(
+    connect: &str,
+    timeout: std::time::Duration,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<Option<Session>, GatewayError> {
     let mut c = base("client")?;
     c.insert_json5("connect/endpoints", &endpoint(connect)?).map_err(zerr("connect/endpoints"))?;
     c.insert_json5("connect/timeout_ms", "0").map_err(zerr("connect/timeout_ms"))?;
     let start = std::time::Instant::now();
     loop {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            return Ok(None);
+        }
         match zenoh::open(c.clone()).wait() {
-            Ok(s) => return Ok(s),
+            Ok(s) => return Ok(Some(s)),
             Err(e) if start.elapsed() >= timeout => {
                 return Err(GatewayError::Zenoh(format!(
                     "no learner reachable at {connect} within {} s: {e}",

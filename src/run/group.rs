@@ -2,7 +2,7 @@
 //! config from the learner, relays over one Zenoh session and supervises its actor processes.
 
 use super::children::Spawner;
-use super::process::exit;
+use super::process::{exit, stop_on_signals};
 use super::secret::read_secret;
 use super::setup::BUILD;
 use super::supervisor::{Event, Supervisor};
@@ -75,7 +75,13 @@ pub fn actor_group(a: &GroupArgs) -> Result<i32> {
     tracing::info!(group = %args.group, ipc_root = %root, "actor group");
     // Zenoh runs on its own runtime and refuses to be driven from a current-thread tokio one:
     // its session is opened here and used only from plain threads.
-    let session = goalrl_remote::session::connect(&args.connect, a.timeout)?;
+    // Ctrl-C while the learner is not up yet ends the group as it would later (exit 130),
+    // also where SIGINT arrives ignored (a script's background job): the retries watch for it.
+    let interrupted = stop_on_signals();
+    let Some(session) = goalrl_remote::session::connect(&args.connect, a.timeout, &interrupted)? else {
+        tracing::info!("interrupted before reaching the learner");
+        return Ok(exit::INTERRUPTED);
+    };
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     rt.block_on(group_async(a, &args, &session))
 }
