@@ -73,11 +73,11 @@ pub fn actor_group(a: &GroupArgs) -> Result<i32> {
     // environment while it changes.
     unsafe { std::env::set_var(IPC_ROOT_ENV, &root) };
     tracing::info!(group = %args.group, ipc_root = %root, "actor group");
-    // Zenoh runs on its own runtime and refuses to be driven from a current-thread tokio one:
-    // its session is opened here and used only from plain threads.
     // Ctrl-C while the learner is not up yet ends the group as it would later (exit 130),
     // also where SIGINT arrives ignored (a script's background job): the retries watch for it.
     let interrupted = stop_on_signals();
+    // Zenoh runs on its own runtime and refuses to be driven from a current-thread tokio one:
+    // its session is opened here and used only from plain threads.
     let Some(session) = goalrl_remote::session::connect(&args.connect, a.timeout, &interrupted)? else {
         tracing::info!("interrupted before reaching the learner");
         return Ok(exit::INTERRUPTED);
