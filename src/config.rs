@@ -425,6 +425,13 @@ impl Config {
         if random_setter && attention && self.attention.is_some_and(|a| a.kind != AttentionKind::Hard) {
             bail!("setter.kind = \"random\" over a learned embedding needs attention.kind = \"hard\"");
         }
+        if let Some(att) = self.attention.filter(|a| a.warmup_env_steps > 0)
+            && (random_setter || att.kind != AttentionKind::Hard)
+        {
+            bail!(
+                "attention.warmup_env_steps (πR on random parts before πS) needs a learned πS (setter.kind not \"random\") and attention.kind = \"hard\""
+            );
+        }
         match self.agent.embedding {
             Embedding::Position if !random_task && self.setter.kind != SetterKind::Mlp => {
                 bail!(
@@ -495,6 +502,7 @@ impl Config {
         if let Some(att) = &self.attention {
             checks.push(("attention.entropy_beta", att.entropy_beta as f64, Finite));
             checks.push(("attention.goal_scale", att.goal_scale as f64, Distance));
+            checks.push(("attention.warmup_var", att.warmup_var as f64, Positive));
         }
         for (key, v, range) in checks {
             if !range.contains(v) {
@@ -551,6 +559,11 @@ impl Config {
             survival_bonus: self.agent.survival_bonus,
             control_cost_scale: self.agent.control_cost_scale,
             end_goals_when_reached: self.agent.end_goals_when_reached,
+            warmup_updates: self.attention.map_or(0, |a| {
+                // No πS update happens in the warm-up: each version is one πR batch.
+                a.warmup_env_steps.div_ceil((self.run.batch_fragments * self.run.t_max) as u64)
+            }),
+            warmup_var: self.attention.map_or(0.0, |a| a.warmup_var),
             phi: self.phi()?,
         })
     }
@@ -592,6 +605,28 @@ mod tests {
         assert_eq!(c.body.kind, BodyKind::Ant);
         assert!(c.to_toml().contains("[body]\nkind = \"ant\""), "{}", c.to_toml());
         assert!(Config::parse("[body]\nbody = \"ant\"\nkind = \"ant\"\n", &[]).is_err(), "one key, one name");
+    }
+
+    /// πR's warm-up counts in πR batches (no πS update happens in it), is off by default, and
+    /// needs a learned πS over hard attention.
+    #[test]
+    fn warmup_counts_in_reacher_batches_and_needs_a_learned_hard_setter() {
+        let text =
+            "[agent]\nembedding = \"attention\"\n[setter]\nkind = \"linear\"\n[attention]\nkind = \"hard\"\n";
+        let c = Config::parse(text, &[]).unwrap();
+        assert_eq!(c.rollout().unwrap().warmup_updates, 0);
+        let c = Config::parse(text, &["attention.warmup_env_steps=100_001".into()]).unwrap();
+        let per = (c.run.batch_fragments * c.run.t_max) as u64;
+        let r = c.rollout().unwrap();
+        assert_eq!(r.warmup_updates, 100_001_u64.div_ceil(per));
+        assert_eq!(r.warmup_var, 4.0);
+        for bad in ["setter.kind=\"random\"", "attention.kind=\"soft\""] {
+            let sets = ["attention.warmup_env_steps=1000".into(), bad.into()];
+            let e = Config::parse(text, &sets).unwrap_err().to_string();
+            assert!(e.contains("attention.warmup_env_steps"), "{bad}: {e}");
+        }
+        let e = Config::parse(text, &["attention.warmup_var=0".into()]).unwrap_err().to_string();
+        assert!(e.contains("attention.warmup_var"), "{e}");
     }
 
     #[test]

@@ -87,7 +87,7 @@ pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<
         }
         ro.trace = Some(t);
     }
-    ro.start(&ck.params, &mut sink);
+    ro.start(&ck.params, ck.counters.version, &mut sink);
     while sink.done.len() < episodes || ro.trace.as_ref().is_some_and(|t| !t.done) {
         let mut refs: Vec<&mut [f32]> = bodies.iter_mut().map(|b| b.as_mut_slice()).collect();
         ro.fragment(&ck.params, ck.counters.version, &mut refs, &mut sink);

@@ -14,7 +14,7 @@
 
 use crate::body::{BodyKind, EnvError, point_mass};
 use crate::task::{ObjectKind, Task, TaskConfig, TaskKind};
-use goalrl_agent::attention::{AttentionConfig, AttentionDims, AttentionKind, attend};
+use goalrl_agent::attention::{AttentionConfig, AttentionDims, AttentionKind, ReacherGoal, attend};
 use goalrl_agent::setter::SetterAction;
 use serde::{Deserialize, Serialize};
 
@@ -39,6 +39,9 @@ struct Part {
     name: String,
     offset: usize,
     scale: f32,
+    /// The sign of the part's derivative by the body's position: +1 for the body's own parts,
+    /// −1 for a position relative to the body.
+    sign: f32,
 }
 
 /// The learned embedding's input for one task: `parts` × 2 scaled values, then the indicator.
@@ -47,6 +50,7 @@ pub struct AttentionInput {
     kind: AttentionKind,
     goal_scale: f32,
     reacher_sees_part: bool,
+    reacher_goal: ReacherGoal,
     parts: Vec<Part>,
     /// One flag per apple, or none.
     flags: usize,
@@ -69,8 +73,8 @@ impl AttentionInput {
             BodyKind::PointMass => {
                 let v = 1.0 / point_mass::V_MAX as f32;
                 let parts = vec![
-                    Part { name: "position".into(), offset: 0, scale: 1.0 / range },
-                    Part { name: "velocity".into(), offset: 2, scale: v },
+                    Part { name: "position".into(), offset: 0, scale: 1.0 / range, sign: 1.0 },
+                    Part { name: "velocity".into(), offset: 2, scale: v, sign: 1.0 },
                 ];
                 (parts, point_mass::OBS_DIM)
             }
@@ -81,15 +85,20 @@ impl AttentionInput {
             .map(|i| format!("apple {i}"))
             .chain((1..=task.bombs).map(|i| format!("bomb {i}")));
         for (i, name) in objects.enumerate() {
-            parts.push(Part { name, offset: body_obs_dim + PART_DIM * i, scale: 0.5 / range });
+            parts.push(Part { name, offset: body_obs_dim + PART_DIM * i, scale: 0.5 / range, sign: -1.0 });
         }
         if att.reacher_sees_part && att.kind != AttentionKind::Hard {
             return bad("attention.reacher_sees_part needs attention.kind = \"hard\"".into());
+        }
+        if att.reacher_goal == ReacherGoal::Displacement && att.kind != AttentionKind::Hard {
+            // Soft attention's z mixes parts whose derivatives may cancel: no inverse to take.
+            return bad("attention.reacher_goal = \"displacement\" needs attention.kind = \"hard\"".into());
         }
         Ok(Self {
             kind: att.kind,
             goal_scale: att.goal_scale,
             reacher_sees_part: att.reacher_sees_part,
+            reacher_goal: att.reacher_goal,
             flags: if att.indicator { task.apples } else { 0 },
             obs_dim: body_obs_dim + PART_DIM * (task.apples + task.bombs),
             parts,
@@ -213,6 +222,20 @@ impl Phi {
     pub fn write_reacher_extra(&self, action: &SetterAction, out: &mut [f32]) {
         for (j, o) in out.iter_mut().enumerate() {
             *o = (j == action.choice) as u8 as f32;
+        }
+    }
+
+    /// What πR's goal input multiplies g − z by for the goal `action` set: 1, or with
+    /// `attention.reacher_goal = "displacement"` the inverse of the attended part's derivative
+    /// by the body's position (±1 / (goal_scale · the part's scale)), which makes it the body
+    /// displacement in world units (a velocity part: the change of velocity).
+    pub fn goal_gain(&self, action: &SetterAction) -> f32 {
+        match &self.attention {
+            Some(input) if input.reacher_goal == ReacherGoal::Displacement => {
+                let part = &input.parts[action.choice];
+                part.sign / (input.goal_scale * part.scale)
+            }
+            _ => 1.0,
         }
     }
 

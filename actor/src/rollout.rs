@@ -45,6 +45,11 @@ pub struct RolloutConfig {
     pub control_cost_scale: f32,
     /// πS's goals end when reached, not only after g_max steps (`agent.end_goals_when_reached`).
     pub end_goals_when_reached: bool,
+    /// πR's warm-up (`attention.warmup_env_steps`), in parameter versions: an episode that
+    /// starts before this version has random-part goals instead of πS's (0: none).
+    pub warmup_updates: u64,
+    /// The variance of the warm-up's goals around z.
+    pub warmup_var: f32,
     pub phi: Phi,
 }
 
@@ -74,7 +79,8 @@ enum GoalSource {
     Setter,
     /// Not in the thesis: a uniformly random part of the learned embedding's input, and a goal
     /// g ~ N(z, setter.init_var·I) in it, judged like πS's; πR learns alone (`setter.kind =
-    /// "random"` with attention). Says whether πR can reach goals in that space at all.
+    /// "random"` with attention, or πS's episodes during πR's warm-up). Says whether πR can
+    /// reach goals in that space at all.
     RandomPart,
 }
 
@@ -107,6 +113,8 @@ struct GoalSlot {
     episode: u64,
     goals_set: u32,
     goals_reached: u32,
+    /// This episode is πR's warm-up: random-part goals, no πS fragment.
+    warm: bool,
 }
 
 impl GoalSlot {
@@ -211,6 +219,16 @@ impl Rollout {
         self.source != GoalSource::Flat
     }
 
+    /// Where environment `env`'s goals come from this episode.
+    fn source_of(&self, env: usize) -> GoalSource {
+        if self.goals[env].warm { GoalSource::RandomPart } else { self.source }
+    }
+
+    /// An episode starting under parameter `version` is πR's warm-up (never in evaluation).
+    fn warming(&self, version: u64) -> bool {
+        self.source == GoalSource::Setter && !self.mean_policy && version < self.cfg.warmup_updates
+    }
+
     /// φ(s_t) for environment `env` under its active goal.
     fn embed(&mut self, env: usize, z: &mut [f32]) {
         let slot = &self.goals[env];
@@ -246,16 +264,20 @@ impl Rollout {
             }
         }
         let action = match &self.agent.setter {
-            Some(setter) => setter.act(p, &z, &parts, self.mean_policy, &mut self.rng),
-            None => self.random_part(&parts),
+            Some(setter) if !self.goals[env].warm => {
+                setter.act(p, &z, &parts, self.mean_policy, &mut self.rng)
+            }
+            Some(_) => self.random_part(&parts, self.cfg.warmup_var),
+            None => self.random_part(&parts, self.cfg.random_goal_var),
         };
+        let random = self.source_of(env) == GoalSource::RandomPart;
         let slot = &mut self.goals[env];
         slot.goal = action.goal.clone();
         slot.steps = 0;
         slot.reached = false;
         slot.extrinsic = 0.0;
         slot.goals_set += 1;
-        if self.source == GoalSource::RandomPart {
+        if random {
             slot.parts = parts;
             slot.action = action;
             return;
@@ -271,18 +293,19 @@ impl Rollout {
         slot.action = action;
     }
 
-    /// A random part of the attention input `x` and a goal near it ([`GoalSource::RandomPart`]).
-    fn random_part(&mut self, x: &[f32]) -> SetterAction {
+    /// A random part of the attention input `x` and a goal near it, of variance `var`
+    /// ([`GoalSource::RandomPart`]).
+    fn random_part(&mut self, x: &[f32], var: f32) -> SetterAction {
         use rand::Rng;
         let input = self.cfg.phi.attention().expect("random parts of a learned embedding");
         let choice = self.rng.random_range(0..input.parts());
         let k = self.z_dim;
         let mut z = vec![0.0; k];
         goalrl_agent::attention::attend(input.kind(), input.goal_scale(), x, &[], choice, &mut z);
-        let std = self.cfg.random_goal_var.sqrt();
+        let std = var.sqrt();
         let goal =
             z.iter().map(|&zi| zi + std * self.rng.sample::<f32, _>(rand_distr::StandardNormal)).collect();
-        SetterAction { goal, mean: z.clone(), z, var: self.cfg.random_goal_var, choice, ..Default::default() }
+        SetterAction { goal, mean: z.clone(), z, var, choice, ..Default::default() }
     }
 
     /// Writes the πR input of `env` for its current state into `self.inputs`.
@@ -308,18 +331,20 @@ impl Rollout {
         let mut z = std::mem::take(&mut self.z_buf);
         z.resize(k, 0.0);
         self.embed(env, &mut z);
-        let g = &self.goals[env].goal;
+        let slot = &self.goals[env];
+        let gain = self.cfg.phi.goal_gain(&slot.action) * self.cfg.goal_input_scale;
         let col = &mut self.inputs[env * n_in..(env + 1) * n_in];
         for d in 0..k {
-            col[body_len + d] = (g[d] - z[d]) * self.cfg.goal_input_scale;
+            col[body_len + d] = (slot.goal[d] - z[d]) * gain;
         }
         self.z_buf = z;
     }
 
     /// Prepares the first step: goals and inputs for every environment. Call once, with the
-    /// parameters the first fragment will use.
-    pub fn start(&mut self, p: &[f32], sink: &mut dyn Sink) {
+    /// parameters the first fragment will use and their version.
+    pub fn start(&mut self, p: &[f32], version: u64, sink: &mut dyn Sink) {
         for env in 0..self.envs() {
+            self.goals[env].warm = self.warming(version);
             if self.hierarchical() {
                 self.set_goal(p, env, sink);
             }
@@ -424,7 +449,7 @@ impl Rollout {
         f.truncated[t] = step.truncated as u8 as f32;
         f.boot[t] = boot;
         // A random goal is the task's to judge; a learned one is reached in goal space.
-        let reached = match self.source {
+        let reached = match self.source_of(b) {
             GoalSource::Flat => false,
             GoalSource::Task => step.goal_reached,
             GoalSource::Setter | GoalSource::RandomPart => {
@@ -442,7 +467,7 @@ impl Rollout {
             slot.count_reached(reached);
             let ended =
                 (reached && self.cfg.end_goals_when_reached) || slot.steps >= self.cfg.g_max || step.done();
-            match self.source {
+            match self.source_of(b) {
                 GoalSource::Setter if ended => self.end_goal(p, b, &s.z_next, &step, sink),
                 GoalSource::RandomPart if ended && !step.done() => self.set_goal(p, b, sink),
                 _ => {}
@@ -450,6 +475,7 @@ impl Rollout {
         }
         if step.done() {
             self.end_episode(b, version, step.end.as_ref(), sink);
+            self.goals[b].warm = self.warming(version);
         }
         // A random goal may have changed inside the task; a new episode needs a goal.
         if (step.done() && self.hierarchical()) || self.source == GoalSource::Task {
@@ -463,7 +489,7 @@ impl Rollout {
         let task = self.tasks[0].as_ref();
         let slot = &self.goals[0];
         let pos = task.body().position().to_vec();
-        let goal_world = match (self.source, self.cfg.phi.embedding) {
+        let goal_world = match (self.source_of(0), self.cfg.phi.embedding) {
             (GoalSource::Flat, _) => None,
             (GoalSource::Task, _) | (_, Embedding::Position) => {
                 Some(slot.goal.iter().map(|&g| g as f64).collect())

@@ -140,7 +140,7 @@ pub fn run<S: iceoryx2::service::Service>(
     tracing::info!(actor = args.actor_id, envs, version = snap.version, "connected to the learner");
 
     let mut sink = FragmentSink::new(&setter_pub, envs, sl, hash, args.actor_id, snap.version);
-    rollout.start(&snap.params, &mut sink);
+    rollout.start(&snap.params, snap.version, &mut sink);
     let mut reacher_sent = 0u64;
     let mut credits = Credits::default();
     credits.update(newest_ack(&acks_sub, args.actor_id)?, 0);

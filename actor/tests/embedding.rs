@@ -5,7 +5,7 @@
 use goalrl_actor::body::{BodyConfig, BodyKind, point_mass};
 use goalrl_actor::embedding::{AttentionInput, Embedding, Phi};
 use goalrl_actor::task::{ObjectKind, Task, TaskConfig, TaskKind, make_task};
-use goalrl_agent::attention::{AttentionConfig, AttentionKind};
+use goalrl_agent::attention::{AttentionConfig, AttentionKind, ReacherGoal};
 use goalrl_agent::setter::SetterAction;
 
 fn gather(apples: usize, bombs: usize) -> TaskConfig {
@@ -144,4 +144,63 @@ fn attention_is_refused_where_it_is_not_defined_naming_the_key() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("[attention]"), "{err}");
+}
+
+/// `attention.reacher_goal = "displacement"`: the gain on g − z inverts each part's derivative by
+/// the body's position, so that gain · Δz over a step is the body's Δposition for its own
+/// position and for every object's relative one; `difference` keeps 1; soft attention refuses it.
+#[test]
+fn displacement_gain_turns_a_parts_change_into_the_bodys() {
+    let cfg = gather(3, 2);
+    let mut task = make_task(&BodyConfig::default(), &cfg).unwrap();
+    task.reset(7);
+    let att = AttentionConfig {
+        reacher_goal: ReacherGoal::Displacement,
+        goal_scale: 20.0,
+        ..AttentionConfig::default()
+    };
+    let phi = Phi::new(Embedding::Attention, BodyKind::PointMass, &cfg, Some(&att)).unwrap();
+    let plain =
+        Phi::new(Embedding::Attention, BodyKind::PointMass, &cfg, Some(&AttentionConfig::default())).unwrap();
+    let parts = phi.attention().unwrap().parts();
+    let embed_all = |task: &dyn Task| -> Vec<[f32; 2]> {
+        let mut x = Vec::new();
+        (0..parts)
+            .map(|c| {
+                let mut z = [0.0f32; 2];
+                phi.embed(task, None, &SetterAction { choice: c, ..Default::default() }, &mut x, &mut z);
+                z
+            })
+            .collect()
+    };
+    for _ in 0..5 {
+        task.step(&[0.01, -0.005]).unwrap();
+    }
+    let (p0, z0) = (task.body().position().to_vec(), embed_all(task.as_ref()));
+    task.step(&[0.02, 0.01]).unwrap();
+    let (p1, z1) = (task.body().position().to_vec(), embed_all(task.as_ref()));
+    assert!(
+        task.objects().iter().all(|o| !o.collected),
+        "no object taken: their parts moved with the body alone"
+    );
+    let moved = [(p1[0] - p0[0]) as f32, (p1[1] - p0[1]) as f32];
+    assert!(moved[0].abs() > 1e-3 && moved[1].abs() > 1e-3, "the body moved: {moved:?}");
+    let names = phi.attention().unwrap().names();
+    for c in (0..parts).filter(|&c| names[c] != "velocity") {
+        let action = SetterAction { choice: c, ..Default::default() };
+        let gain = phi.goal_gain(&action);
+        for d in 0..2 {
+            let implied = gain * (z1[c][d] - z0[c][d]);
+            assert!(
+                (implied - moved[d]).abs() < 1e-4 * (1.0 + moved[d].abs()),
+                "{}: {implied} vs {}",
+                names[c],
+                moved[d]
+            );
+        }
+        assert_eq!(plain.goal_gain(&action), 1.0, "the difference keeps g − z");
+    }
+    let soft = AttentionConfig { kind: AttentionKind::Soft, ..att };
+    let err = Phi::new(Embedding::Attention, BodyKind::PointMass, &cfg, Some(&soft)).unwrap_err().to_string();
+    assert!(err.contains("attention.reacher_goal") && err.contains("hard"), "{err}");
 }

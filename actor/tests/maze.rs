@@ -257,6 +257,8 @@ fn maze_episode_costing(
         survival_bonus: false,
         control_cost_scale,
         end_goals_when_reached,
+        warmup_updates: 0,
+        warmup_var: 0.0,
         phi: Phi::fixed(Embedding::Position).with_context(2),
     };
     let p = agent.init_params(1);
@@ -265,7 +267,7 @@ fn maze_episode_costing(
     assert_eq!(sl.parts_len, 2, "the πS fragment carries the target");
     let mut sink =
         Collect { layout: sl, filling: vec![vec![f32::NAN; sl.len()]], done: vec![], episodes: vec![] };
-    ro.start(&p, &mut sink);
+    ro.start(&p, 0, &mut sink);
     let mut rewards = vec![];
     while sink.episodes.is_empty() {
         let mut body = vec![0.0f32; rl.len()];

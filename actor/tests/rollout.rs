@@ -7,6 +7,7 @@ use goalrl_actor::embedding::{Embedding, Phi};
 use goalrl_actor::rollout::{Rollout, RolloutConfig, Sink};
 use goalrl_actor::task::{EpisodeCounters, Task, TaskSpec, TaskStep};
 use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
+use goalrl_protocol::ReacherLayout;
 
 /// Observation = [steps so far in the episode, episode index]; 7 steps per episode.
 struct Counting {
@@ -60,6 +61,80 @@ impl Sink for Episodes {
 
 #[test]
 fn fragments_episodes_and_lstm_state_line_up() {
+    let (agent, p, mut ro) = flat_rollout();
+    let l = ro.reacher_layout;
+    let mut sink = Episodes::default();
+    ro.start(&p, 0, &mut sink);
+    let mut frags: Vec<Vec<Vec<f32>>> = Vec::new();
+    for _ in 0..4 {
+        let mut bodies = vec![vec![f32::NAN; l.len()]; 2];
+        {
+            let mut refs: Vec<&mut [f32]> = bodies.iter_mut().map(|b| b.as_mut_slice()).collect();
+            ro.fragment(&p, 0, &mut refs, &mut sink);
+        }
+        assert!(bodies.iter().flatten().all(|v| v.is_finite()), "every field of the body is written");
+        frags.push(bodies);
+    }
+    for env in 0..2 {
+        // The step counter runs 0..6, then a new episode starts at 0, across fragment edges.
+        let counts: Vec<f32> = frags
+            .iter()
+            .flat_map(|f| {
+                let fl = l.fields(&f[env]);
+                (0..l.t).map(move |t| fl.inputs[t * l.n_in]).collect::<Vec<_>>()
+            })
+            .collect();
+        let expect: Vec<f32> = (0..20).map(|i| (i % EPISODE) as f32).collect();
+        assert_eq!(counts, expect, "env {env}");
+        // The cut is flagged where the counter reached 7, rewards are scaled.
+        for (k, f) in frags.iter().enumerate() {
+            let fl = l.fields(&f[env]);
+            for t in 0..l.t {
+                let i = k * l.t + t;
+                assert_eq!(
+                    fl.truncated[t],
+                    (i + 1).is_multiple_of(EPISODE) as u8 as f32,
+                    "env {env} step {i}"
+                );
+                assert_eq!(fl.terminal[t], 0.0);
+                assert_eq!(fl.rewards[t], 0.5);
+            }
+            // The bootstrap input is the next fragment's first input.
+            if let Some(next) = frags.get(k + 1) {
+                let nl = l.fields(&next[env]);
+                assert_eq!(&fl.inputs[l.t * l.n_in..], &nl.inputs[..l.n_in]);
+            }
+        }
+        check_state_carries(&agent, &p, l, &frags, env);
+    }
+    assert_eq!(sink.0.len(), 2 * (20 / EPISODE));
+    assert!(sink.0.iter().all(|e| e.steps == EPISODE as u32 && (e.ret - EPISODE as f64).abs() < 1e-9));
+}
+
+/// Fragment k+1 of `env` starts from the actor LSTM state that unrolling fragment k reaches.
+fn check_state_carries(agent: &Agent, p: &[f32], l: ReacherLayout, frags: &[Vec<Vec<f32>>], env: usize) {
+    for k in 0..frags.len() - 1 {
+        let fl = l.fields(&frags[k][env]);
+        let h = l.hidden;
+        let mut keep = vec![1.0; l.t];
+        for (k, &tr) in keep[1..].iter_mut().zip(&fl.truncated[..l.t - 1]) {
+            if tr > 0.5 {
+                *k = 0.0;
+            }
+        }
+        let mut h_end = cache_h_last(p, &agent.reacher.actor, &fl, &keep, l.t, h);
+        let next = l.fields(&frags[k + 1][env]);
+        if fl.truncated[l.t - 1] > 0.5 {
+            h_end.iter_mut().for_each(|v| *v = 0.0);
+        }
+        for (u, (a, b)) in h_end.iter().zip(&next.state[..h]).enumerate() {
+            assert!((a - b).abs() < 1e-5, "env {env} fragment {k}: state {u}");
+        }
+    }
+}
+
+/// The flat agent (8 LSTM units) over two counting tasks, 5-step fragments, rewards × 0.5.
+fn flat_rollout() -> (Agent, Vec<f32>, Rollout) {
     let spec = TaskSpec {
         obs_dim: 2,
         body_obs_dim: 4,
@@ -105,74 +180,11 @@ fn fragments_episodes_and_lstm_state_line_up() {
         survival_bonus: false,
         control_cost_scale: 1.0,
         end_goals_when_reached: true,
+        warmup_updates: 0,
+        warmup_var: 0.0,
         phi: Phi::fixed(Embedding::Position),
     };
-    let mut ro = Rollout::new(agent.clone(), cfg, tasks, 0, 9);
-    let l = ro.reacher_layout;
-    let mut sink = Episodes::default();
-    ro.start(&p, &mut sink);
-    let mut frags: Vec<Vec<Vec<f32>>> = Vec::new();
-    for _ in 0..4 {
-        let mut bodies = vec![vec![f32::NAN; l.len()]; 2];
-        {
-            let mut refs: Vec<&mut [f32]> = bodies.iter_mut().map(|b| b.as_mut_slice()).collect();
-            ro.fragment(&p, 0, &mut refs, &mut sink);
-        }
-        assert!(bodies.iter().flatten().all(|v| v.is_finite()), "every field of the body is written");
-        frags.push(bodies);
-    }
-    for env in 0..2 {
-        // The step counter runs 0..6, then a new episode starts at 0, across fragment edges.
-        let counts: Vec<f32> = frags
-            .iter()
-            .flat_map(|f| {
-                let fl = l.fields(&f[env]);
-                (0..l.t).map(move |t| fl.inputs[t * l.n_in]).collect::<Vec<_>>()
-            })
-            .collect();
-        let expect: Vec<f32> = (0..20).map(|i| (i % EPISODE) as f32).collect();
-        assert_eq!(counts, expect, "env {env}");
-        // The cut is flagged where the counter reached 7, rewards are scaled.
-        for (k, f) in frags.iter().enumerate() {
-            let fl = l.fields(&f[env]);
-            for t in 0..l.t {
-                let i = k * l.t + t;
-                assert_eq!(
-                    fl.truncated[t],
-                    (i + 1).is_multiple_of(EPISODE) as u8 as f32,
-                    "env {env} step {i}"
-                );
-                assert_eq!(fl.terminal[t], 0.0);
-                assert_eq!(fl.rewards[t], 0.5);
-            }
-            // The bootstrap input is the next fragment's first input.
-            if let Some(next) = frags.get(k + 1) {
-                let nl = l.fields(&next[env]);
-                assert_eq!(&fl.inputs[l.t * l.n_in..], &nl.inputs[..l.n_in]);
-            }
-        }
-        // Fragment k+1 starts from the actor LSTM state that unrolling fragment k reaches.
-        for k in 0..3 {
-            let fl = l.fields(&frags[k][env]);
-            let h = l.hidden;
-            let mut keep = vec![1.0; l.t];
-            for (k, &tr) in keep[1..].iter_mut().zip(&fl.truncated[..l.t - 1]) {
-                if tr > 0.5 {
-                    *k = 0.0;
-                }
-            }
-            let mut h_end = cache_h_last(&p, &agent.reacher.actor, &fl, &keep, l.t, h);
-            let next = l.fields(&frags[k + 1][env]);
-            if fl.truncated[l.t - 1] > 0.5 {
-                h_end.iter_mut().for_each(|v| *v = 0.0);
-            }
-            for (u, (a, b)) in h_end.iter().zip(&next.state[..h]).enumerate() {
-                assert!((a - b).abs() < 1e-5, "env {env} fragment {k}: state {u}");
-            }
-        }
-    }
-    assert_eq!(sink.0.len(), 2 * (20 / EPISODE));
-    assert!(sink.0.iter().all(|e| e.steps == EPISODE as u32 && (e.ret - EPISODE as f64).abs() < 1e-9));
+    (agent.clone(), p, Rollout::new(agent, cfg, tasks, 0, 9))
 }
 
 /// h_T of the actor LSTM after a fragment, stepping the network from the fragment's state.

@@ -30,6 +30,20 @@ pub enum AttentionNet {
     Mlp,
 }
 
+/// What πR's goal input says of the attended part (hard attention).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReacherGoal {
+    /// g − z, as with a fixed embedding (the thesis).
+    Difference,
+    /// Not in the thesis: the body displacement the goal asks for, J⁻¹(g − z) with J the
+    /// part's derivative by the body's position. For a relative position z = object − body it
+    /// is −(g − z), for the body's own position +(g − z), each in world units: one rule ("move
+    /// along your input") for every part, where with the difference πR must learn the sign
+    /// per part.
+    Displacement,
+}
+
 /// The `[attention]` section: a learned embedding (thesis 5.3).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -51,6 +65,16 @@ pub struct AttentionConfig {
     /// attention), since the action that moves z towards g differs between parts (to move a relative
     /// position towards g the body moves against g − z, to move its own position along it).
     pub reacher_sees_part: bool,
+    /// πR's goal input: `difference` (the thesis) or `displacement` (hard attention only).
+    pub reacher_goal: ReacherGoal,
+    /// Not in the thesis (0: off): for this many trained env steps πR alone learns, on random
+    /// goals over every part (g ~ N(z_part, warmup_var·I), a uniformly random part, as
+    /// `setter.kind = "random"` does), before πS sets them. Counted in πR updates of
+    /// `run.batch_fragments · run.t_max` steps, since no πS update happens meanwhile.
+    pub warmup_env_steps: u64,
+    /// The variance of the warm-up's goals around z, in goal space (4: σ = 2 world units for
+    /// an object with `goal_scale = 20`).
+    pub warmup_var: f32,
 }
 
 impl Default for AttentionConfig {
@@ -63,6 +87,9 @@ impl Default for AttentionConfig {
             entropy_beta: 0.01,
             goal_scale: 1.0,
             reacher_sees_part: false,
+            reacher_goal: ReacherGoal::Difference,
+            warmup_env_steps: 0,
+            warmup_var: 4.0,
         }
     }
 }

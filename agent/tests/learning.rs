@@ -17,6 +17,50 @@ const B: usize = 16;
 const T: usize = 20;
 const EPISODE: usize = 100;
 
+/// B copies of the 1-D goal-reaching world below: positions, goals, steps into the episode.
+struct Lines {
+    x: Vec<f32>,
+    goal: Vec<f32>,
+    steps: Vec<usize>,
+}
+
+fn one_away(rng: &mut impl Rng) -> f32 {
+    if rng.random::<bool>() { 1.0 } else { -1.0 }
+}
+
+impl Lines {
+    fn new(rng: &mut impl Rng) -> Self {
+        Self { x: vec![0.0; B], goal: (0..B).map(|_| one_away(rng)).collect(), steps: vec![0; B] }
+    }
+
+    /// [x/5, g − x] of each line, one column per line.
+    fn write_inputs(&self, out: &mut [f32]) {
+        for b in 0..B {
+            out[b * 2] = self.x[b] / 5.0;
+            out[b * 2 + 1] = self.goal[b] - self.x[b];
+        }
+    }
+
+    /// Line `b` takes action `a`: its intrinsic reward, and whether its episode ended (then it
+    /// starts again at 0).
+    fn step(&mut self, b: usize, a: f32, rng: &mut impl Rng) -> (f32, bool) {
+        let next = self.x[b] + 0.1 * a.clamp(-1.0, 1.0);
+        let reward = intrinsic(&[self.x[b]], &[next], &[self.goal[b]], 10.0, 0.0, 1.0);
+        self.x[b] = next;
+        if (self.x[b] - self.goal[b]).abs() < 0.1 {
+            self.goal[b] = self.x[b] + one_away(rng);
+        }
+        self.steps[b] += 1;
+        let ended = self.steps[b] == EPISODE;
+        if ended {
+            self.steps[b] = 0;
+            self.x[b] = 0.0;
+            self.goal[b] = one_away(rng);
+        }
+        (reward, ended)
+    }
+}
+
 /// 1-D goal reaching: x += 0.1·clamp(a, −1, 1), dt = 0.1 (α = 10), goal 1 away, reached
 /// within 0.1 then a new one; the input is [x/5, v-free] ⧺ (g − x). Returns the mean
 /// intrinsic reward per step of every update, and the final parameters.
@@ -35,10 +79,7 @@ fn train_reacher(updates: usize, epsilon: f32, seed: u64) -> (Vec<f32>, Vec<f32>
     r.init(&mut p, &mut rng);
     let mut opt = RmsProp::new(RmsPropConfig { learning_rate: 3e-4, decay: 0.99, epsilon }, layout.len);
     let cfg = A3cConfig { gamma: 0.9, correction: Correction::None, ..Default::default() };
-    let (mut x, mut goal, mut steps) = (vec![0.0f32; B], vec![0.0f32; B], vec![0usize; B]);
-    for g in &mut goal {
-        *g = if rng.random::<bool>() { 1.0 } else { -1.0 };
-    }
+    let mut lines = Lines::new(&mut rng);
     let mut state = ReacherState::zeros(r.hidden, B);
     let (mut scratch, mut out) = (ActScratch::default(), ActOutput::default());
     let mut inputs = vec![0.0; 2 * (T + 1) * B];
@@ -50,10 +91,7 @@ fn train_reacher(updates: usize, epsilon: f32, seed: u64) -> (Vec<f32>, Vec<f32>
     for _ in 0..updates {
         let start_state = state.clone();
         for t in 0..=T {
-            for b in 0..B {
-                inputs[(t * B + b) * 2] = x[b] / 5.0;
-                inputs[(t * B + b) * 2 + 1] = goal[b] - x[b];
-            }
+            lines.write_inputs(&mut inputs[t * B * 2..(t + 1) * B * 2]);
             if t == T {
                 break;
             }
@@ -71,20 +109,12 @@ fn train_reacher(updates: usize, epsilon: f32, seed: u64) -> (Vec<f32>, Vec<f32>
                 let a = out.actions[b];
                 actions[i] = a;
                 logp[i] = out.logp[b];
-                let next = x[b] + 0.1 * a.clamp(-1.0, 1.0);
-                rewards[i] = intrinsic(&[x[b]], &[next], &[goal[b]], 10.0, 0.0, 1.0);
-                x[b] = next;
-                if (x[b] - goal[b]).abs() < 0.1 {
-                    goal[b] = x[b] + if rng.random::<bool>() { 1.0 } else { -1.0 };
-                }
-                steps[b] += 1;
+                let (reward, ended) = lines.step(b, a, &mut rng);
+                rewards[i] = reward;
                 // A time-limit cut whose bootstrap is 0 keeps the test simple: treat it as terminal.
-                terminal[i] = (steps[b] == EPISODE) as u8 as f32;
+                terminal[i] = ended as u8 as f32;
                 truncated[i] = 0.0;
-                if steps[b] == EPISODE {
-                    steps[b] = 0;
-                    x[b] = 0.0;
-                    goal[b] = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                if ended {
                     state.reset(b, r.hidden);
                 }
             }

@@ -150,7 +150,7 @@ fn single_process(cfg: &Config, seconds: f64) -> Result<f64> {
         policy_version: version,
         ..Default::default()
     };
-    ro.start(&learner.params, &mut sink);
+    ro.start(&learner.params, learner.counters.version, &mut sink);
     let (cpu0, t0) = (self_cpu_s()?, Instant::now());
     let mut steps = 0u64;
     while t0.elapsed().as_secs_f64() < seconds {
