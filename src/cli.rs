@@ -119,6 +119,10 @@ pub enum Command {
         /// of policy lag).
         #[arg(long)]
         max_in_flight: Option<usize>,
+        /// How parameter snapshots cross the network: f32, or bf16 (half the bytes, each value
+        /// within 2⁻⁸ of the learner's; the learner still trains in f32).
+        #[arg(long, default_value = "f32")]
+        snapshot_encoding: String,
     },
     /// The learner host's gateway for remote actors (started by `train --listen`).
     #[cfg(feature = "remote")]
@@ -306,7 +310,16 @@ pub fn run(cli: Cli) -> Result<i32> {
         #[cfg(not(feature = "remote"))]
         Command::Actors { .. } => bail!("{}", crate::run::NO_REMOTE),
         #[cfg(feature = "remote")]
-        Command::Actors { connect, count, secret_file, run_dir, group, timeout_s, max_in_flight } => {
+        Command::Actors {
+            connect,
+            count,
+            secret_file,
+            run_dir,
+            group,
+            timeout_s,
+            max_in_flight,
+            snapshot_encoding,
+        } => {
             if !(timeout_s.is_finite() && timeout_s > 0.0) {
                 bail!("--timeout-s must be a positive number of seconds, got {timeout_s}");
             }
@@ -318,6 +331,7 @@ pub fn run(cli: Cli) -> Result<i32> {
                 group,
                 timeout: std::time::Duration::from_secs_f64(timeout_s),
                 max_in_flight,
+                snapshot_encoding: parse_name("--snapshot-encoding", &snapshot_encoding)?,
             };
             return group::actor_group(&a);
         }

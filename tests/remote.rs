@@ -31,14 +31,15 @@ fn spawn_learner(dir: &Path, port: u16, local: usize, steps: u64) -> Guard {
 }
 
 /// An actor group named [`GROUP`], started through `wrapper` (e.g. `ip netns exec`), with the
-/// iceoryx2 root it picks itself: on the learner's own host, as a first try would be.
+/// iceoryx2 root it picks itself: on the learner's own host, as a first try would be; `extra`
+/// flags after the others.
 fn spawn_group_via(
     wrapper: &[&str],
     dir: &Path,
-    host: &str,
-    port: u16,
+    (host, port): (&str, u16),
     count: usize,
     secret: &Path,
+    extra: &[&str],
 ) -> Guard {
     let log = std::fs::File::create(dir.with_extension("log")).unwrap();
     let exe = env!("CARGO_BIN_EXE_goalrl");
@@ -60,6 +61,7 @@ fn spawn_group_via(
         .arg("--run-dir")
         .arg(dir)
         .args(["--timeout-s", "30"])
+        .args(extra)
         .env_remove(goalrl_protocol::ipc::IPC_ROOT_ENV)
         .stdout(log.try_clone().unwrap())
         .stderr(log)
@@ -69,7 +71,7 @@ fn spawn_group_via(
 }
 
 fn spawn_group(dir: &Path, port: u16, count: usize, secret: &Path) -> Guard {
-    spawn_group_via(&[], dir, "127.0.0.1", port, count, secret)
+    spawn_group_via(&[], dir, ("127.0.0.1", port), count, secret, &[])
 }
 
 fn trained_steps(dir: &Path) -> u64 {
@@ -114,6 +116,52 @@ fn remote_actors_alone_train_a_run_over_zenoh() {
     assert!(
         Path::new(&format!("/tmp/iceoryx2-{}", goalrl::run::group::ipc_root(GROUP))).exists(),
         "the group used its own iceoryx2 root"
+    );
+}
+
+/// `--snapshot-encoding bf16`: the group trains the run on snapshots of half the bytes (2 per
+/// parameter, against 4), counted the same at both ends.
+#[test]
+fn a_group_on_bf16_snapshots_trains_on_half_the_bytes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
+    let port = free_port();
+    let mut learner = spawn_learner(&dir, port, 0, 20_000);
+    wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
+    let secret = dir.join("secret");
+    let mut group =
+        spawn_group_via(&[], &gdir, ("127.0.0.1", port), 1, &secret, &["--snapshot-encoding", "bf16"]);
+    let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
+    assert!(status.success(), "train: {status}; gateway log:\n{}", read(dir.join("gateway.log")));
+    let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
+    assert!(status.success(), "group: {status}; its log:\n{}", read(gdir.with_extension("log")));
+    let ck = newest(&dir);
+    assert!(ck.counters.env_steps >= 20_000 && ck.counters.setter_updates > 0, "{:?}", ck.counters);
+    let params = ck.params.len() as f64;
+    for (who, file) in [("group", gdir.join("traffic.json")), ("gateway", dir.join("gateway.json"))] {
+        let t: serde_json::Value = serde_json::from_str(&read(&file)).unwrap();
+        let snapshots = t["snapshots"].as_u64().unwrap() as f64;
+        assert!(snapshots > 0.0, "{who}: {t}");
+        // Everything sent down (snapshots, acknowledgements, empty answers) per snapshot: at least a
+        // bf16 body, well under an f32 one.
+        let per = t["bytes_down"].as_u64().unwrap() as f64 / snapshots;
+        assert!(
+            per > 2.0 * params && per < 3.0 * params,
+            "{who}: {per:.0} bytes per snapshot of {params} parameters"
+        );
+    }
+    // A misspelt encoding is refused, naming the flag.
+    let out = common::goalrl()
+        .args(["actors", "--connect", "tcp/127.0.0.1:1", "--secret-file"])
+        .arg(&secret)
+        .args(["--snapshot-encoding", "f16"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--snapshot-encoding"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
     );
 }
 
@@ -233,7 +281,7 @@ fn a_group_in_its_own_network_namespace_trains_the_run() {
     let mut learner = spawn_learner_on(&dir, &host, port, 0, 20_000, &[]);
     wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
     let wrapper = ["ip", "netns", "exec", &ns];
-    let mut group = spawn_group_via(&wrapper, &gdir, &host, port, 1, &dir.join("secret"));
+    let mut group = spawn_group_via(&wrapper, &gdir, (&host, port), 1, &dir.join("secret"), &[]);
     let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
     assert!(status.success(), "train: {status}; group log:\n{}", read(gdir.with_extension("log")));
     let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");

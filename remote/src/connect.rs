@@ -4,7 +4,7 @@
 //! parameters, acknowledgements and shutdown to them.
 
 pub use crate::wire::Traffic;
-use crate::wire::{self, JoinReply, JoinRequest, ParamsRequest, params_reply};
+use crate::wire::{self, JoinReply, JoinRequest, ParamsRequest, SnapshotEncoding, params_reply};
 use crate::{GatewayError, ipc_err, keys, zerr};
 use goalrl_protocol::ipc::{Services, Sizes, node};
 use goalrl_protocol::ports::LearnerPorts;
@@ -112,8 +112,8 @@ pub enum RelayExit {
 
 /// What the parameter puller hands the relay loop.
 enum Pulled {
-    /// A parameter reply starting with [`params_reply::SNAPSHOT`].
-    Snapshot(Vec<u8>),
+    /// A parameter reply carrying a snapshot in this encoding (its first byte says which).
+    Snapshot(SnapshotEncoding, Vec<u8>),
     Rejoin(String),
 }
 
@@ -122,7 +122,7 @@ enum Pulled {
 /// learner's side holds each request until it has something newer.
 fn pull_params(
     session: Session,
-    token: String,
+    (token, encoding): (String, SnapshotEncoding),
     timeout: Duration,
     tx: SyncSender<Pulled>,
     stop: Arc<AtomicBool>,
@@ -130,7 +130,7 @@ fn pull_params(
     let mut have = None;
     let mut last_answer = Instant::now();
     while !stop.load(Ordering::Relaxed) {
-        let req = wire::encode(&ParamsRequest { token: token.clone(), have });
+        let req = wire::encode(&ParamsRequest { token: token.clone(), have, encoding });
         let answer = session
             .get(keys::PARAMS)
             .payload(req)
@@ -153,9 +153,9 @@ fn pull_params(
         };
         last_answer = Instant::now();
         match bytes.first().copied() {
-            Some(params_reply::SNAPSHOT) => {
-                have = wire::decode_params(&bytes[1..]).ok().map(|(h, _)| h.version);
-                if tx.send(Pulled::Snapshot(bytes)).is_err() {
+            Some(b) if let Some(e) = SnapshotEncoding::of_reply(b) => {
+                have = wire::decode_params(&bytes[1..], e).ok().map(|(h, _)| h.version);
+                if tx.send(Pulled::Snapshot(e, bytes)).is_err() {
                     return;
                 }
             }
@@ -200,17 +200,26 @@ impl Links {
     }
 }
 
+/// How a group relays: its local services' sizes, how long the learner may stay silent, and
+/// the snapshots' encoding.
+#[derive(Clone, Copy, Debug)]
+pub struct RelayArgs {
+    pub sizes: Sizes,
+    pub timeout: Duration,
+    pub encoding: SnapshotEncoding,
+}
+
 /// Relays between this host's actors and the learner until the run ends or the group must
 /// join again. `sizes.actors` must cover the group's highest actor id + 1 (actors keep their
 /// run-wide ids, so acknowledgements need no translation).
 pub fn relay<S: iceoryx2::service::Service>(
     session: &Session,
     joined: &Joined,
-    sizes: Sizes,
-    timeout: Duration,
+    args: &RelayArgs,
     stop: &AtomicBool,
     traffic: &mut Traffic,
 ) -> Result<RelayExit, GatewayError> {
+    let (sizes, timeout) = (args.sizes, args.timeout);
     let node = node::<S>("goalrl-group-gateway")?;
     let services = Services::create(&node, &joined.spec.run_id, sizes)?;
     let p = LearnerPorts::open(&services, sizes, joined.spec_bytes.len())?;
@@ -220,7 +229,8 @@ pub fn relay<S: iceoryx2::service::Service>(
     let puller_stop = Arc::new(AtomicBool::new(false));
     let puller = {
         let (session, token, stop) = (session.clone(), joined.token.clone(), puller_stop.clone());
-        std::thread::spawn(move || pull_params(session, token, timeout, tx, stop))
+        let encoding = args.encoding;
+        std::thread::spawn(move || pull_params(session, (token, encoding), timeout, tx, stop))
     };
     let exit = relay_loop(&p, &joined.spec, &rx, &links, sizes.actors, stop, traffic);
     puller_stop.store(true, Ordering::Relaxed);
@@ -275,14 +285,14 @@ fn relay_loop<S: iceoryx2::service::Service>(
         let mut idle = !relay_up(p, links, t)?;
         // ---- the learner → this host's actors
         match rx.try_recv() {
-            Ok(Pulled::Snapshot(bytes)) => {
+            Ok(Pulled::Snapshot(encoding, bytes)) => {
                 idle = false;
                 t.bytes_down += bytes.len() as u64;
                 let lost = |e: goalrl_protocol::Mismatch| GatewayError::Lost(e.to_string());
-                let (h, body) =
-                    wire::decode_params(&bytes[1..]).map_err(|e| GatewayError::Lost(e.to_string()))?;
-                h.check(spec.layout_hash, spec.param_len, body.len() / 4).map_err(lost)?;
-                p.publish_params(h, |b| wire::read_f32s(body, b))?;
+                let (h, body) = wire::decode_params(&bytes[1..], encoding)
+                    .map_err(|e| GatewayError::Lost(e.to_string()))?;
+                h.check(spec.layout_hash, spec.param_len, body.len() / encoding.width()).map_err(lost)?;
+                p.publish_params(h, |b| wire::read_params(body, encoding, b))?;
                 t.snapshots += 1;
             }
             Ok(Pulled::Rejoin(why)) => return Ok(RelayExit::Rejoin(why)),

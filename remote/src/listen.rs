@@ -4,7 +4,7 @@
 //! parameters, acknowledgements and shutdown back to them.
 
 use crate::admission::Admission;
-use crate::wire::{self, JoinReply, JoinRequest, ParamsRequest, params_reply};
+use crate::wire::{self, JoinReply, JoinRequest, ParamsRequest, SnapshotEncoding, params_reply};
 use crate::{GatewayError, ipc_err, keys, zerr};
 use goalrl_protocol::ipc::{Services, node};
 use goalrl_protocol::ports::ActorPorts;
@@ -53,23 +53,26 @@ pub struct Relayed {
     pub dropped: u64,
 }
 
-/// The newest snapshot, encoded for the wire only when a group asks for it.
+/// The newest snapshot, encoded for the wire (once per version and encoding) only when a
+/// group asks for it.
 #[derive(Default)]
 struct Newest {
     header: Option<ParamHeader>,
     params: Vec<f32>,
-    encoded: Option<(u64, Vec<u8>)>,
+    /// By encoding: f32, bf16.
+    encoded: [Option<(u64, Vec<u8>)>; 2],
 }
 
 impl Newest {
-    fn bytes(&mut self) -> Option<(u64, &[u8])> {
+    fn bytes(&mut self, encoding: SnapshotEncoding) -> Option<(u64, &[u8])> {
         let h = self.header?;
-        if self.encoded.as_ref().is_none_or(|(v, _)| *v != h.version) {
-            let mut b = vec![params_reply::SNAPSHOT];
-            b.extend_from_slice(&wire::encode_params(&h, &self.params));
-            self.encoded = Some((h.version, b));
+        let slot = &mut self.encoded[encoding as usize];
+        if slot.as_ref().is_none_or(|(v, _)| *v != h.version) {
+            let mut b = vec![encoding.reply_byte()];
+            b.extend_from_slice(&wire::encode_params(&h, &self.params, encoding));
+            *slot = Some((h.version, b));
         }
-        self.encoded.as_ref().map(|(v, b)| (*v, b.as_slice()))
+        slot.as_ref().map(|(v, b)| (*v, b.as_slice()))
     }
 }
 
@@ -151,6 +154,7 @@ impl Links {
 struct Waiting {
     query: zenoh::query::Query,
     have: Option<u64>,
+    encoding: SnapshotEncoding,
     since: Instant,
 }
 
@@ -345,7 +349,7 @@ impl<S: iceoryx2::service::Service> Gateway<S> {
                 query.payload().map(|b| wire::decode::<ParamsRequest>("parameter request", &b.to_bytes()));
             match req {
                 Some(Ok(r)) if self.admission.heard(&r.token, now).is_some() => {
-                    self.waiting.push(Waiting { query, have: r.have, since: now });
+                    self.waiting.push(Waiting { query, have: r.have, encoding: r.encoding, since: now });
                 }
                 _ => {
                     self.relayed.bytes_down += 1;
@@ -363,10 +367,10 @@ impl<S: iceoryx2::service::Service> Gateway<S> {
                 self.newest.header = Some(*s.user_header());
             }
         }
-        let fresh = self.newest.bytes();
+        let newest = &mut self.newest;
         let relayed = &mut self.relayed;
         self.waiting.retain(|w| {
-            let reply = match fresh {
+            let reply = match newest.bytes(w.encoding) {
                 Some((v, b)) if w.have != Some(v) => b,
                 _ if now.duration_since(w.since) > Duration::from_secs(1) => &[params_reply::NO_NEWS][..],
                 _ => return true,

@@ -101,19 +101,91 @@ pub fn decode_fragment(bytes: &[u8]) -> Result<(FragmentHeader, &[u8]), WireErro
 
 pub const PARAM_HEADER_BYTES: usize = 40;
 
-pub fn encode_params(h: &ParamHeader, body: &[f32]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(PARAM_HEADER_BYTES + body.len() * 4);
+/// How a group asks for its parameter snapshots (`goalrl actors --snapshot-encoding`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SnapshotEncoding {
+    /// The learner's values, 4 bytes each.
+    #[default]
+    F32,
+    /// bfloat16 (f32's sign, exponent and top 7 mantissa bits, rounded to nearest even): 2
+    /// bytes each, a relative error of at most 2⁻⁸; the learner keeps training in f32.
+    Bf16,
+}
+
+impl SnapshotEncoding {
+    /// Bytes per parameter.
+    pub fn width(self) -> usize {
+        match self {
+            Self::F32 => 4,
+            Self::Bf16 => 2,
+        }
+    }
+
+    /// The first byte of a reply carrying a snapshot in this encoding.
+    pub fn reply_byte(self) -> u8 {
+        match self {
+            Self::F32 => params_reply::SNAPSHOT,
+            Self::Bf16 => params_reply::SNAPSHOT_BF16,
+        }
+    }
+
+    /// The encoding a reply's first byte announces, if it carries a snapshot.
+    pub fn of_reply(byte: u8) -> Option<Self> {
+        match byte {
+            params_reply::SNAPSHOT => Some(Self::F32),
+            params_reply::SNAPSHOT_BF16 => Some(Self::Bf16),
+            _ => None,
+        }
+    }
+}
+
+/// f32 → bfloat16, rounded to nearest even; a NaN stays a NaN.
+pub fn to_bf16(x: f32) -> u16 {
+    let b = x.to_bits();
+    if x.is_nan() {
+        return ((b >> 16) as u16) | 0x0040;
+    }
+    ((b + 0x7fff + ((b >> 16) & 1)) >> 16) as u16
+}
+
+pub fn from_bf16(h: u16) -> f32 {
+    f32::from_bits((h as u32) << 16)
+}
+
+pub fn encode_params(h: &ParamHeader, body: &[f32], encoding: SnapshotEncoding) -> Vec<u8> {
+    let mut out = Vec::with_capacity(PARAM_HEADER_BYTES + body.len() * encoding.width());
     for x in [h.protocol, h.len] {
         out.extend_from_slice(&x.to_le_bytes());
     }
     for x in [h.layout_hash, h.version, h.consumed_reacher, h.consumed_setter] {
         out.extend_from_slice(&x.to_le_bytes());
     }
-    put_f32s(&mut out, body);
+    match encoding {
+        SnapshotEncoding::F32 => put_f32s(&mut out, body),
+        SnapshotEncoding::Bf16 => {
+            for &x in body {
+                out.extend_from_slice(&to_bf16(x).to_le_bytes());
+            }
+        }
+    }
     out
 }
 
-pub fn decode_params(bytes: &[u8]) -> Result<(ParamHeader, &[u8]), WireError> {
+/// Decodes a snapshot's body (`encoding`, of the right length) into `out`.
+pub fn read_params(bytes: &[u8], encoding: SnapshotEncoding, out: &mut [f32]) {
+    match encoding {
+        SnapshotEncoding::F32 => read_f32s(bytes, out),
+        SnapshotEncoding::Bf16 => {
+            for (o, c) in out.iter_mut().zip(bytes.chunks_exact(2)) {
+                *o = from_bf16(u16::from_le_bytes([c[0], c[1]]));
+            }
+        }
+    }
+}
+
+/// The header and the body's bytes (`len` parameters in `encoding`, checked against the header).
+pub fn decode_params(bytes: &[u8], encoding: SnapshotEncoding) -> Result<(ParamHeader, &[u8]), WireError> {
     let w = "parameter snapshot";
     if bytes.len() < PARAM_HEADER_BYTES {
         return Err(wire_err(w, format!("{} bytes, shorter than its header", bytes.len())));
@@ -127,8 +199,11 @@ pub fn decode_params(bytes: &[u8]) -> Result<(ParamHeader, &[u8]), WireError> {
         consumed_reacher: r.u64(),
         consumed_setter: r.u64(),
     };
-    if r.bytes.len() != h.len as usize * 4 {
-        return Err(wire_err(w, format!("header says {} f32s, body has {} bytes", h.len, r.bytes.len())));
+    if r.bytes.len() != h.len as usize * encoding.width() {
+        return Err(wire_err(
+            w,
+            format!("header says {} parameters ({encoding:?}), body has {} bytes", h.len, r.bytes.len()),
+        ));
     }
     Ok((h, r.bytes))
 }
@@ -210,16 +285,19 @@ pub enum JoinReply {
 pub struct ParamsRequest {
     pub token: String,
     pub have: Option<u64>,
+    pub encoding: SnapshotEncoding,
 }
 
 /// First byte of a parameter reply.
 pub mod params_reply {
     /// Nothing newer than what the group has.
     pub const NO_NEWS: u8 = 0;
-    /// A snapshot follows.
+    /// A snapshot follows, f32.
     pub const SNAPSHOT: u8 = 1;
     /// The token is not (or no longer) admitted: join again.
     pub const UNKNOWN_GROUP: u8 = 2;
+    /// A snapshot follows, bfloat16.
+    pub const SNAPSHOT_BF16: u8 = 3;
 }
 
 /// What crossed the network between an actor group and the learner's host, counted the same
@@ -294,9 +372,11 @@ mod tests {
             consumed_reacher: 7,
             consumed_setter: 8,
         };
-        let (h2, b) = decode_params(&encode_params(&h, &[3.0, 4.0])).map(|(h, b)| (h, b.to_vec())).unwrap();
+        let f32s = SnapshotEncoding::F32;
+        let (h2, b) =
+            decode_params(&encode_params(&h, &[3.0, 4.0], f32s), f32s).map(|(h, b)| (h, b.to_vec())).unwrap();
         assert_eq!((h2, b.len()), (h, 8));
-        assert!(decode_params(&[0; 39]).is_err());
+        assert!(decode_params(&[0; 39], f32s).is_err());
         let s = EpisodeStats {
             actor: 1,
             env: 2,
@@ -318,5 +398,47 @@ mod tests {
             JoinRequest { protocol: 2, build: "b".into(), secret: "s".into(), group: "g".into(), actors: 2 };
         assert_eq!(decode::<JoinRequest>("join", &encode(&j)).unwrap(), j);
         assert!(decode::<JoinRequest>("join", &[0xff; 3]).is_err());
+    }
+
+    /// bfloat16 snapshots: half the bytes, each value within 2⁻⁸ of its f32 (rounded to
+    /// nearest, ties to even), exact where bf16 holds it, NaN and ±inf kept; a body of the
+    /// other encoding's length is an error.
+    #[test]
+    fn bf16_snapshots_round_to_nearest_and_halve_the_body() {
+        let h = ParamHeader {
+            protocol: 2,
+            len: 8,
+            layout_hash: 5,
+            version: 6,
+            consumed_reacher: 7,
+            consumed_setter: 8,
+        };
+        let body =
+            [1.0f32, -0.3, 3.0e-8, 1234.567, f32::INFINITY, -0.0, 1.0 + 1.0 / 256.0, 1.0 + 3.0 / 256.0];
+        let bf = SnapshotEncoding::Bf16;
+        let bytes = encode_params(&h, &body, bf);
+        assert_eq!(bytes.len(), PARAM_HEADER_BYTES + 2 * body.len());
+        let (h2, b) = decode_params(&bytes, bf).unwrap();
+        assert_eq!(h2, h);
+        let mut out = [0f32; 8];
+        read_params(b, bf, &mut out);
+        for (x, y) in body.iter().zip(&out) {
+            if x.is_finite() {
+                assert!((x - y).abs() <= x.abs() / 256.0, "{x} → {y}");
+            } else {
+                assert_eq!(x, y);
+            }
+        }
+        assert_eq!(out[0], 1.0, "exact where bf16 holds it");
+        assert_eq!(out[5].to_bits(), (-0.0f32).to_bits());
+        // Halfway between two bf16 values: to the even one.
+        assert_eq!(out[6], 1.0);
+        assert_eq!(out[7], 1.0 + 4.0 / 256.0);
+        assert!(from_bf16(to_bf16(f32::NAN)).is_nan());
+        assert!(decode_params(&bytes, SnapshotEncoding::F32).unwrap_err().reason.contains("header says 8"));
+        for e in [SnapshotEncoding::F32, bf] {
+            assert_eq!(SnapshotEncoding::of_reply(e.reply_byte()), Some(e));
+        }
+        assert_eq!(SnapshotEncoding::of_reply(params_reply::NO_NEWS), None);
     }
 }

@@ -10,7 +10,8 @@ use crate::config::Config;
 use anyhow::{Context, Result, bail};
 use goalrl_protocol::ipc::{IPC_ROOT_ENV, Sizes};
 use goalrl_remote::GatewayError;
-use goalrl_remote::connect::{ConnectArgs, Joined, RelayExit, Traffic};
+use goalrl_remote::connect::{ConnectArgs, Joined, RelayArgs, RelayExit, Traffic};
+use goalrl_remote::wire::SnapshotEncoding;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -30,6 +31,8 @@ pub struct GroupArgs {
     pub timeout: Duration,
     /// Each actor's in-flight allowance (default: [`REMOTE_IN_FLIGHT`] × run.max_in_flight).
     pub max_in_flight: Option<usize>,
+    /// How parameter snapshots cross the network (`--snapshot-encoding`).
+    pub snapshot_encoding: SnapshotEncoding,
 }
 
 /// A remote actor's in-flight allowance, in multiples of the run's. Measured on loopback
@@ -112,7 +115,8 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
         let (sizes, config_in_flight) = group_sizes(a, &joined)?;
         tracing::info!(run = %joined.spec.run_id, first_actor = joined.first_actor, actors = a.count, "joined the run");
         // ---- relay on a thread of its own; actors as supervised processes
-        let (relay, mut done_rx) = start_relay(session, &joined, sizes, a.timeout, &stop, traffic);
+        let relay_args = RelayArgs { sizes, timeout: a.timeout, encoding: a.snapshot_encoding };
+        let (relay, mut done_rx) = start_relay(session, &joined, relay_args, &stop, traffic);
         sup.spawner.first_actor = joined.first_actor;
         sup.spawner.max_in_flight = Some(a.max_in_flight.unwrap_or(REMOTE_IN_FLIGHT * config_in_flight));
         sup.start(&joined.spec.run_id)?;
@@ -163,8 +167,7 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
 fn start_relay(
     session: &zenoh::Session,
     joined: &Joined,
-    sizes: Sizes,
-    timeout: Duration,
+    args: RelayArgs,
     stop: &Arc<AtomicBool>,
     traffic: Traffic,
 ) -> (std::thread::JoinHandle<Traffic>, tokio::sync::oneshot::Receiver<Result<RelayExit, GatewayError>>) {
@@ -172,7 +175,7 @@ fn start_relay(
     let (session, joined, stop) = (session.clone(), joined.clone(), stop.clone());
     let relay = std::thread::spawn(move || {
         let mut t = traffic;
-        let r = goalrl_remote::connect::relay::<Ipc>(&session, &joined, sizes, timeout, &stop, &mut t);
+        let r = goalrl_remote::connect::relay::<Ipc>(&session, &joined, &args, &stop, &mut t);
         let _ = done_tx.send(r);
         t
     });
