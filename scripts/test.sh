@@ -20,4 +20,10 @@ else
   echo "test.sh: WARNING: cannot create a network namespace (needs root and iproute2):" \
     "a_group_in_its_own_network_namespace_trains_the_run will SKIP" >&2
 fi
+# deploy/k8s renders without a cluster where kubectl is installed (tests/deploy.rs reads it either way).
+if command -v kubectl > /dev/null; then
+  kubectl kustomize deploy/k8s > /dev/null
+else
+  echo "test.sh: NOTE: no kubectl here; deploy/k8s is checked by tests/deploy.rs alone" >&2
+fi
 cargo test --workspace --all-targets --locked "$@"

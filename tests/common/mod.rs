@@ -58,6 +58,7 @@ impl Guard {
 
 /// `goalrl train` in the background with the small settings, `actors` actor processes, and
 /// `extra`.
+#[allow(dead_code)] // tests/deploy.rs starts its runs through the launchers
 pub fn spawn_train(dir: &Path, actors: usize, extra: &[&str]) -> Guard {
     let child = goalrl()
         .arg("train")

@@ -1,0 +1,268 @@
+//! The cluster launchers, checked without a cluster: `scripts/slurm.sh` run for real with
+//! stand-ins for `srun` and `scontrol` (every "node" is this host, each group its own iceoryx2
+//! root), and `deploy/k8s`'s manifests cross-checked against each other and the CLI, then the
+//! learner's container script and the actor Job's command run for real on loopback.
+#![cfg(feature = "remote")]
+
+use clap::Parser;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+mod common;
+use common::{Guard, SMALL, newest, read, wait_for};
+
+const EXE: &str = env!("CARGO_BIN_EXE_goalrl");
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A directory of executables put first on PATH: `name` → `body` (a shell script).
+fn stand_ins(dir: &Path, scripts: &[(&str, &str)]) -> String {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::create_dir_all(dir).unwrap();
+    for (name, body) in scripts {
+        let path = dir.join(name);
+        std::fs::write(&path, format!("#!/bin/sh\n{body}\n")).unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    format!("{}:{}", dir.display(), std::env::var("PATH").unwrap_or_default())
+}
+
+/// The `[run]` keys SMALL sets, for a config file.
+fn small_run_keys() -> Vec<(String, toml::Value)> {
+    SMALL
+        .chunks(2)
+        .filter_map(|kv| kv[1].strip_prefix("run."))
+        .map(|kv| {
+            let (k, v) = kv.split_once('=').unwrap();
+            let v = v
+                .parse::<i64>()
+                .map(toml::Value::Integer)
+                .unwrap_or_else(|_| toml::Value::Float(v.parse().unwrap()));
+            (k.to_string(), v)
+        })
+        .collect()
+}
+
+fn env_steps_of(traffic: &Path) -> u64 {
+    let t: serde_json::Value = serde_json::from_str(&read(traffic)).unwrap_or_default();
+    t["env_steps"].as_u64().unwrap_or(0)
+}
+
+#[test]
+fn slurm_script_runs_the_learner_on_the_first_node_and_a_group_on_each_other() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    // srun: drop its options, run the command here; scontrol: three "nodes".
+    let path = stand_ins(
+        &tmp.path().join("bin"),
+        &[
+            ("srun", "while [ \"${1#--}\" != \"$1\" ]; do shift; done\nexec \"$@\""),
+            ("scontrol", "printf '%s\\n' 127.0.0.1 deploy-test-node-a deploy-test-node-b"),
+        ],
+    );
+    let port = free_port();
+    let child = Command::new("bash")
+        .current_dir(ROOT)
+        .arg("scripts/slurm.sh")
+        .arg("configs/pointmass_gather_gated.toml")
+        .arg(&run)
+        .args(SMALL)
+        .args(["--max-env-steps", "20000"])
+        .env("PATH", path)
+        .env("SLURM_JOB_NODELIST", "node[1-3]")
+        .env("GOALRL", EXE)
+        .env("GOALRL_PORT", port.to_string())
+        .env("GOALRL_LISTEN_HOST", "127.0.0.1")
+        .env("GOALRL_ACTORS_PER_NODE", "1")
+        .env("RUST_LOG", "info")
+        .env_remove(goalrl_protocol::ipc::IPC_ROOT_ENV)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(tmp.path().join("slurm.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let status = Guard(child).exit_within(Duration::from_secs(240), "the Slurm job did not end");
+    let log = read(tmp.path().join("slurm.log"));
+    assert!(status.success(), "slurm.sh: {status}\n{log}\ngateway log:\n{}", read(run.join("gateway.log")));
+    assert!(newest(&run).counters.env_steps >= 20_000);
+    // The run was sized for the groups it got, and each node's group trained it.
+    assert!(read(run.join("config.toml")).contains("remote_actors = 2"), "{}", read(run.join("config.toml")));
+    for node in ["deploy-test-node-a", "deploy-test-node-b"] {
+        let steps = env_steps_of(&run.join("groups").join(node).join("traffic.json"));
+        assert!(steps > 0, "group {node} sent no env steps; slurm.sh's log:\n{log}");
+    }
+    assert_eq!(read(run.join("gateway.log")).matches("remote actor group admitted").count(), 2);
+
+    // Outside an allocation it says so.
+    let out =
+        Command::new("bash").current_dir(ROOT).args(["scripts/slurm.sh", "a.toml", "dir"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("SLURM_JOB_NODELIST"));
+}
+
+/// Every document of a manifest file, as JSON values.
+fn manifests(file: &str) -> Vec<serde_json::Value> {
+    let text = read(Path::new(ROOT).join("deploy/k8s").join(file));
+    assert!(!text.is_empty(), "deploy/k8s/{file}");
+    serde_norway::Deserializer::from_str(&text)
+        .map(|d| serde::Deserialize::deserialize(d).unwrap_or_else(|e| panic!("deploy/k8s/{file}: {e}")))
+        .collect()
+}
+
+fn of_kind<'a>(docs: &'a [serde_json::Value], kind: &str) -> &'a serde_json::Value {
+    docs.iter().find(|d| d["kind"] == kind).unwrap_or_else(|| panic!("no {kind}"))
+}
+
+fn strings(v: &serde_json::Value) -> Vec<String> {
+    v.as_array().unwrap().iter().map(|s| s.as_str().unwrap().to_string()).collect()
+}
+
+/// The manifests refer to each other consistently (labels, ports, names, the actor count), the
+/// actors' command is one the CLI takes, and the config parses.
+#[test]
+fn kubernetes_manifests_agree_with_each_other_and_the_cli() {
+    let (learner, actors) = (manifests("learner.yaml"), manifests("actors.yaml"));
+    let (deploy, service, job) =
+        (of_kind(&learner, "Deployment"), of_kind(&learner, "Service"), of_kind(&actors, "Job"));
+    let pvc = of_kind(&learner, "PersistentVolumeClaim");
+    let pod = &deploy["spec"]["template"];
+    assert_eq!(
+        service["spec"]["selector"], pod["metadata"]["labels"],
+        "the Service selects the learner's pod"
+    );
+    assert_eq!(deploy["spec"]["selector"]["matchLabels"], pod["metadata"]["labels"]);
+    assert_eq!(deploy["spec"]["strategy"]["type"], "Recreate", "never two learners on one volume");
+    let container = &pod["spec"]["containers"][0];
+    let port = &container["ports"][0];
+    assert_eq!(service["spec"]["ports"][0]["targetPort"], port["name"]);
+    let vols = &pod["spec"]["volumes"];
+    assert!(
+        vols.as_array()
+            .unwrap()
+            .iter()
+            .any(|v| v["persistentVolumeClaim"]["claimName"] == pvc["metadata"]["name"])
+    );
+
+    assert_eq!(job["spec"]["completionMode"], "Indexed");
+    assert_eq!(job["spec"]["completions"], job["spec"]["parallelism"]);
+    let jc = &job["spec"]["template"]["spec"]["containers"][0];
+    let args: Vec<String> =
+        strings(&jc["args"]).iter().map(|a| a.replace("$(JOB_COMPLETION_INDEX)", "3")).collect();
+    let cli = goalrl::cli::Cli::try_parse_from(strings(&jc["command"]).into_iter().chain(args))
+        .unwrap_or_else(|e| panic!("the actors' command: {e}"));
+    let goalrl::cli::Command::Actors { connect, count, secret_file, group, .. } = cli.command else {
+        panic!("the actors' command is not `goalrl actors`")
+    };
+    let expected = format!(
+        "tcp/{}:{}",
+        service["metadata"]["name"].as_str().unwrap(),
+        service["spec"]["ports"][0]["port"]
+    );
+    assert_eq!(connect, expected, "the groups connect to the learner's Service");
+    assert_eq!(group.as_deref(), Some("actors-3"), "a group is named after its index");
+    // Both pods mount the same Secret where their commands read it.
+    let secret_of = |spec: &serde_json::Value| {
+        spec["volumes"].as_array().unwrap().iter().find(|v| v["secret"].is_object()).unwrap()["secret"]["secretName"].clone()
+    };
+    assert_eq!(secret_of(&pod["spec"]), secret_of(&job["spec"]["template"]["spec"]));
+    assert!(secret_file.starts_with("/secret"), "{}", secret_file.display());
+    // Each pod has shared memory for iceoryx2 beyond the default 64 MiB.
+    for spec in [&pod["spec"], &job["spec"]["template"]["spec"]] {
+        let c = &spec["containers"][0];
+        assert!(c["volumeMounts"].as_array().unwrap().iter().any(|m| m["mountPath"] == "/dev/shm"));
+    }
+    // The run takes every actor the Job brings.
+    let cfg = goalrl::config::Config::load(&Path::new(ROOT).join("deploy/k8s/config.toml"), &[]).unwrap();
+    let brought = job["spec"]["parallelism"].as_u64().unwrap() as usize * count;
+    assert!(cfg.run.remote_actors >= brought, "run.remote_actors {} < {brought}", cfg.run.remote_actors);
+    let kustomization = read(Path::new(ROOT).join("deploy/k8s/kustomization.yaml"));
+    for file in ["learner.yaml", "actors.yaml", "config.toml"] {
+        assert!(kustomization.contains(file), "kustomization.yaml lists {file}");
+    }
+}
+
+/// The learner container's script, as the Deployment runs it (`sh -c`), with `goalrl` on PATH,
+/// the paths under `root` and `port`.
+fn learner_script(root: &Path, config: &Path, port: u16) -> Command {
+    let deploy = manifests("learner.yaml");
+    let c = &of_kind(&deploy, "Deployment")["spec"]["template"]["spec"]["containers"][0];
+    let (cmd, script) = (strings(&c["command"]), strings(&c["args"]).remove(0));
+    let path = stand_ins(&root.join("bin"), &[("goalrl", &format!("exec {EXE} \"$@\""))]);
+    let mut sh = Command::new(&cmd[0]);
+    sh.args(&cmd[1..])
+        .arg(script)
+        .env("PATH", path)
+        .env("GOALRL_RUN_DIR", root.join("run"))
+        .env("GOALRL_CONFIG", config)
+        .env("GOALRL_SECRET", root.join("k8s-secret"))
+        .env("GOALRL_PORT", port.to_string())
+        .env("GOALRL_IDLE", "0")
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null());
+    sh
+}
+
+/// The learner's script starts the run with the Secret's value and trains it on a group run
+/// with the Job's own arguments, marks it DONE, and a restarted pod then neither trains again
+/// nor fails.
+#[test]
+fn the_learner_pod_trains_marks_its_run_done_and_a_restart_leaves_it_done() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    std::fs::write(root.join("k8s-secret"), "k8s-test-secret-0123456789abcdef\n").unwrap();
+    // deploy/k8s/config.toml with a budget of 20 000 steps and the tests' small batches.
+    let mut doc: toml::Table = read(Path::new(ROOT).join("deploy/k8s/config.toml")).parse().unwrap();
+    let run = doc.get_mut("run").unwrap().as_table_mut().unwrap();
+    run.insert("max_env_steps".into(), 20_000.into());
+    run.extend(small_run_keys());
+    let config = root.join("config.toml");
+    std::fs::write(&config, toml::to_string(&doc).unwrap()).unwrap();
+    let port = free_port();
+    let log = root.join("learner.log");
+    let child =
+        learner_script(root, &config, port).stderr(std::fs::File::create(&log).unwrap()).spawn().unwrap();
+    let mut learner = Guard(child);
+    let dir: PathBuf = root.join("run");
+    wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
+    assert_eq!(read(dir.join("secret")), read(root.join("k8s-secret")), "the run uses the Secret's value");
+    // One group, as a Job pod runs it, its paths and the learner's address on this host.
+    let job = manifests("actors.yaml");
+    let jc = &of_kind(&job, "Job")["spec"]["template"]["spec"]["containers"][0];
+    let args: Vec<String> = strings(&jc["args"])
+        .iter()
+        .map(|a| {
+            a.replace("$(JOB_COMPLETION_INDEX)", "0")
+                .replace("tcp/goalrl-learner:7447", &format!("tcp/127.0.0.1:{port}"))
+                .replace("/secret/secret", root.join("k8s-secret").to_str().unwrap())
+                .replace("/work/group", root.join("group").to_str().unwrap())
+        })
+        .collect();
+    let group_log = std::fs::File::create(root.join("group.log")).unwrap();
+    let group = common::goalrl()
+        .args(args)
+        .env_remove(goalrl_protocol::ipc::IPC_ROOT_ENV)
+        .stdout(Stdio::null())
+        .stderr(group_log)
+        .spawn()
+        .unwrap();
+    let mut group = Guard(group);
+    let status = learner.exit_within(Duration::from_secs(240), "the learner pod's script did not end");
+    assert!(status.success(), "{status}\n{}\ngateway log:\n{}", read(&log), read(dir.join("gateway.log")));
+    assert!(dir.join("DONE").exists(), "the run is marked done");
+    assert!(newest(&dir).counters.env_steps >= 20_000);
+    let g = group.exit_within(Duration::from_secs(60), "the group did not stop with the run");
+    assert!(g.success(), "group: {g}\n{}", read(root.join("group.log")));
+    assert!(env_steps_of(&root.join("group/traffic.json")) > 0);
+    // A restarted pod finds the run done: it trains nothing more and exits (here; it idles in
+    // the cluster).
+    let before = std::fs::read_dir(dir.join("checkpoints")).unwrap().count();
+    let log2 = root.join("learner-2.log");
+    let child =
+        learner_script(root, &config, port).stderr(std::fs::File::create(&log2).unwrap()).spawn().unwrap();
+    let status = Guard(child).exit_within(Duration::from_secs(30), "a restart of a done run did not return");
+    assert!(status.success(), "{status}\n{}", read(&log2));
+    assert_eq!(std::fs::read_dir(dir.join("checkpoints")).unwrap().count(), before);
+}
