@@ -6,11 +6,13 @@
 //! agent (gather; that apple is fixed while the goal is active).
 //!
 //! Learned (thesis 5.3.2): the gather state reshaped into parts of 2 values — the body's own
-//! (position and velocity for the point mass), then each apple's and each bomb's position
-//! relative to the agent — each scaled to about [−1, 1] (positions by the placement range,
-//! velocities by v_max, relative positions by twice the range), then one flag per apple that
-//! reads 1 once it is collected (when `[attention] indicator` is on). πR's body observation is
-//! scaled the same way, since its goal input g − z lives in this normalised space.
+//! (position and velocity for the point mass; the torso's x-y for an Ant, whose joint angles
+//! are no points in the plane), then each apple's and each bomb's position relative to the
+//! agent — each scaled to about [−1, 1] (positions by the placement range, velocities by v_max,
+//! relative positions by twice the range), then one flag per apple that reads 1 once it is
+//! collected (when `[attention] indicator` is on). The point mass's body observation (πR's
+//! input) is scaled the same way, since its goal input g − z lives in this normalised space;
+//! an Ant's is left to πR's observation normalisation.
 
 use crate::body::{BodyKind, EnvError, point_mass};
 use crate::task::{ObjectKind, Task, TaskConfig, TaskKind};
@@ -33,11 +35,23 @@ pub enum Embedding {
 /// Values per part of the learned embedding: every part is a point in the plane.
 pub const PART_DIM: usize = 2;
 
-/// One part of the attention input: where its two values sit in the task observation.
+/// Where a part's two values come from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Source {
+    /// The task observation, from this offset (the point mass's own parts).
+    Obs(usize),
+    /// The body's x-y position (an Ant's observation leaves it out, as Gymnasium's does).
+    Position,
+    /// Object `i`'s position relative to the body: the gather observation ends with them, two
+    /// values each, after a body observation whose length depends on the body's settings.
+    Object(usize),
+}
+
+/// One part of the attention input: where its two values come from and their scale.
 #[derive(Clone, Debug, PartialEq)]
 struct Part {
     name: String,
-    offset: usize,
+    source: Source,
     scale: f32,
     /// The sign of the part's derivative by the body's position: +1 for the body's own parts,
     /// −1 for a position relative to the body.
@@ -54,9 +68,10 @@ pub struct AttentionInput {
     parts: Vec<Part>,
     /// One flag per apple, or none.
     flags: usize,
-    /// The body observation's scales (πR's input), one per body observation value.
+    /// The body observation's scales (πR's input), one per body observation value (none: 1).
     body_scales: Vec<f32>,
-    obs_dim: usize,
+    /// Apples and bombs, whose relative positions end the task observation.
+    objects: usize,
 }
 
 impl AttentionInput {
@@ -67,25 +82,33 @@ impl AttentionInput {
             return bad(format!("needs task.kind = \"gather\", not {:?}", task.kind));
         }
         let range = task.placement_range as f32;
-        // The body's own parts. Only the point mass's observation is a list of planar points;
-        // the MuJoCo bodies' joint angles are not, and would need a grouping of their own.
-        let (mut parts, body_obs_dim) = match body {
+        // The body's own parts: the point mass's observation is a list of planar points; an
+        // Ant's joint angles are not, so its own part is the torso's x-y alone.
+        let position =
+            Part { name: "position".into(), source: Source::Position, scale: 1.0 / range, sign: 1.0 };
+        let (mut parts, body_scales) = match body {
             BodyKind::PointMass => {
                 let v = 1.0 / point_mass::V_MAX as f32;
-                let parts = vec![
-                    Part { name: "position".into(), offset: 0, scale: 1.0 / range, sign: 1.0 },
-                    Part { name: "velocity".into(), offset: 2, scale: v, sign: 1.0 },
+                let mut parts = vec![
+                    Part { source: Source::Obs(0), ..position },
+                    Part { name: "velocity".into(), source: Source::Obs(2), scale: v, sign: 1.0 },
                 ];
-                (parts, point_mass::OBS_DIM)
+                let scales = parts.iter().flat_map(|p| [p.scale; PART_DIM]).collect();
+                parts.truncate(if att.velocity_part { 2 } else { 1 });
+                (parts, scales)
             }
-            other => return bad(format!("is defined for body.kind = \"point_mass\" only, not {other:?}")),
+            BodyKind::Ant | BodyKind::AntRllab => (vec![position], Vec::new()),
+            other => {
+                return bad(format!(
+                    "is defined for body.kind = \"point_mass\", \"ant\" and \"ant_rllab\", not {other:?}"
+                ));
+            }
         };
-        let body_scales = parts.iter().flat_map(|p| [p.scale; PART_DIM]).collect();
         let objects = (1..=task.apples)
             .map(|i| format!("apple {i}"))
             .chain((1..=task.bombs).map(|i| format!("bomb {i}")));
         for (i, name) in objects.enumerate() {
-            parts.push(Part { name, offset: body_obs_dim + PART_DIM * i, scale: 0.5 / range, sign: -1.0 });
+            parts.push(Part { name, source: Source::Object(i), scale: 0.5 / range, sign: -1.0 });
         }
         if att.reacher_sees_part && att.kind != AttentionKind::Hard {
             return bad("attention.reacher_sees_part needs attention.kind = \"hard\"".into());
@@ -100,7 +123,7 @@ impl AttentionInput {
             reacher_sees_part: att.reacher_sees_part,
             reacher_goal: att.reacher_goal,
             flags: if att.indicator { task.apples } else { 0 },
-            obs_dim: body_obs_dim + PART_DIM * (task.apples + task.bombs),
+            objects: task.apples + task.bombs,
             parts,
             body_scales,
         })
@@ -137,15 +160,29 @@ impl AttentionInput {
         self.parts.iter().map(|p| p.name.clone()).collect()
     }
 
+    /// Part `part`'s two values in `task`'s current state, scaled.
+    fn value(&self, task: &dyn Task, part: &Part, out: &mut [f32]) {
+        let obs = task.observation();
+        let raw = match part.source {
+            Source::Obs(at) => &obs[at..at + PART_DIM],
+            Source::Position => &task.body().position()[..PART_DIM],
+            Source::Object(i) => {
+                let at = obs.len() - PART_DIM * (self.objects - i);
+                &obs[at..at + PART_DIM]
+            }
+        };
+        for (o, &r) in out.iter_mut().zip(raw) {
+            *o = r as f32 * part.scale;
+        }
+    }
+
     /// Writes the input for the task's current state into `out` (`len()` values).
     pub fn write(&self, task: &dyn Task, out: &mut [f32]) {
-        let obs = task.observation();
-        assert_eq!(obs.len(), self.obs_dim, "attention input built for another task's observation");
+        let objects = task.objects().len();
+        assert_eq!(objects, self.objects, "attention input built for another task's objects");
         let (values, flags) = out.split_at_mut(PART_DIM * self.parts.len());
         for (v, part) in values.chunks_exact_mut(PART_DIM).zip(&self.parts) {
-            for (vd, &o) in v.iter_mut().zip(&obs[part.offset..part.offset + PART_DIM]) {
-                *vd = o as f32 * part.scale;
-            }
+            self.value(task, part, v);
         }
         let apples = task.objects().iter().filter(|o| o.kind == ObjectKind::Apple);
         for (f, o) in flags.iter_mut().zip(apples) {
@@ -272,11 +309,8 @@ impl Phi {
             // Hard attention needs only the attended part: this runs two or three times per
             // environment step, and the whole input is P parts plus the flags.
             (Embedding::Attention, Some(input)) if input.kind == AttentionKind::Hard => {
-                let part = &input.parts[action.choice];
-                let obs = &task.observation()[part.offset..part.offset + PART_DIM];
-                for (zd, &o) in z.iter_mut().zip(obs) {
-                    *zd = input.goal_scale * (o as f32 * part.scale);
-                }
+                input.value(task, &input.parts[action.choice], z);
+                z.iter_mut().for_each(|zd| *zd *= input.goal_scale);
             }
             (Embedding::Attention, Some(input)) => {
                 x.resize(input.len(), 0.0);

@@ -98,6 +98,30 @@ fn without_the_indicator_the_input_is_the_parts_alone() {
     assert_eq!(input.len(), 2 * 8);
 }
 
+/// `attention.velocity_part = false`: the point mass's parts are its position and the objects;
+/// the objects' values are where they were, and πR's velocity input keeps its scale.
+#[test]
+fn without_the_velocity_part_the_parts_are_the_position_and_the_objects() {
+    let cfg = gather(2, 1);
+    let mut task = make_task(&BodyConfig::default(), &cfg).unwrap();
+    task.reset(4);
+    task.step(&[0.05, 0.02]).unwrap();
+    let with =
+        Phi::new(Embedding::Attention, BodyKind::PointMass, &cfg, Some(&AttentionConfig::default())).unwrap();
+    let att = AttentionConfig { velocity_part: false, ..AttentionConfig::default() };
+    let without = Phi::new(Embedding::Attention, BodyKind::PointMass, &cfg, Some(&att)).unwrap();
+    let (a, b) = (with.attention().unwrap(), without.attention().unwrap());
+    assert_eq!(b.names(), ["position", "apple 1", "apple 2", "bomb 1"]);
+    let (mut xa, mut xb) = (vec![0.0; a.len()], vec![0.0; b.len()]);
+    a.write(task.as_ref(), &mut xa);
+    b.write(task.as_ref(), &mut xb);
+    assert_eq!(xb.len(), xa.len() - 2);
+    assert_eq!(xb[..2], xa[..2], "the position");
+    assert_eq!(xb[2..], xa[4..], "the objects and the flags");
+    assert_eq!(without.body_scale(2), with.body_scale(2));
+    assert!((with.body_scale(2) - 1.0 / point_mass::V_MAX as f32).abs() < 1e-6);
+}
+
 #[test]
 fn z_is_the_attended_part_or_the_weighted_sum() {
     let cfg = gather(3, 3);
@@ -130,9 +154,12 @@ fn z_is_the_attended_part_or_the_weighted_sum() {
 #[test]
 fn attention_is_refused_where_it_is_not_defined_naming_the_key() {
     let att = AttentionConfig::default();
-    for body in [BodyKind::HalfCheetah, BodyKind::Ant] {
+    for body in [BodyKind::HalfCheetah, BodyKind::AntMaze] {
         let err = AttentionInput::new(body, &gather(5, 5), &att).unwrap_err().to_string();
-        assert!(err.contains("agent.embedding") && err.contains("point_mass"), "{err}");
+        assert!(
+            err.contains("agent.embedding") && err.contains("point_mass") && err.contains("\"ant\""),
+            "{err}"
+        );
     }
     let random = TaskConfig { kind: TaskKind::RandomGoals, ..TaskConfig::default() };
     let err = AttentionInput::new(BodyKind::PointMass, &random, &att).unwrap_err().to_string();
@@ -203,4 +230,61 @@ fn displacement_gain_turns_a_parts_change_into_the_bodys() {
     let soft = AttentionConfig { kind: AttentionKind::Soft, ..att };
     let err = Phi::new(Embedding::Attention, BodyKind::PointMass, &cfg, Some(&soft)).unwrap_err().to_string();
     assert!(err.contains("attention.reacher_goal") && err.contains("hard"), "{err}");
+}
+
+/// On an Ant (issue 22, part 2) the parts are the torso's x-y and each object's position
+/// relative to it, with or without Gymnasium's contact forces in the observation before them;
+/// the displacement gain inverts each part's derivative by the torso's position there too.
+#[test]
+fn an_ants_parts_are_its_position_and_each_objects_relative_position() {
+    let cfg = gather(3, 2);
+    let range = cfg.placement_range as f32;
+    let att = AttentionConfig {
+        reacher_goal: ReacherGoal::Displacement,
+        goal_scale: 20.0,
+        ..AttentionConfig::default()
+    };
+    for contact_forces in [false, true] {
+        let body =
+            BodyConfig { kind: BodyKind::Ant, ant_contact_forces: contact_forces, ..BodyConfig::default() };
+        let mut task = make_task(&body, &cfg).unwrap();
+        task.reset(3);
+        let phi = Phi::new(Embedding::Attention, BodyKind::Ant, &cfg, Some(&att)).unwrap();
+        let input = phi.attention().unwrap();
+        assert_eq!(input.names()[..2], ["position".to_string(), "apple 1".to_string()]);
+        assert_eq!((input.parts(), input.len()), (6, 12 + 3), "position, 5 objects, 3 flags");
+        assert_eq!(phi.body_scale(0), 1.0, "an Ant's observation is πR's normalisation's to scale");
+        let snapshot = |task: &dyn Task| {
+            let mut x = vec![0.0; input.len()];
+            input.write(task, &mut x);
+            (task.body().position().to_vec(), x)
+        };
+        let (p0, x0) = snapshot(task.as_ref());
+        for _ in 0..20 {
+            task.step(&[0.5, -0.5, 0.5, -0.5, 0.5, -0.5, 0.5, -0.5]).unwrap();
+        }
+        let (p1, x1) = snapshot(task.as_ref());
+        assert!(task.objects().iter().all(|o| !o.collected));
+        for (p, x) in [(&p0, &x0), (&p1, &x1)] {
+            assert!((x[0] - p[0] as f32 / range).abs() < 1e-6 && (x[1] - p[1] as f32 / range).abs() < 1e-6);
+            for (i, o) in task.objects().iter().enumerate() {
+                for d in 0..2 {
+                    let expected = (o.pos[d] - p[d]) as f32 * 0.5 / range;
+                    assert!(
+                        (x[2 + 2 * i + d] - expected).abs() < 1e-6,
+                        "object {i}, contact forces {contact_forces}"
+                    );
+                }
+            }
+        }
+        let moved = [(p1[0] - p0[0]) as f32, (p1[1] - p0[1]) as f32];
+        assert!(moved.iter().any(|m| m.abs() > 1e-3), "the torso moved: {moved:?}");
+        for c in 0..input.parts() {
+            let gain = phi.goal_gain(&SetterAction { choice: c, ..Default::default() });
+            for d in 0..2 {
+                let implied = gain * 20.0 * (x1[2 * c + d] - x0[2 * c + d]);
+                assert!((implied - moved[d]).abs() < 1e-4, "part {c}: {implied} vs {}", moved[d]);
+            }
+        }
+    }
 }

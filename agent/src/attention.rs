@@ -75,6 +75,10 @@ pub struct AttentionConfig {
     /// The variance of the warm-up's goals around z, in goal space (4: σ = 2 world units for
     /// an object with `goal_scale = 20`).
     pub warmup_var: f32,
+    /// The point mass's velocity is a part attention may choose (the thesis: on). Off, the
+    /// parts are its position and the objects: a velocity goal is no place to go, and after
+    /// their peak runs put two goals of five on it, none reached (docs/RESULTS.md, issue 22).
+    pub velocity_part: bool,
 }
 
 impl Default for AttentionConfig {
@@ -90,6 +94,7 @@ impl Default for AttentionConfig {
             reacher_goal: ReacherGoal::Difference,
             warmup_env_steps: 0,
             warmup_var: 4.0,
+            velocity_part: true,
         }
     }
 }
