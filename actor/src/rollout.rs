@@ -475,7 +475,6 @@ impl Rollout {
         }
         if step.done() {
             self.end_episode(b, version, step.end.as_ref(), sink);
-            self.goals[b].warm = self.warming(version);
         }
         // A random goal may have changed inside the task; a new episode needs a goal.
         if (step.done() && self.hierarchical()) || self.source == GoalSource::Task {
@@ -610,6 +609,8 @@ impl Rollout {
         self.x = x_end;
     }
 
+    /// Environment `b`'s episode ended under `version`: its statistics, then a reset (and whether
+    /// the next episode is πR's warm-up).
     fn end_episode(&mut self, b: usize, version: u64, end: Option<&EndReason>, sink: &mut dyn Sink) {
         let st = self.tasks[b].stats().clone();
         let slot = &mut self.goals[b];
@@ -642,5 +643,6 @@ impl Rollout {
         let seed = self.episode_seed(b, episode);
         self.tasks[b].reset(seed);
         self.state.reset(b, self.reacher_layout.hidden);
+        self.goals[b].warm = self.warming(version);
     }
 }
