@@ -85,24 +85,30 @@ pub enum Command {
         /// Override a config key, e.g. --set reacher.hidden=32 (repeatable).
         #[arg(long = "set")]
         sets: Vec<String>,
-        /// Also accept remote actor groups (`goalrl actors --connect`) on this Zenoh locator,
-        /// e.g. tcp/0.0.0.0:7447; they must present the run's `secret` file. With --actors 0
-        /// the learner trains on remote actors only.
+        /// Also accept remote actor groups (`goalrl actors --connect`) on this Zenoh locator:
+        /// tls/0.0.0.0:7447 admits hosts with the run's client certificate (made in the run
+        /// directory's tls/), tcp/0.0.0.0:7447 (clear text) those with the run's `secret` file.
+        /// With --actors 0 the learner trains on remote actors only.
         #[arg(long)]
         listen: Option<String>,
     },
     /// Runs N actor processes on this host for a learner elsewhere (`goalrl train --listen`):
     /// the run's spec and config come from the learner.
     Actors {
-        /// The learner's locator, e.g. tcp/learner-host:7447.
+        /// The learner's locator, e.g. tls/learner-host:7447 or tcp/learner-host:7447.
         #[arg(long)]
         connect: String,
         /// Actor processes on this host.
         #[arg(long, default_value_t = 1)]
         count: usize,
-        /// A copy of the learner run directory's `secret` file.
+        /// A copy of the learner run directory's `secret` file (for tcp/; under tls/ the copy in
+        /// --credentials is used).
         #[arg(long)]
-        secret_file: PathBuf,
+        secret_file: Option<PathBuf>,
+        /// For a tls/ locator: a copy of the learner run directory's tls/actor-host folder
+        /// (the run's CA, this host's client certificate and key, the secret).
+        #[arg(long)]
+        credentials: Option<PathBuf>,
         /// Where this group's config, logs and traffic.json go (default: runs/remote-<time>-<pid>).
         #[arg(long)]
         run_dir: Option<PathBuf>,
@@ -314,6 +320,7 @@ pub fn run(cli: Cli) -> Result<i32> {
             connect,
             count,
             secret_file,
+            credentials,
             run_dir,
             group,
             timeout_s,
@@ -327,6 +334,7 @@ pub fn run(cli: Cli) -> Result<i32> {
                 connect,
                 count,
                 secret_file,
+                credentials,
                 run_dir: run_dir.unwrap_or_else(|| train::fresh_run_dir("remote-")),
                 group,
                 timeout: std::time::Duration::from_secs_f64(timeout_s),

@@ -4,10 +4,12 @@ use tracing_subscriber::EnvFilter;
 use tracing_subscriber::layer::SubscriberExt;
 use tracing_subscriber::util::SubscriberInitExt;
 
+// Zenoh's TLS listener logs a refused handshake (a peer without this run's certificate) as a
+// warning, which the learner host's gateway.log should keep.
 fn filter() -> EnvFilter {
     EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         EnvFilter::new(
-            "info,mujoco::time_cmp=off,mujoco_rs=warn,iceoryx2_bb_loggers::tracing=error,zenoh=error",
+            "info,mujoco::time_cmp=off,mujoco_rs=warn,iceoryx2_bb_loggers::tracing=error,zenoh=error,zenoh_link_tls::unicast=warn",
         )
     })
 }

@@ -10,14 +10,10 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 mod common;
-use common::{Guard, SMALL, newest, read, wait_for};
+use common::{Guard, SMALL, free_port, newest, read, wait_for};
 
 const EXE: &str = env!("CARGO_BIN_EXE_goalrl");
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
 
 /// A directory of executables put first on PATH: `name` → `body` (a shell script).
 fn stand_ins(dir: &Path, scripts: &[(&str, &str)]) -> String {
@@ -168,6 +164,7 @@ fn kubernetes_manifests_agree_with_each_other_and_the_cli() {
         spec["volumes"].as_array().unwrap().iter().find(|v| v["secret"].is_object()).unwrap()["secret"]["secretName"].clone()
     };
     assert_eq!(secret_of(&pod["spec"]), secret_of(&job["spec"]["template"]["spec"]));
+    let secret_file = secret_file.expect("the actors present the run's secret");
     assert!(secret_file.starts_with("/secret"), "{}", secret_file.display());
     // Each pod has shared memory for iceoryx2 beyond the default 64 MiB.
     for spec in [&pod["spec"], &job["spec"]["template"]["spec"]] {

@@ -5,20 +5,16 @@
 #![cfg(feature = "remote")]
 
 use goalrl_learner::checkpoint;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
 mod common;
-use common::{Guard, newest, read, spawn_train, wait_for};
+use common::{Guard, free_port, newest, read, spawn_train, wait_for};
 
 /// Every test's group has this name, so all share one iceoryx2 root (their run ids differ) and
 /// runs leave no new files under /dev/shm (iceoryx2 keeps one small one per root).
 const GROUP: &str = "test-group";
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
 
 /// A learner with `local` actors of its own, listening on `host:port`.
 fn spawn_learner_on(dir: &Path, host: &str, port: u16, local: usize, steps: u64, extra: &[&str]) -> Guard {
@@ -30,17 +26,26 @@ fn spawn_learner(dir: &Path, port: u16, local: usize, steps: u64) -> Guard {
     spawn_learner_on(dir, "127.0.0.1", port, local, steps, &[])
 }
 
-/// An actor group named [`GROUP`], started through `wrapper` (e.g. `ip netns exec`), with the
-/// iceoryx2 root it picks itself: on the learner's own host, as a first try would be; `extra`
-/// flags after the others.
-fn spawn_group_via(
-    wrapper: &[&str],
-    dir: &Path,
-    (host, port): (&str, u16),
-    count: usize,
-    secret: &Path,
-    extra: &[&str],
-) -> Guard {
+/// A learner with no actors of its own and a budget of `steps`, listening on `scheme` (tcp or
+/// tls) at 127.0.0.1, once what a group needs to join exists: with the locator and the flags
+/// a group joins with.
+fn remote_learner(dir: &Path, scheme: &str, steps: u64) -> (Guard, String, Vec<String>) {
+    let connect = format!("{scheme}/127.0.0.1:{}", free_port());
+    let steps = steps.to_string();
+    let learner = spawn_train(dir, 0, &["--max-env-steps", &steps, "--listen", &connect]);
+    let (flag, file) = match scheme {
+        "tls" => ("--credentials", dir.join("tls/actor-host")),
+        _ => ("--secret-file", dir.join("secret")),
+    };
+    let ready = if scheme == "tls" { file.join("actor.key") } else { file.clone() };
+    wait_for("what a group needs to join", Duration::from_secs(30), || ready.exists());
+    (learner, connect, vec![flag.to_string(), file.to_str().unwrap().to_string()])
+}
+
+/// An actor group named [`GROUP`] of `count` actors joining `connect` with the flags `join`,
+/// started through `wrapper` (e.g. `ip netns exec`), with the iceoryx2 root it picks itself: on
+/// the learner's own host, as a first try would be.
+fn spawn_group_via(wrapper: &[&str], dir: &Path, connect: &str, count: usize, join: &[String]) -> Guard {
     let log = std::fs::File::create(dir.with_extension("log")).unwrap();
     let exe = env!("CARGO_BIN_EXE_goalrl");
     let mut c = match wrapper.split_first() {
@@ -54,14 +59,12 @@ fn spawn_group_via(
     let child = c
         .env("RUST_LOG", "info")
         .arg("actors")
-        .args(["--connect", &format!("tcp/{host}:{port}"), "--count", &count.to_string()])
+        .args(["--connect", connect, "--count", &count.to_string()])
         .args(["--group", GROUP])
-        .arg("--secret-file")
-        .arg(secret)
         .arg("--run-dir")
         .arg(dir)
         .args(["--timeout-s", "30"])
-        .args(extra)
+        .args(join)
         .env_remove(goalrl_protocol::ipc::IPC_ROOT_ENV)
         .stdout(log.try_clone().unwrap())
         .stderr(log)
@@ -71,7 +74,16 @@ fn spawn_group_via(
 }
 
 fn spawn_group(dir: &Path, port: u16, count: usize, secret: &Path) -> Guard {
-    spawn_group_via(&[], dir, ("127.0.0.1", port), count, secret, &[])
+    let join = ["--secret-file".to_string(), secret.to_str().unwrap().to_string()];
+    spawn_group_via(&[], dir, &format!("tcp/127.0.0.1:{port}"), count, &join)
+}
+
+/// The learner finishes its budget and the group stops with it, both cleanly.
+fn both_finish(learner: &mut Guard, group: &mut Guard, dir: &Path, gdir: &Path) {
+    let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
+    assert!(status.success(), "train: {status}; gateway log:\n{}", read(dir.join("gateway.log")));
+    let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
+    assert!(status.success(), "group: {status}; its log:\n{}", read(gdir.with_extension("log")));
 }
 
 fn trained_steps(dir: &Path) -> u64 {
@@ -85,15 +97,9 @@ fn trained_steps(dir: &Path) -> u64 {
 fn remote_actors_alone_train_a_run_over_zenoh() {
     let tmp = tempfile::tempdir().unwrap();
     let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
-    let port = free_port();
-    let mut learner = spawn_learner(&dir, port, 0, 20_000);
-    wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
-    let mut group = spawn_group(&gdir, port, 2, &dir.join("secret"));
-
-    let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
-    assert!(status.success(), "train: {status}; gateway log:\n{}", read(dir.join("gateway.log")));
-    let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
-    assert!(status.success(), "group: {status}; its log:\n{}", read(gdir.with_extension("log")));
+    let (mut learner, connect, join) = remote_learner(&dir, "tcp", 20_000);
+    let mut group = spawn_group_via(&[], &gdir, &connect, 2, &join);
+    both_finish(&mut learner, &mut group, &dir, &gdir);
 
     let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 20_000, "{:?}", ck.counters);
@@ -103,6 +109,9 @@ fn remote_actors_alone_train_a_run_over_zenoh() {
     assert_eq!(read(gdir.join("config.toml")), read(dir.join("config.toml")));
     assert!(gdir.join("actor-0.log").exists() && gdir.join("actor-1.log").exists());
     assert!(read(dir.join("gateway.log")).contains("remote actor group admitted"));
+    // Plain TCP says what it costs.
+    assert!(read(gdir.with_extension("log")).contains("clear text"));
+    assert!(read(dir.join("gateway.log")).contains("clear text"));
     let traffic: serde_json::Value = serde_json::from_str(&read(gdir.join("traffic.json"))).unwrap();
     assert!(traffic["env_steps"].as_u64().unwrap() >= 20_000, "{traffic}");
     assert!(traffic["bytes_per_env_step"].as_f64().unwrap() > 0.0, "{traffic}");
@@ -125,16 +134,11 @@ fn remote_actors_alone_train_a_run_over_zenoh() {
 fn a_group_on_bf16_snapshots_trains_on_half_the_bytes() {
     let tmp = tempfile::tempdir().unwrap();
     let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
-    let port = free_port();
-    let mut learner = spawn_learner(&dir, port, 0, 20_000);
-    wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
+    let (mut learner, connect, join) = remote_learner(&dir, "tcp", 20_000);
+    let join = [join, vec!["--snapshot-encoding".into(), "bf16".into()]].concat();
+    let mut group = spawn_group_via(&[], &gdir, &connect, 1, &join);
+    both_finish(&mut learner, &mut group, &dir, &gdir);
     let secret = dir.join("secret");
-    let mut group =
-        spawn_group_via(&[], &gdir, ("127.0.0.1", port), 1, &secret, &["--snapshot-encoding", "bf16"]);
-    let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
-    assert!(status.success(), "train: {status}; gateway log:\n{}", read(dir.join("gateway.log")));
-    let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
-    assert!(status.success(), "group: {status}; its log:\n{}", read(gdir.with_extension("log")));
     let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 20_000 && ck.counters.setter_updates > 0, "{:?}", ck.counters);
     let params = ck.params.len() as f64;
@@ -281,11 +285,9 @@ fn a_group_in_its_own_network_namespace_trains_the_run() {
     let mut learner = spawn_learner_on(&dir, &host, port, 0, 20_000, &[]);
     wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
     let wrapper = ["ip", "netns", "exec", &ns];
-    let mut group = spawn_group_via(&wrapper, &gdir, (&host, port), 1, &dir.join("secret"), &[]);
-    let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
-    assert!(status.success(), "train: {status}; group log:\n{}", read(gdir.with_extension("log")));
-    let status = group.exit_within(Duration::from_secs(30), "the group did not stop with the run");
-    assert!(status.success(), "group: {status}");
+    let join = ["--secret-file".to_string(), dir.join("secret").to_str().unwrap().to_string()];
+    let mut group = spawn_group_via(&wrapper, &gdir, &format!("tcp/{host}:{port}"), 1, &join);
+    both_finish(&mut learner, &mut group, &dir, &gdir);
     let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 20_000, "{:?}", ck.counters);
 }
@@ -324,4 +326,98 @@ fn an_interrupted_group_stops_while_it_waits_for_its_learner() {
     let status = group.exit_within(Duration::from_secs(10), "the group ends on SIGINT");
     assert_eq!(status.code(), Some(130), "{status:?}: {}", read(&log));
     assert!(read(&log).contains("interrupted before reaching the learner"), "{}", read(&log));
+}
+
+/// `--listen tls/…` admits only a host with this run's client certificate: a client without a
+/// certificate, a group with another run's, one with an expired one and a raw TCP peer
+/// sending garbage deliver nothing and leave the run training; the refusals are logged at
+/// both ends.
+#[test]
+fn tls_admits_only_this_runs_certificates() {
+    use goalrl_remote::tls;
+    use std::time::SystemTime;
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("learner");
+    let (mut learner, connect, join) = remote_learner(&dir, "tls", 30_000);
+    let secret = dir.join("secret");
+    // Another run's folder (with this run's secret: only the certificate is wrong), and one
+    // signed by this run's CA that expired an hour ago.
+    let other = tls::ensure_run_credentials(&tmp.path().join("other-run"), &secret).unwrap();
+    let expired = tmp.path().join("expired");
+    let an_hour_ago = SystemTime::now() - Duration::from_secs(3600);
+    tls::issue_actor_credentials(&dir.join(tls::RUN_DIR), &expired, an_hour_ago, &secret).unwrap();
+    let mut refused: Vec<(PathBuf, Guard)> = [("other", &other), ("expired", &expired)]
+        .into_iter()
+        .map(|(name, creds)| {
+            let gdir = tmp.path().join(name);
+            let flags = ["--credentials".to_string(), creds.to_str().unwrap().to_string()];
+            let g = spawn_group_via(&[], &gdir, &connect, 1, &flags);
+            (gdir, g)
+        })
+        .collect();
+    // A client with the run's CA but no certificate of its own: the handshake fails.
+    use zenoh::Wait;
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"client\"".to_string()),
+        ("scouting/multicast/enabled", "false".into()),
+        ("connect/endpoints", format!("[\"{connect}\"]")),
+        ("connect/timeout_ms", "3000".into()),
+        ("transport/link/tls/root_ca_certificate", format!("\"{}\"", dir.join("tls/ca.pem").display())),
+        ("transport/link/tls/verify_name_on_connect", "false".into()),
+    ] {
+        c.insert_json5(k, &v).unwrap();
+    }
+    match zenoh::open(c).wait() {
+        Err(_) => {}
+        Ok(s) => {
+            // TLS 1.3 lets a client finish before the server checks it: then nothing comes back.
+            let replies =
+                s.get("goalrl/join").payload(vec![1u8]).timeout(Duration::from_secs(3)).wait().unwrap();
+            assert!(
+                replies.recv_timeout(Duration::from_secs(5)).ok().flatten().is_none(),
+                "answered without a certificate"
+            );
+        }
+    }
+    // Garbage on the port, before and while the run's own group trains.
+    let port: u16 = connect.rsplit(':').next().unwrap().parse().unwrap();
+    let garbage = || {
+        use std::io::Write;
+        let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+        let _ = s.write_all(
+            &(0..4096u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect::<Vec<_>>(),
+        );
+    };
+    garbage();
+    let gdir = tmp.path().join("group");
+    let mut group = spawn_group_via(&[], &gdir, &connect, 2, &join);
+    wait_for("training from the run's own group", Duration::from_secs(60), || trained_steps(&dir) > 0);
+    garbage();
+    both_finish(&mut learner, &mut group, &dir, &gdir);
+
+    let ck = newest(&dir);
+    assert!(ck.counters.env_steps >= 30_000, "{:?}", ck.counters);
+    let glog = read(dir.join("gateway.log"));
+    assert_eq!(glog.matches("remote actor group admitted").count(), 1, "{glog}");
+    assert!(!glog.contains("clear text"), "{glog}");
+    // Zenoh's TLS listener logs each refused handshake (with a hint about file limits).
+    assert!(glog.matches("zenoh_link_tls").count() >= 3, "the refusals are logged: {glog}");
+    for (gdir, g) in &mut refused {
+        let status = g.exit_within(Duration::from_secs(90), "a refused group did not give up");
+        let log = read(gdir.with_extension("log"));
+        assert!(!status.success() && !log.contains("joined the run"), "{status}: {log}");
+        assert!(log.contains("refused this host's certificate"), "{log}");
+        assert!(!gdir.join("traffic.json").exists(), "{}", gdir.display());
+    }
+    // The flags name what is missing.
+    for (args, says) in [
+        (vec!["--connect", "tls/127.0.0.1:1"], "--credentials"),
+        (vec!["--connect", "tcp/127.0.0.1:1", "--credentials", "x"], "tls/ locators"),
+        (vec!["--connect", "tcp/127.0.0.1:1"], "--secret-file"),
+    ] {
+        let out = common::goalrl().arg("actors").args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(says), "{args:?}: {err}");
+    }
 }

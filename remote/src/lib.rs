@@ -19,6 +19,7 @@ pub mod admission;
 pub mod connect;
 pub mod listen;
 pub mod session;
+pub mod tls;
 pub mod wire;
 
 /// A gateway failure, with what it was doing.
@@ -32,6 +33,8 @@ pub enum GatewayError {
     Refused(String),
     #[error("{0}")]
     Lost(String),
+    #[error("TLS credentials: {0}")]
+    Credentials(String),
 }
 
 pub(crate) fn zerr(what: &str) -> impl Fn(zenoh::Error) -> GatewayError + '_ {

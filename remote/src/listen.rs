@@ -24,6 +24,8 @@ pub struct ListenArgs {
     pub run_id: String,
     /// A Zenoh locator, e.g. `tcp/0.0.0.0:7447`.
     pub listen: String,
+    /// The run's `tls/` folder, for a `tls/` locator.
+    pub tls_dir: Option<std::path::PathBuf>,
     pub secret: String,
     pub build: String,
     /// Remote actors take ids `first_remote_id .. first_remote_id + remote_slots`.
@@ -173,7 +175,7 @@ pub fn serve<S: iceoryx2::service::Service>(
     args: &ListenArgs,
     stop: &AtomicBool,
 ) -> Result<Relayed, GatewayError> {
-    let session = crate::session::listen(&args.listen)?;
+    let session = crate::session::listen(&args.listen, args.tls_dir.as_deref())?;
     tracing::info!(listen = %args.listen, "accepting remote actor groups");
     let node = node::<S>("goalrl-gateway")?;
     let Some((services, spec_bytes, spec)) = open_run(&node, args, stop)? else {

@@ -2,7 +2,7 @@
 //! same work done in one process without IPC, measured in the same invocation.
 //!
 //! `cpu_us_per_step` is the CPU time of every process of the run (this process's waited-for
-//! children, `periodic_eval::children_cpu_s`) per environment step trained on (`env_steps`
+//! children, `process::children_cpu_s`) per environment step trained on (`env_steps`
 //! counts only admitted fragments; `dropped_stale` and `dropped_mismatch` are reported beside
 //! it); `overhead` is that over the single-process cost of the same steps, forwards and
 //! updates, minus one. `bare_cpu_us_per_step` is the body's physics alone (ctrl write +
@@ -12,7 +12,7 @@
 //! IPC cost nothing.
 
 use crate::config::Config;
-use crate::run::{periodic_eval, setup};
+use crate::run::{process, setup};
 use anyhow::{Context, Result};
 use goalrl_actor::body::BodyKind;
 use goalrl_actor::rollout::Sink;
@@ -108,13 +108,6 @@ fn bare_physics_cpu_us(body: BodyKind, seconds: f64) -> Result<f64> {
     })
 }
 
-/// CPU seconds of this process itself.
-fn self_cpu_s() -> Result<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat")?;
-    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
-    Ok((fields[11].parse::<f64>()? + fields[12].parse::<f64>()?) / 100.0)
-}
-
 struct Collect {
     bodies: Vec<Vec<f32>>,
     done: Vec<Vec<f32>>,
@@ -151,7 +144,7 @@ fn single_process(cfg: &Config, seconds: f64) -> Result<f64> {
         ..Default::default()
     };
     ro.start(&learner.params, learner.counters.version, &mut sink);
-    let (cpu0, t0) = (self_cpu_s()?, Instant::now());
+    let (cpu0, t0) = (process::self_cpu_s(), Instant::now());
     let mut steps = 0u64;
     while t0.elapsed().as_secs_f64() < seconds {
         let params = learner.params.clone();
@@ -176,7 +169,7 @@ fn single_process(cfg: &Config, seconds: f64) -> Result<f64> {
         }
         steps += (rl.t * envs) as u64;
     }
-    Ok((self_cpu_s()? - cpu0) * 1e6 / steps as f64)
+    Ok((process::self_cpu_s() - cpu0) * 1e6 / steps as f64)
 }
 
 /// A training run of `seconds` with `actors` local actor processes, or with `actors` remote ones
@@ -194,7 +187,7 @@ fn system(
     let tmp = std::env::temp_dir().join(format!("goalrl-bench-{}-{name}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let exe = std::env::current_exe()?;
-    let cpu0 = periodic_eval::children_cpu_s();
+    let cpu0 = process::children_cpu_s();
     let mut train = std::process::Command::new(&exe);
     train
         .args(["train", "--config"])
@@ -246,7 +239,7 @@ fn system(
         }
         None => None,
     };
-    let cpu = periodic_eval::children_cpu_s() - cpu0;
+    let cpu = process::children_cpu_s() - cpu0;
     anyhow::ensure!(status.success(), "training run failed: {status}");
     let ck = goalrl_learner::checkpoint::Checkpoint::load(&goalrl_learner::checkpoint::latest(
         &tmp.join("checkpoints"),

@@ -24,7 +24,10 @@ type Ipc = iceoryx2::service::ipc::Service;
 pub struct GroupArgs {
     pub connect: String,
     pub count: usize,
-    pub secret_file: PathBuf,
+    /// The run's secret; for a `tls/` locator it defaults to the one in `credentials`.
+    pub secret_file: Option<PathBuf>,
+    /// A copy of the run's `tls/actor-host` folder, for a `tls/` locator.
+    pub credentials: Option<PathBuf>,
     pub run_dir: PathBuf,
     pub group: Option<String>,
     /// How long to wait for the learner (and how long it may stay silent).
@@ -61,7 +64,7 @@ pub fn actor_group(a: &GroupArgs) -> Result<i32> {
     let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
     let args = ConnectArgs {
         connect: a.connect.clone(),
-        secret: read_secret(&a.secret_file)?,
+        secret: read_secret(&secret_file(a)?)?,
         group: a.group.clone().unwrap_or_else(|| format!("{host}-{}", std::process::id())),
         actors: a.count as u32,
         build: BUILD.to_string(),
@@ -81,12 +84,34 @@ pub fn actor_group(a: &GroupArgs) -> Result<i32> {
     let interrupted = stop_on_signals();
     // Zenoh runs on its own runtime and refuses to be driven from a current-thread tokio one:
     // its session is opened here and used only from plain threads.
-    let Some(session) = goalrl_remote::session::connect(&args.connect, a.timeout, &interrupted)? else {
+    let credentials = a.credentials.as_deref();
+    let Some(session) = goalrl_remote::session::connect(&args.connect, credentials, a.timeout, &interrupted)?
+    else {
         tracing::info!("interrupted before reaching the learner");
         return Ok(exit::INTERRUPTED);
     };
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     rt.block_on(group_async(a, &args, &session))
+}
+
+/// The secret a group presents: `--secret-file`, or under TLS the copy in `--credentials`.
+fn secret_file(a: &GroupArgs) -> Result<PathBuf> {
+    let tls = goalrl_remote::tls::is_tls(&a.connect);
+    match (&a.secret_file, &a.credentials) {
+        (_, None) if tls => bail!(
+            "--connect {} needs --credentials DIR: a copy of the learner run directory's tls/actor-host folder",
+            a.connect
+        ),
+        (_, Some(_)) if !tls => bail!(
+            "--credentials is for tls/ locators; --connect {} is plain TCP (give --secret-file)",
+            a.connect
+        ),
+        (Some(f), _) => Ok(f.clone()),
+        (None, Some(d)) => Ok(d.join("secret")),
+        (None, None) => {
+            bail!("--connect {} needs --secret-file: a copy of the learner run directory's secret", a.connect)
+        }
+    }
 }
 
 async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session) -> Result<i32> {
@@ -223,7 +248,8 @@ fn group_sizes(a: &GroupArgs, joined: &Joined) -> Result<(Sizes, usize)> {
     Ok((sizes, config.run.max_in_flight))
 }
 
-/// `traffic.json` in the group's directory: what crossed the network so far.
+/// `traffic.json` in the group's directory: what crossed the network so far, and the CPU time
+/// of this process (the relay: what the link's encryption costs here), its actors apart.
 fn write_traffic(dir: &Path, t: &Traffic) {
     let v = serde_json::json!({
         "fragments": t.fragments,
@@ -232,6 +258,7 @@ fn write_traffic(dir: &Path, t: &Traffic) {
         "bytes_up": t.bytes_up,
         "bytes_down": t.bytes_down,
         "bytes_per_env_step": t.bytes_per_step(),
+        "cpu_s": super::process::self_cpu_s(),
     });
     let _ = std::fs::write(dir.join("traffic.json"), format!("{v}\n"));
 }

@@ -138,13 +138,13 @@ impl Evaluator {
         }
         let (busy, csv, events) = (self.busy.clone(), self.run_dir.join("eval.csv"), self.events.clone());
         let events_dir = self.run_dir.join("eval");
-        let (t0, cpu0) = (std::time::Instant::now(), children_cpu_s());
+        let (t0, cpu0) = (std::time::Instant::now(), super::process::children_cpu_s());
         async move {
             match cmd.output().await {
                 Ok(out) if out.status.success() => {
                     // The children that end while an evaluation runs are evaluations (and
                     // rarely a dead actor, whose CPU time would count here too).
-                    let cost = (t0.elapsed().as_secs_f64(), children_cpu_s() - cpu0);
+                    let cost = (t0.elapsed().as_secs_f64(), super::process::children_cpu_s() - cpu0);
                     let written = append_eval_row(&csv, &out.stdout, cost)
                         .and_then(|row| write_eval_events(&events, &events_dir, &row));
                     if let Err(e) = written {
@@ -175,18 +175,6 @@ fn evaluated_versions(csv: &Path) -> HashSet<u64> {
         return HashSet::new();
     };
     lines.filter_map(|l| l.split(',').nth(col)?.parse().ok()).collect()
-}
-
-/// CPU seconds of this process's ended and waited-for children (and theirs), user + system.
-pub(crate) fn children_cpu_s() -> f64 {
-    // SAFETY: rusage is plain integers (all-zero is valid), and getrusage writes one into `u`.
-    let u = unsafe {
-        let mut u: libc::rusage = std::mem::zeroed();
-        libc::getrusage(libc::RUSAGE_CHILDREN, &mut u);
-        u
-    };
-    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    s(u.ru_utime) + s(u.ru_stime)
 }
 
 /// One evaluation's row as TensorBoard scalars, `eval/<column>` at its env steps trained.

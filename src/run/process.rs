@@ -112,16 +112,18 @@ pub fn gateway_process(a: &GatewayArgs) -> Result<i32> {
     let args = goalrl_remote::listen::ListenArgs {
         run_id: a.run_id.clone(),
         listen: a.listen.clone(),
+        tls_dir: goalrl_remote::tls::is_tls(&a.listen).then(|| a.run_dir.join(goalrl_remote::tls::RUN_DIR)),
         secret: super::secret::read_secret(&a.run_dir.join("secret"))?,
         build: super::setup::BUILD.to_string(),
         first_remote_id: a.first_remote_id,
         remote_slots: a.remote_slots,
         connect_timeout: super::setup::connect_timeout(&config),
-        join_hint: super::secret::join_command(&a.listen, &a.run_dir.join("secret")),
+        join_hint: super::secret::join_command(&a.listen, &a.run_dir),
     };
     let stop = stop_on_signals();
     let r = goalrl_remote::listen::serve::<iceoryx2::service::ipc::Service>(&args, &stop)?;
-    // What crossed the network for this learner incarnation (the counts start again with it).
+    // What crossed the network for this learner incarnation (the counts start again with it),
+    // and what relaying it cost this process.
     let v = serde_json::json!({
         "fragments": r.fragments,
         "env_steps": r.env_steps,
@@ -130,8 +132,30 @@ pub fn gateway_process(a: &GatewayArgs) -> Result<i32> {
         "bytes_up": r.bytes_up,
         "bytes_down": r.bytes_down,
         "dropped": r.dropped,
+        "cpu_s": self_cpu_s(),
     });
     let path = a.run_dir.join("gateway.json");
     std::fs::write(&path, format!("{v}\n")).with_context(|| format!("writing {}", path.display()))?;
     Ok(exit::OK)
+}
+
+/// CPU seconds of this process's ended and waited-for children (and theirs), user + system.
+pub(crate) fn children_cpu_s() -> f64 {
+    rusage_cpu_s(libc::RUSAGE_CHILDREN)
+}
+
+/// CPU seconds of this process alone, user + system.
+pub(crate) fn self_cpu_s() -> f64 {
+    rusage_cpu_s(libc::RUSAGE_SELF)
+}
+
+fn rusage_cpu_s(who: libc::c_int) -> f64 {
+    // SAFETY: rusage is plain integers (all-zero is valid), and getrusage writes one into `u`.
+    let u = unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        libc::getrusage(who, &mut u);
+        u
+    };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(u.ru_utime) + s(u.ru_stime)
 }

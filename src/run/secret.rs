@@ -1,4 +1,5 @@
-//! The run's secret, which remote actor groups present to join (`goalrl train --listen`).
+//! The run's secret, which remote actor groups present to join (`goalrl train --listen`), and
+//! for a `tls/` locator the run's certificates (`goalrl_remote::tls`).
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -23,13 +24,32 @@ pub fn ensure_secret(run_dir: &Path) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// What an actor host runs to join a run listening on `locator` with the secret at `secret`.
-pub fn join_command(locator: &str, secret: &Path) -> String {
-    format!(
-        "goalrl actors --connect {} --count N --secret-file {} (copy the file to that host)",
-        locator.replace("0.0.0.0", "<this-host>"),
-        secret.display()
-    )
+/// Makes what remote groups need to join a run listening on `locator` (the secret; for `tls/`
+/// the run's CA and certificates too), unless it exists.
+pub fn ensure_join(run_dir: &Path, locator: &str) -> Result<()> {
+    let secret = ensure_secret(run_dir)?;
+    if goalrl_remote::tls::is_tls(locator) {
+        goalrl_remote::tls::ensure_run_credentials(run_dir, &secret)?;
+    }
+    Ok(())
+}
+
+/// What an actor host runs to join the run in `run_dir` listening on `locator`.
+pub fn join_command(locator: &str, run_dir: &Path) -> String {
+    let locator = locator.replace("0.0.0.0", "<this-host>");
+    if goalrl_remote::tls::is_tls(&locator) {
+        let dir = run_dir.join(goalrl_remote::tls::RUN_DIR).join(goalrl_remote::tls::ACTOR_HOST_DIR);
+        let dir = dir.display();
+        format!(
+            "goalrl actors --connect {locator} --count N --credentials {dir} (copy the folder to that host)"
+        )
+    } else {
+        let secret = run_dir.join("secret");
+        let secret = secret.display();
+        format!(
+            "goalrl actors --connect {locator} --count N --secret-file {secret} (copy the file to that host)"
+        )
+    }
 }
 
 pub fn read_secret(path: &Path) -> Result<String> {

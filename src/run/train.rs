@@ -119,8 +119,8 @@ pub fn train(a: TrainArgs) -> Result<(i32, PathBuf)> {
         Some(_) => bail!("{}", super::NO_REMOTE),
         #[cfg(feature = "remote")]
         Some(l) => {
-            let secret = super::secret::ensure_secret(&dir)?;
-            tracing::info!("remote actor groups join with: {}", super::secret::join_command(&l, &secret));
+            super::secret::ensure_join(&dir, &l)?;
+            tracing::info!("remote actor groups join with: {}", super::secret::join_command(&l, &dir));
             Some((l, cfg.run.remote_actors))
         }
         None => None,

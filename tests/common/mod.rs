@@ -87,6 +87,12 @@ pub fn read(path: impl AsRef<Path>) -> String {
     std::fs::read_to_string(path).unwrap_or_default()
 }
 
+/// A TCP port nobody listens on now.
+#[allow(dead_code)]
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
 /// The run directory's newest checkpoint.
 pub fn newest(dir: &Path) -> Checkpoint {
     let path = checkpoint::latest(&dir.join("checkpoints")).expect("a checkpoint");
