@@ -129,6 +129,10 @@ pub enum Command {
         /// within 2⁻⁸ of the learner's; the learner still trains in f32).
         #[arg(long, default_value = "f32")]
         snapshot_encoding: String,
+        /// A synthetic group, for finding where one learner saturates: its actors step physics
+        /// for N rounds of fragments, then send those again in turn without stepping.
+        #[arg(long)]
+        synthetic_after: Option<u64>,
     },
     /// The learner host's gateway for remote actors (started by `train --listen`).
     #[cfg(feature = "remote")]
@@ -178,6 +182,9 @@ pub enum Command {
         /// Overrides run.max_in_flight (a remote group's actors sit behind a longer pipe).
         #[arg(long)]
         max_in_flight: Option<usize>,
+        /// A synthetic actor: after N rounds of real rollout, send them again without physics.
+        #[arg(long)]
+        replay_after: Option<u64>,
     },
     /// Evaluates a checkpoint with the mean policy on fixed evaluation seeds (or, with
     /// --oracle, the scripted gather policy on a config).
@@ -304,9 +311,18 @@ pub fn run(cli: Cli) -> Result<i32> {
             let run = LearnerRun { run_dir, run_id, actor_slots, resume, deterministic, publish_each_update };
             return process::learner_process(&run);
         }
-        Command::Actor { run_dir, run_id, actor_id, config, deterministic, max_in_flight } => {
+        Command::Actor { run_dir, run_id, actor_id, config, deterministic, max_in_flight, replay_after } => {
             let config = config.as_deref();
-            return process::actor_process(&run_dir, &run_id, actor_id, config, deterministic, max_in_flight);
+            let (flight, replay) = (max_in_flight, replay_after);
+            return process::actor_process(
+                &run_dir,
+                &run_id,
+                actor_id,
+                config,
+                deterministic,
+                flight,
+                replay,
+            );
         }
         #[cfg(feature = "remote")]
         Command::Gateway { run_dir, run_id, listen, first_remote_id, remote_slots } => {
@@ -326,6 +342,7 @@ pub fn run(cli: Cli) -> Result<i32> {
             timeout_s,
             max_in_flight,
             snapshot_encoding,
+            synthetic_after,
         } => {
             if !(timeout_s.is_finite() && timeout_s > 0.0) {
                 bail!("--timeout-s must be a positive number of seconds, got {timeout_s}");
@@ -340,6 +357,7 @@ pub fn run(cli: Cli) -> Result<i32> {
                 timeout: std::time::Duration::from_secs_f64(timeout_s),
                 max_in_flight,
                 snapshot_encoding: parse_name("--snapshot-encoding", &snapshot_encoding)?,
+                synthetic_after,
             };
             return group::actor_group(&a);
         }

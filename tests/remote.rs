@@ -421,3 +421,20 @@ fn tls_admits_only_this_runs_certificates() {
         assert!(!out.status.success() && err.contains(says), "{args:?}: {err}");
     }
 }
+
+/// `--synthetic-after N`: the group's actor steps physics for N rounds, then sends them again
+/// without stepping, and the run trains on them to its budget.
+#[test]
+fn a_synthetic_group_replays_its_recorded_rounds() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
+    let (mut learner, connect, join) = remote_learner(&dir, "tcp", 40_000);
+    let join = [join, vec!["--synthetic-after".into(), "3".into()]].concat();
+    let mut group = spawn_group_via(&[], &gdir, &connect, 1, &join);
+    both_finish(&mut learner, &mut group, &dir, &gdir);
+    let ck = newest(&dir);
+    assert!(ck.counters.env_steps >= 40_000 && ck.counters.reacher_updates > 0, "{:?}", ck.counters);
+    assert_eq!(ck.counters.dropped_mismatch, 0, "replayed fragments are valid");
+    let log = read(gdir.join("actor-0.log"));
+    assert!(log.contains("replaying the recorded rounds") && log.contains("rounds=3"), "{log}");
+}

@@ -31,6 +31,10 @@ pub struct ActorArgs {
     /// πR fragments this actor may have sent that the learner has not taken yet; a new round
     /// of `envs` fragments starts only when it fits (`run.max_in_flight`).
     pub max_in_flight: usize,
+    /// A synthetic actor (`goalrl actors --synthetic-after N`): after N rounds of real rollout
+    /// it sends those rounds' fragments and episodes again, in turn, without stepping physics,
+    /// under the same flow control; for finding where one learner saturates.
+    pub replay_after: Option<u64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -53,6 +57,8 @@ struct FragmentSink<'a, S: iceoryx2::service::Service> {
     sent: u64,
     stats: Vec<EpisodeStats>,
     error: Option<String>,
+    /// While a synthetic actor records: each πS fragment sent, by environment.
+    recorded: Option<Vec<(u32, Vec<f32>)>>,
 }
 
 impl<'a, S: iceoryx2::service::Service> FragmentSink<'a, S> {
@@ -78,7 +84,16 @@ impl<'a, S: iceoryx2::service::Service> FragmentSink<'a, S> {
             seq: 0,
         };
         let samples = (0..envs).map(|_| None).collect();
-        Self { publisher, samples, header, len: sl.len(), sent: 0, stats: Vec::new(), error: None }
+        Self {
+            publisher,
+            samples,
+            header,
+            len: sl.len(),
+            sent: 0,
+            stats: Vec::new(),
+            error: None,
+            recorded: None,
+        }
     }
 }
 
@@ -98,6 +113,9 @@ impl<S: iceoryx2::service::Service> Sink for FragmentSink<'_, S> {
 
     fn setter_done(&mut self, env: usize) {
         if let Some(s) = self.samples[env].take() {
+            if let Some(r) = &mut self.recorded {
+                r.push((env as u32, s.payload().to_vec()));
+            }
             if let Err(e) = s.send() {
                 self.error = Some(format!("sending a πS fragment: {e:?}"));
             }
@@ -142,6 +160,7 @@ pub fn run<S: iceoryx2::service::Service>(
     let mut sink = FragmentSink::new(&setter_pub, envs, sl, hash, args.actor_id, snap.version);
     rollout.start(&snap.params, snap.version, &mut sink);
     let mut reacher_sent = 0u64;
+    let mut recording = args.replay_after.map(|_| Recording { rounds: Vec::new(), steps: rl.t as u32 });
     let mut credits = Credits::default();
     credits.update(newest_ack(&acks_sub, args.actor_id)?, 0);
     let shutdown = || {
@@ -166,8 +185,33 @@ pub fn run<S: iceoryx2::service::Service>(
                 Room::AtOnce => {}
             }
         }
-        // ---- one fragment per environment, written in place into loaned samples
-        send_round(&mut rollout, &reacher_pub, &snap, reacher_sent, &mut sink)?;
+        // ---- one fragment per environment, written in place into loaned samples (or, for a
+        // synthetic actor past its recording, copied from it)
+        let round = reacher_sent / envs as u64;
+        match &mut recording {
+            Some(r) if args.replay_after.is_some_and(|n| round >= n) => {
+                if round == r.rounds.len() as u64 {
+                    tracing::info!(
+                        actor = args.actor_id,
+                        rounds = round,
+                        "synthetic: replaying the recorded rounds without physics"
+                    );
+                }
+                r.replay(round, &reacher_pub, &snap, reacher_sent, &mut sink)?;
+            }
+            Some(r) => {
+                sink.recorded = Some(Vec::new());
+                let bodies = send_round(&mut rollout, &reacher_pub, &snap, reacher_sent, &mut sink)?;
+                r.rounds.push(Round {
+                    reacher: bodies,
+                    setter: sink.recorded.take().unwrap_or_default(),
+                    stats: sink.stats.clone(),
+                });
+            }
+            None => {
+                send_round(&mut rollout, &reacher_pub, &snap, reacher_sent, &mut sink)?;
+            }
+        }
         reacher_sent += envs as u64;
         for st in sink.stats.drain(..) {
             let _ = stats_pub.send_copy(st);
@@ -241,38 +285,105 @@ fn handshake<S: iceoryx2::service::Service>(
         })?)
 }
 
-/// One πR fragment per environment, written in place into loaned samples and sent.
-fn send_round<S: iceoryx2::service::Service>(
-    rollout: &mut Rollout,
+/// `envs` loaned πR samples with their headers, for the round starting at `reacher_sent`.
+fn loan_round<S: iceoryx2::service::Service>(
     reacher_pub: &FragmentPublisher<S>,
+    (envs, len, steps): (usize, usize, u32),
     snap: &Snapshot,
     reacher_sent: u64,
     sink: &mut FragmentSink<S>,
-) -> Result<(), ActorError> {
-    let rl = rollout.reacher_layout;
-    let mut samples = Vec::with_capacity(rollout.envs());
-    for env in 0..rollout.envs() {
-        let mut s = reacher_pub.loan_slice(rl.len()).map_err(|e| ActorError::Lost(format!("loan: {e:?}")))?;
+) -> Result<Vec<SampleMut<S, [f32], FragmentHeader>>, ActorError> {
+    let mut samples = Vec::with_capacity(envs);
+    for env in 0..envs {
+        let mut s = reacher_pub.loan_slice(len).map_err(|e| ActorError::Lost(format!("loan: {e:?}")))?;
         *s.user_header_mut() = FragmentHeader {
             kind: KIND_REACHER,
             env: env as u32,
             policy_version: snap.version,
-            steps: rl.t as u32,
-            len: rl.len() as u32,
+            steps,
+            len: len as u32,
             seq: reacher_sent + env as u64,
             ..sink.header
         };
         samples.push(s);
     }
     sink.header.policy_version = snap.version;
-    {
-        let mut bodies: Vec<&mut [f32]> = samples.iter_mut().map(|s| s.payload_mut()).collect();
-        rollout.fragment(&snap.params, snap.version, &mut bodies, sink);
-    }
+    Ok(samples)
+}
+
+fn send_all<S: iceoryx2::service::Service>(
+    samples: Vec<SampleMut<S, [f32], FragmentHeader>>,
+) -> Result<(), ActorError> {
     for s in samples {
         s.send().map_err(|e| ActorError::Lost(format!("sending a πR fragment: {e:?}")))?;
     }
     Ok(())
+}
+
+/// One πR fragment per environment, written in place into loaned samples and sent; returns
+/// copies of the bodies while a synthetic actor records (`sink.recorded`).
+fn send_round<S: iceoryx2::service::Service>(
+    rollout: &mut Rollout,
+    reacher_pub: &FragmentPublisher<S>,
+    snap: &Snapshot,
+    reacher_sent: u64,
+    sink: &mut FragmentSink<S>,
+) -> Result<Vec<Vec<f32>>, ActorError> {
+    let rl = rollout.reacher_layout;
+    let shape = (rollout.envs(), rl.len(), rl.t as u32);
+    let mut samples = loan_round(reacher_pub, shape, snap, reacher_sent, sink)?;
+    {
+        let mut bodies: Vec<&mut [f32]> = samples.iter_mut().map(|s| s.payload_mut()).collect();
+        rollout.fragment(&snap.params, snap.version, &mut bodies, sink);
+    }
+    let copies = match sink.recorded {
+        Some(_) => samples.iter().map(|s| s.payload().to_vec()).collect(),
+        None => Vec::new(),
+    };
+    send_all(samples)?;
+    Ok(copies)
+}
+
+/// What a synthetic actor sent in one round of real rollout.
+struct Round {
+    reacher: Vec<Vec<f32>>,
+    /// πS fragments completed in the round, by environment.
+    setter: Vec<(u32, Vec<f32>)>,
+    stats: Vec<EpisodeStats>,
+}
+
+/// A synthetic actor's recorded rounds ([`ActorArgs::replay_after`]).
+struct Recording {
+    rounds: Vec<Round>,
+    /// Env steps per πR fragment.
+    steps: u32,
+}
+
+impl Recording {
+    /// Sends recorded round `round mod N` again under the current policy version and the next
+    /// sequence numbers, as the real round would have been.
+    fn replay<S: iceoryx2::service::Service>(
+        &self,
+        round: u64,
+        reacher_pub: &FragmentPublisher<S>,
+        snap: &Snapshot,
+        reacher_sent: u64,
+        sink: &mut FragmentSink<S>,
+    ) -> Result<(), ActorError> {
+        let r = &self.rounds[(round % self.rounds.len() as u64) as usize];
+        let shape = (r.reacher.len(), r.reacher[0].len(), self.steps);
+        let mut samples = loan_round(reacher_pub, shape, snap, reacher_sent, sink)?;
+        for (s, body) in samples.iter_mut().zip(&r.reacher) {
+            s.payload_mut().copy_from_slice(body);
+        }
+        send_all(samples)?;
+        for (env, body) in &r.setter {
+            sink.setter_body(*env as usize).copy_from_slice(body);
+            sink.setter_done(*env as usize);
+        }
+        sink.stats.extend_from_slice(&r.stats);
+        Ok(())
+    }
 }
 
 /// How a round got room under flow control.

@@ -210,6 +210,8 @@ pub(crate) struct Spawner<'a> {
     pub(crate) deterministic: bool,
     /// Passed to each actor as `--max-in-flight` (remote groups).
     pub(crate) max_in_flight: Option<usize>,
+    /// Passed to each actor as `--replay-after` (synthetic groups).
+    pub(crate) replay_after: Option<u64>,
 }
 
 impl Spawner<'_> {
@@ -274,6 +276,9 @@ impl Spawner<'_> {
         c.args(["--actor-id", &self.actor_id(i).to_string()]).stdout(log()?).stderr(log()?);
         if let Some(m) = self.max_in_flight {
             c.args(["--max-in-flight", &m.to_string()]);
+        }
+        if let Some(n) = self.replay_after {
+            c.args(["--replay-after", &n.to_string()]);
         }
         c.spawn().with_context(|| format!("starting actor {}", self.actor_id(i)))
     }

@@ -36,6 +36,8 @@ pub struct GroupArgs {
     pub max_in_flight: Option<usize>,
     /// How parameter snapshots cross the network (`--snapshot-encoding`).
     pub snapshot_encoding: SnapshotEncoding,
+    /// A synthetic group's rounds of real rollout before its actors replay them.
+    pub synthetic_after: Option<u64>,
 }
 
 /// A remote actor's in-flight allowance, in multiples of the run's. Measured on loopback
@@ -123,6 +125,7 @@ async fn group_async(a: &GroupArgs, args: &ConnectArgs, session: &zenoh::Session
         first_actor: 0,
         deterministic: false,
         max_in_flight: None,
+        replay_after: a.synthetic_after,
     };
     let mut sup = Supervisor::new(spawner)?;
     let mut traffic = Traffic::default();

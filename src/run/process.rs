@@ -73,6 +73,7 @@ pub fn actor_process(
     config: Option<&Path>,
     deterministic: bool,
     max_in_flight: Option<usize>,
+    replay_after: Option<u64>,
 ) -> Result<i32> {
     // Fault injection for the supervisor's tests: an actor that can never start.
     if std::env::var_os(FAULT_ACTOR_START).is_some() {
@@ -83,7 +84,8 @@ pub fn actor_process(
     let s = setup(&config, run_id)?;
     let ro = rollout(&config, s.agent.clone(), actor_id)?;
     let stop = stop_on_signals();
-    let args = actor_args(&config, &s, run_id, actor_id, deterministic, max_in_flight)?;
+    let mut args = actor_args(&config, &s, run_id, actor_id, deterministic, max_in_flight)?;
+    args.replay_after = replay_after;
     match goalrl_actor::worker::run::<iceoryx2::service::ipc::Service>(ro, &args, &stop) {
         Ok(_) => Ok(exit::OK),
         Err(e @ ActorError::Mismatch(_)) => {

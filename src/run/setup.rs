@@ -145,6 +145,7 @@ pub(crate) fn actor_args(
         connect_timeout: connect_timeout(config),
         deterministic,
         max_in_flight: max_in_flight.unwrap_or(config.run.max_in_flight),
+        replay_after: None,
     })
 }
 

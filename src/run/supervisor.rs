@@ -204,6 +204,7 @@ async fn supervise_async(a: &RunArgs) -> Result<i32> {
         first_actor: 0,
         deterministic: *deterministic,
         max_in_flight: None,
+        replay_after: None,
     };
     let mut sup = Supervisor::new(spawner)?;
     if let Some((l, slots)) = listen {
