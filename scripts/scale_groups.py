@@ -10,7 +10,7 @@ lag, and the bytes per env step both ways.
 
     scripts/scale_groups.py "1 2 4 8 16" [--seconds 60] [--record 50] [--config FILE]
 
-Runs go to runs/i24/scale-gG (and scale-gG.K for group K); a Markdown table is printed.
+Runs go to runs/i24/scale-CONFIG-gG (and .K for group K); a Markdown table is printed.
 """
 import argparse
 import csv
@@ -45,7 +45,8 @@ def rows(path):
 
 
 def run(groups, a, port):
-    d = os.path.join("runs/i24", f"scale-g{groups}")
+    stem = os.path.splitext(os.path.basename(a.config))[0]
+    d = os.path.join("runs/i24", f"scale-{stem}-g{groups}")
     for p in [d] + [f"{d}.{k}" for k in range(groups)]:
         shutil.rmtree(p, ignore_errors=True)
     os.makedirs("runs/i24", exist_ok=True)

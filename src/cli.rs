@@ -313,15 +313,14 @@ pub fn run(cli: Cli) -> Result<i32> {
         }
         Command::Actor { run_dir, run_id, actor_id, config, deterministic, max_in_flight, replay_after } => {
             let config = config.as_deref();
-            let (flight, replay) = (max_in_flight, replay_after);
             return process::actor_process(
                 &run_dir,
                 &run_id,
                 actor_id,
                 config,
                 deterministic,
-                flight,
-                replay,
+                max_in_flight,
+                replay_after,
             );
         }
         #[cfg(feature = "remote")]

@@ -91,6 +91,11 @@ fn slurm_script_runs_the_learner_on_the_first_node_and_a_group_on_each_other() {
         assert!(steps > 0, "group {node} sent no env steps; slurm.sh's log:\n{log}");
     }
     assert_eq!(read(run.join("gateway.log")).matches("remote actor group admitted").count(), 2);
+    // Over TLS by default, with the run's own certificates.
+    assert!(
+        run.join("tls/actor-host/actor.key").exists()
+            && !read(run.join("gateway.log")).contains("clear text")
+    );
 
     // Outside an allocation it says so.
     let out =

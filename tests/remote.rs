@@ -86,6 +86,14 @@ fn both_finish(learner: &mut Guard, group: &mut Guard, dir: &Path, gdir: &Path) 
     assert!(status.success(), "group: {status}; its log:\n{}", read(gdir.with_extension("log")));
 }
 
+/// A rogue TCP peer: 4 KiB of noise to `port`, then gone.
+fn garbage(port: u16) {
+    use std::io::Write;
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    let noise: Vec<u8> = (0..4096u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    let _ = s.write_all(&noise);
+}
+
 fn trained_steps(dir: &Path) -> u64 {
     let text = read(dir.join("metrics.csv"));
     let col = text.lines().next().and_then(|h| h.split(',').position(|c| c == "env_steps"));
@@ -188,7 +196,9 @@ fn a_wrong_secret_is_refused_and_rogue_messages_are_dropped() {
         read(dir.join("gateway.log")).contains("refused a remote actor group: wrong secret")
     });
 
-    // A rogue peer: fragments under a token nobody was given, a garbage join request.
+    // A rogue TCP peer sending noise, and one speaking Zenoh: fragments under a token nobody
+    // was given, a garbage join request.
+    garbage(port);
     use zenoh::Wait;
     let mut c = zenoh::Config::default();
     c.insert_json5("mode", "\"client\"").unwrap();
@@ -203,6 +213,8 @@ fn a_wrong_secret_is_refused_and_rogue_messages_are_dropped() {
     let bytes = reply.result().unwrap().payload().to_bytes().into_owned();
     assert!(String::from_utf8_lossy(&bytes).contains("join request"), "refused, naming the request");
     drop(rogue);
+    let before = trained_steps(&dir);
+    wait_for("training after the rogue peers", Duration::from_secs(30), || trained_steps(&dir) > before);
 
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(learner.0.id() as i32, libc::SIGINT) };
@@ -382,18 +394,11 @@ fn tls_admits_only_this_runs_certificates() {
     }
     // Garbage on the port, before and while the run's own group trains.
     let port: u16 = connect.rsplit(':').next().unwrap().parse().unwrap();
-    let garbage = || {
-        use std::io::Write;
-        let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
-        let _ = s.write_all(
-            &(0..4096u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect::<Vec<_>>(),
-        );
-    };
-    garbage();
+    garbage(port);
     let gdir = tmp.path().join("group");
     let mut group = spawn_group_via(&[], &gdir, &connect, 2, &join);
     wait_for("training from the run's own group", Duration::from_secs(60), || trained_steps(&dir) > 0);
-    garbage();
+    garbage(port);
     both_finish(&mut learner, &mut group, &dir, &gdir);
 
     let ck = newest(&dir);

@@ -7,6 +7,9 @@
 //! two. So a host's actors share one network session, one copy of each parameter snapshot and
 //! the flow control of local actors; nothing in the hot loops knows about the network.
 //!
+//! A `tls/` locator puts the session on TLS with mutual authentication by the run's own CA
+//! ([`tls`]): only a host with the run's client certificate gets as far as the join below.
+//!
 //! # Keys (all under `goalrl/`)
 //! - `join` (queryable): a [`wire::JoinRequest`] with the run's secret → [`wire::JoinReply`].
 //! - `params` (queryable): a [`wire::ParamsRequest`] → the newest snapshot if newer. Groups pull,

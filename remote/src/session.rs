@@ -43,14 +43,15 @@ fn secure(
 fn endpoint(e: &str) -> Result<String, GatewayError> {
     if !e.contains('/') {
         return Err(GatewayError::Zenoh(format!(
-            "endpoint `{e}` is not a Zenoh locator: give e.g. tcp/0.0.0.0:7447 or tcp/HOST:7447"
+            "endpoint `{e}` is not a Zenoh locator: give e.g. tls/0.0.0.0:7447 or tcp/HOST:7447"
         )));
     }
-    Ok(serde_json_string(e))
+    Ok(format!("[{}]", json_string(e)))
 }
 
-fn serde_json_string(s: &str) -> String {
-    format!("[\"{}\"]", s.replace('\\', "\\\\").replace('"', "\\\""))
+/// `s` as a JSON5 string.
+pub(crate) fn json_string(s: &str) -> String {
+    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
 }
 
 /// The learner side: accepts remote groups on `listen`; a `tls/` locator with the certificates of

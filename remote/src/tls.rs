@@ -154,7 +154,7 @@ fn settings(ca: PathBuf, pairs: [(&str, PathBuf); 2]) -> Result<Vec<(String, Str
             return Err(err(format!("no {} (needed for TLS)", path.display())));
         }
         let s = path.to_str().ok_or_else(|| err(format!("{} is not UTF-8", path.display())))?;
-        out.push((key.into(), format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))));
+        out.push((key.into(), crate::session::json_string(s)));
     }
     Ok(out)
 }

@@ -11,10 +11,12 @@
 //! - [`children`]: how each child process is started, and the restart budgets.
 //! - [`periodic_eval`]: `run.eval_every_s`, the newest checkpoint evaluated into `eval.csv`.
 //! - `group`: `goalrl actors --connect`, a remote host's actor group, and `secret`: the run's
-//!   secret for remote groups (both with the `remote` feature, on by default).
+//!   secret and TLS credentials for remote groups (both with the `remote` feature, on by
+//!   default).
 //!
 //! Imports run one way: `train` and `group` use `supervisor`, which uses `children`,
-//! `periodic_eval` and `process`; `process` uses `setup` and `secret`; nothing imports back up.
+//! `periodic_eval` and `process`; `periodic_eval` uses `process`'s CPU clocks; `process` uses
+//! `setup` and `secret`; nothing imports back up.
 
 pub mod children;
 /// What a build without the `remote` feature says when asked for remote actors.
