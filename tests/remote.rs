@@ -78,6 +78,18 @@ fn spawn_group(dir: &Path, port: u16, count: usize, secret: &Path) -> Guard {
     spawn_group_via(&[], dir, &format!("tcp/127.0.0.1:{port}"), count, &join)
 }
 
+/// A remote-only run of `steps` on tcp fed by one group of `count` actors with the `extra`
+/// flags, to its end: the temporary directory, the learner's and the group's run directories.
+fn one_group_run(steps: u64, count: usize, extra: &[&str]) -> (tempfile::TempDir, PathBuf, PathBuf) {
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
+    let (mut learner, connect, join) = remote_learner(&dir, "tcp", steps);
+    let join = [join, extra.iter().map(|f| f.to_string()).collect()].concat();
+    let mut group = spawn_group_via(&[], &gdir, &connect, count, &join);
+    both_finish(&mut learner, &mut group, &dir, &gdir);
+    (tmp, dir, gdir)
+}
+
 /// The learner finishes its budget and the group stops with it, both cleanly.
 fn both_finish(learner: &mut Guard, group: &mut Guard, dir: &Path, gdir: &Path) {
     let status = learner.exit_within(Duration::from_secs(180), "the run did not finish");
@@ -103,11 +115,7 @@ fn trained_steps(dir: &Path) -> u64 {
 
 #[test]
 fn remote_actors_alone_train_a_run_over_zenoh() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
-    let (mut learner, connect, join) = remote_learner(&dir, "tcp", 20_000);
-    let mut group = spawn_group_via(&[], &gdir, &connect, 2, &join);
-    both_finish(&mut learner, &mut group, &dir, &gdir);
+    let (_tmp, dir, gdir) = one_group_run(20_000, 2, &[]);
 
     let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 20_000, "{:?}", ck.counters);
@@ -140,12 +148,7 @@ fn remote_actors_alone_train_a_run_over_zenoh() {
 /// parameter, against 4), counted the same at both ends.
 #[test]
 fn a_group_on_bf16_snapshots_trains_on_half_the_bytes() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
-    let (mut learner, connect, join) = remote_learner(&dir, "tcp", 20_000);
-    let join = [join, vec!["--snapshot-encoding".into(), "bf16".into()]].concat();
-    let mut group = spawn_group_via(&[], &gdir, &connect, 1, &join);
-    both_finish(&mut learner, &mut group, &dir, &gdir);
+    let (_tmp, dir, gdir) = one_group_run(20_000, 1, &["--snapshot-encoding", "bf16"]);
     let secret = dir.join("secret");
     let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 20_000 && ck.counters.setter_updates > 0, "{:?}", ck.counters);
@@ -431,12 +434,7 @@ fn tls_admits_only_this_runs_certificates() {
 /// without stepping, and the run trains on them to its budget.
 #[test]
 fn a_synthetic_group_replays_its_recorded_rounds() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (dir, gdir) = (tmp.path().join("learner"), tmp.path().join("group"));
-    let (mut learner, connect, join) = remote_learner(&dir, "tcp", 40_000);
-    let join = [join, vec!["--synthetic-after".into(), "3".into()]].concat();
-    let mut group = spawn_group_via(&[], &gdir, &connect, 1, &join);
-    both_finish(&mut learner, &mut group, &dir, &gdir);
+    let (_tmp, dir, gdir) = one_group_run(40_000, 1, &["--synthetic-after", "3"]);
     let ck = newest(&dir);
     assert!(ck.counters.env_steps >= 40_000 && ck.counters.reacher_updates > 0, "{:?}", ck.counters);
     assert_eq!(ck.counters.dropped_mismatch, 0, "replayed fragments are valid");
