@@ -160,7 +160,7 @@ pub fn run<S: iceoryx2::service::Service>(
     let mut sink = FragmentSink::new(&setter_pub, envs, sl, hash, args.actor_id, snap.version);
     rollout.start(&snap.params, snap.version, &mut sink);
     let mut reacher_sent = 0u64;
-    let mut recording = args.replay_after.map(|_| Recording { rounds: Vec::new(), steps: rl.t as u32 });
+    let mut recording = args.replay_after.map(|after| Recording::new(after, rl.t));
     let mut credits = Credits::default();
     credits.update(newest_ack(&acks_sub, args.actor_id)?, 0);
     let shutdown = || {
@@ -187,31 +187,7 @@ pub fn run<S: iceoryx2::service::Service>(
         }
         // ---- one fragment per environment, written in place into loaned samples (or, for a
         // synthetic actor past its recording, copied from it)
-        let round = reacher_sent / envs as u64;
-        match &mut recording {
-            Some(r) if args.replay_after.is_some_and(|n| round >= n) => {
-                if round == r.rounds.len() as u64 {
-                    tracing::info!(
-                        actor = args.actor_id,
-                        rounds = round,
-                        "synthetic: replaying the recorded rounds without physics"
-                    );
-                }
-                r.replay(round, &reacher_pub, &snap, reacher_sent, &mut sink)?;
-            }
-            Some(r) => {
-                sink.recorded = Some(Vec::new());
-                let bodies = send_round(&mut rollout, &reacher_pub, &snap, reacher_sent, &mut sink)?;
-                r.rounds.push(Round {
-                    reacher: bodies,
-                    setter: sink.recorded.take().unwrap_or_default(),
-                    stats: sink.stats.clone(),
-                });
-            }
-            None => {
-                send_round(&mut rollout, &reacher_pub, &snap, reacher_sent, &mut sink)?;
-            }
-        }
+        next_round(recording.as_mut(), &mut rollout, &reacher_pub, &snap, reacher_sent, &mut sink)?;
         reacher_sent += envs as u64;
         for st in sink.stats.drain(..) {
             let _ = stats_pub.send_copy(st);
@@ -344,6 +320,21 @@ fn send_round<S: iceoryx2::service::Service>(
     Ok(copies)
 }
 
+/// The round starting at `reacher_sent`: stepped, or for a synthetic actor recorded or replayed.
+fn next_round<S: iceoryx2::service::Service>(
+    recording: Option<&mut Recording>,
+    rollout: &mut Rollout,
+    reacher_pub: &FragmentPublisher<S>,
+    snap: &Snapshot,
+    reacher_sent: u64,
+    sink: &mut FragmentSink<S>,
+) -> Result<(), ActorError> {
+    match recording {
+        Some(r) => r.round(rollout, reacher_pub, snap, reacher_sent, sink),
+        None => send_round(rollout, reacher_pub, snap, reacher_sent, sink).map(|_| ()),
+    }
+}
+
 /// What a synthetic actor sent in one round of real rollout.
 struct Round {
     reacher: Vec<Vec<f32>>,
@@ -354,12 +345,42 @@ struct Round {
 
 /// A synthetic actor's recorded rounds ([`ActorArgs::replay_after`]).
 struct Recording {
+    /// Rounds of real rollout to record before replaying them.
+    after: u64,
     rounds: Vec<Round>,
     /// Env steps per πR fragment.
     steps: u32,
 }
 
 impl Recording {
+    fn new(after: u64, steps: usize) -> Self {
+        Self { after, rounds: Vec::new(), steps: steps as u32 }
+    }
+
+    /// The round starting at `reacher_sent`: real (and recorded) while fewer than `after`
+    /// rounds are, then replayed.
+    fn round<S: iceoryx2::service::Service>(
+        &mut self,
+        rollout: &mut Rollout,
+        reacher_pub: &FragmentPublisher<S>,
+        snap: &Snapshot,
+        reacher_sent: u64,
+        sink: &mut FragmentSink<S>,
+    ) -> Result<(), ActorError> {
+        let round = reacher_sent / rollout.envs() as u64;
+        if (self.rounds.len() as u64) < self.after {
+            sink.recorded = Some(Vec::new());
+            let reacher = send_round(rollout, reacher_pub, snap, reacher_sent, sink)?;
+            let setter = sink.recorded.take().unwrap_or_default();
+            self.rounds.push(Round { reacher, setter, stats: sink.stats.clone() });
+            return Ok(());
+        }
+        if round == self.after {
+            tracing::info!(rounds = round, "synthetic: replaying the recorded rounds without physics");
+        }
+        self.replay(round, reacher_pub, snap, reacher_sent, sink)
+    }
+
     /// Sends recorded round `round mod N` again under the current policy version and the next
     /// sequence numbers, as the real round would have been.
     fn replay<S: iceoryx2::service::Service>(
