@@ -134,6 +134,21 @@ pub enum Command {
         #[arg(long)]
         synthetic_after: Option<u64>,
     },
+    /// Makes a run's secret and TLS credentials in DIR before the run starts, for launchers
+    /// that hand them out first (Kubernetes Secrets): the learner's side is DIR/secret and
+    /// DIR/tls/{ca.pem,learner.pem,learner.key}, the actor hosts' DIR/tls/actor-host; the CA's
+    /// key stays in DIR/tls/ca.key. Existing files are kept. With --actor-host, signs one more
+    /// actor-host folder with the CA of DIR (such a folder, or a run directory).
+    Credentials {
+        /// The folder to make them in.
+        dir: PathBuf,
+        /// Sign another actor-host folder here (e.g. one per host).
+        #[arg(long)]
+        actor_host: Option<PathBuf>,
+        /// Days that folder's certificate is valid.
+        #[arg(long, default_value_t = 365.0, requires = "actor_host")]
+        days: f64,
+    },
     /// The learner host's gateway for remote actors (started by `train --listen`).
     #[cfg(feature = "remote")]
     #[command(hide = true)]
@@ -329,7 +344,14 @@ pub fn run(cli: Cli) -> Result<i32> {
             return process::gateway_process(&a);
         }
         #[cfg(not(feature = "remote"))]
-        Command::Actors { .. } => bail!("{}", crate::run::NO_REMOTE),
+        Command::Actors { .. } | Command::Credentials { .. } => bail!("{}", crate::run::NO_REMOTE),
+        #[cfg(feature = "remote")]
+        Command::Credentials { dir, actor_host, days } => {
+            if !(days.is_finite() && days > 0.0 && days <= 36500.0) {
+                bail!("--days must be a number of days in (0, 36500], got {days}");
+            }
+            crate::run::secret::make_credentials(&dir, actor_host.as_deref(), days)?
+        }
         #[cfg(feature = "remote")]
         Command::Actors {
             connect,

@@ -154,23 +154,43 @@ fn kubernetes_manifests_agree_with_each_other_and_the_cli() {
         strings(&jc["args"]).iter().map(|a| a.replace("$(JOB_COMPLETION_INDEX)", "3")).collect();
     let cli = goalrl::cli::Cli::try_parse_from(strings(&jc["command"]).into_iter().chain(args))
         .unwrap_or_else(|e| panic!("the actors' command: {e}"));
-    let goalrl::cli::Command::Actors { connect, count, secret_file, group, .. } = cli.command else {
+    let goalrl::cli::Command::Actors { connect, count, credentials, group, .. } = cli.command else {
         panic!("the actors' command is not `goalrl actors`")
     };
     let expected = format!(
-        "tcp/{}:{}",
+        "tls/{}:{}",
         service["metadata"]["name"].as_str().unwrap(),
         service["spec"]["ports"][0]["port"]
     );
     assert_eq!(connect, expected, "the groups connect to the learner's Service");
     assert_eq!(group.as_deref(), Some("actors-3"), "a group is named after its index");
-    // Both pods mount the same Secret where their commands read it.
-    let secret_of = |spec: &serde_json::Value| {
-        spec["volumes"].as_array().unwrap().iter().find(|v| v["secret"].is_object()).unwrap()["secret"]["secretName"].clone()
+    // Each pod mounts its Secret where its command reads it, and kustomization.yaml says how
+    // `goalrl credentials`' files become those Secrets.
+    let kustomization = read(Path::new(ROOT).join("deploy/k8s/kustomization.yaml"));
+    let secret_mount = |spec: &serde_json::Value| {
+        let vol = spec["volumes"].as_array().unwrap().iter().find(|v| v["secret"].is_object()).unwrap();
+        let mounts = spec["containers"][0]["volumeMounts"].as_array().unwrap();
+        let mount = mounts.iter().find(|m| m["name"] == vol["name"]).expect("the Secret is mounted");
+        (
+            vol["secret"]["secretName"].as_str().unwrap().to_string(),
+            mount["mountPath"].as_str().unwrap().to_string(),
+        )
     };
-    assert_eq!(secret_of(&pod["spec"]), secret_of(&job["spec"]["template"]["spec"]));
-    let secret_file = secret_file.expect("the actors present the run's secret");
-    assert!(secret_file.starts_with("/secret"), "{}", secret_file.display());
+    let (learner_secret, learner_mount) = secret_mount(&pod["spec"]);
+    let (actor_secret, actor_mount) = secret_mount(&job["spec"]["template"]["spec"]);
+    assert!(strings(&container["args"])[0].contains(&format!("GOALRL_CREDENTIALS:-{learner_mount}}}")));
+    assert_eq!(credentials.expect("the actors present TLS credentials"), PathBuf::from(actor_mount));
+    for (name, from) in [
+        (learner_secret, "--from-file=creds/tls/learner.key"),
+        (actor_secret, "--from-file=creds/tls/actor-host"),
+    ] {
+        let line = kustomization
+            .lines()
+            .find(|l| l.contains(&format!("create secret generic {name} ")))
+            .unwrap_or_else(|| panic!("no `kubectl create secret generic {name}` in kustomization.yaml"));
+        assert!(line.contains(from), "{line}");
+    }
+    assert!(kustomization.contains("goalrl credentials creds"));
     // Each pod has shared memory for iceoryx2 beyond the default 64 MiB.
     for spec in [&pod["spec"], &job["spec"]["template"]["spec"]] {
         let c = &spec["containers"][0];
@@ -180,7 +200,6 @@ fn kubernetes_manifests_agree_with_each_other_and_the_cli() {
     let cfg = goalrl::config::Config::load(&Path::new(ROOT).join("deploy/k8s/config.toml"), &[]).unwrap();
     let brought = job["spec"]["parallelism"].as_u64().unwrap() as usize * count;
     assert!(cfg.run.remote_actors >= brought, "run.remote_actors {} < {brought}", cfg.run.remote_actors);
-    let kustomization = read(Path::new(ROOT).join("deploy/k8s/kustomization.yaml"));
     for file in ["learner.yaml", "actors.yaml", "config.toml"] {
         assert!(kustomization.contains(file), "kustomization.yaml lists {file}");
     }
@@ -199,7 +218,7 @@ fn learner_script(root: &Path, config: &Path, port: u16) -> Command {
         .env("PATH", path)
         .env("GOALRL_RUN_DIR", root.join("run"))
         .env("GOALRL_CONFIG", config)
-        .env("GOALRL_SECRET", root.join("k8s-secret"))
+        .env("GOALRL_CREDENTIALS", root.join("learner-tls"))
         .env("GOALRL_PORT", port.to_string())
         .env("GOALRL_IDLE", "0")
         .env("RUST_LOG", "info")
@@ -207,14 +226,35 @@ fn learner_script(root: &Path, config: &Path, port: u16) -> Command {
     sh
 }
 
-/// The learner's script starts the run with the Secret's value and trains it on a group run
-/// with the Job's own arguments, marks it DONE, and a restarted pod then neither trains again
+/// The learner's script starts the run with its Secret's secret and certificate (from
+/// `goalrl credentials`, as kustomization.yaml makes them), trains it on a group run with the
+/// Job's own arguments over TLS, marks it DONE, and a restarted pod then neither trains again
 /// nor fails.
 #[test]
 fn the_learner_pod_trains_marks_its_run_done_and_a_restart_leaves_it_done() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
-    std::fs::write(root.join("k8s-secret"), "k8s-test-secret-0123456789abcdef\n").unwrap();
+    let creds = root.join("creds");
+    let made = common::goalrl().arg("credentials").arg(&creds).output().unwrap();
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    // The group presents a folder signed for it alone by the same CA (`--actor-host`).
+    let host = root.join("host-0");
+    let signed = common::goalrl()
+        .arg("credentials")
+        .arg(&creds)
+        .arg("--actor-host")
+        .arg(&host)
+        .args(["--days", "2"])
+        .output()
+        .unwrap();
+    assert!(signed.status.success(), "{}", String::from_utf8_lossy(&signed.stderr));
+    assert_ne!(read(host.join("actor.pem")), read(creds.join("tls/actor-host/actor.pem")));
+    // The learner's Secret: the four files kustomization.yaml's command puts in it.
+    let learner_tls = root.join("learner-tls");
+    std::fs::create_dir(&learner_tls).unwrap();
+    for f in ["secret", "tls/ca.pem", "tls/learner.pem", "tls/learner.key"] {
+        std::fs::copy(creds.join(f), learner_tls.join(Path::new(f).file_name().unwrap())).unwrap();
+    }
     // deploy/k8s/config.toml with a budget of 20 000 steps and the tests' small batches.
     let mut doc: toml::Table = read(Path::new(ROOT).join("deploy/k8s/config.toml")).parse().unwrap();
     let run = doc.get_mut("run").unwrap().as_table_mut().unwrap();
@@ -229,7 +269,14 @@ fn the_learner_pod_trains_marks_its_run_done_and_a_restart_leaves_it_done() {
     let mut learner = Guard(child);
     let dir: PathBuf = root.join("run");
     wait_for("the run's secret", Duration::from_secs(30), || dir.join("secret").exists());
-    assert_eq!(read(dir.join("secret")), read(root.join("k8s-secret")), "the run uses the Secret's value");
+    assert_eq!(read(dir.join("secret")), read(creds.join("secret")), "the run uses the Secret's value");
+    wait_for("the run's certificate", Duration::from_secs(30), || dir.join("tls/learner.key").exists());
+    assert_eq!(
+        read(dir.join("tls/ca.pem")),
+        read(creds.join("tls/ca.pem")),
+        "the run trusts the credentials' CA"
+    );
+    assert!(!dir.join("tls/ca.key").exists(), "the CA's key stays out of the cluster");
     // One group, as a Job pod runs it, its paths and the learner's address on this host.
     let job = manifests("actors.yaml");
     let jc = &of_kind(&job, "Job")["spec"]["template"]["spec"]["containers"][0];
@@ -237,8 +284,8 @@ fn the_learner_pod_trains_marks_its_run_done_and_a_restart_leaves_it_done() {
         .iter()
         .map(|a| {
             a.replace("$(JOB_COMPLETION_INDEX)", "0")
-                .replace("tcp/goalrl-learner:7447", &format!("tcp/127.0.0.1:{port}"))
-                .replace("/secret/secret", root.join("k8s-secret").to_str().unwrap())
+                .replace("tls/goalrl-learner:7447", &format!("tls/127.0.0.1:{port}"))
+                .replace("/credentials", host.to_str().unwrap())
                 .replace("/work/group", root.join("group").to_str().unwrap())
         })
         .collect();

@@ -27,11 +27,12 @@ spec:
           args:
             - actors
             - --connect
-            - tcp/goalrl-learner:7447
+            - tls/goalrl-learner:7447
             - --count
             - "2"
-            - --secret-file
-            - /secret/secret
+            # The Secret goalrl-actor-host: a copy of `goalrl credentials`' tls/actor-host.
+            - --credentials
+            - /credentials
             - --group
             - actors-$(JOB_COMPLETION_INDEX)
             - --run-dir
@@ -47,12 +48,12 @@ spec:
           resources:
             requests: {cpu: "2", memory: 1Gi}
           volumeMounts:
-            - {name: secret, mountPath: /secret, readOnly: true}
+            - {name: credentials, mountPath: /credentials, readOnly: true}
             - {name: work, mountPath: /work}
             - {name: shm, mountPath: /dev/shm}
       volumes:
-        - name: secret
-          secret: {secretName: goalrl-secret, defaultMode: 0400}
+        - name: credentials
+          secret: {secretName: goalrl-actor-host, defaultMode: 0400}
         - name: work
           emptyDir: {}
         - name: shm

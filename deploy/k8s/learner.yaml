@@ -40,18 +40,26 @@ spec:
           # Start the run, or resume it after a restart; once its budget is spent, mark it
           # DONE and idle, so that the pod is not restarted into a spent budget and the
           # volume can be read (kubectl cp goalrl-learner-...:/runs/run ./run).
-          # GOALRL_RUN_DIR, GOALRL_CONFIG, GOALRL_SECRET and GOALRL_IDLE are for tests/deploy.rs.
+          # The run's secret and learner certificate come from the Secret goalrl-learner-tls
+          # (made by `goalrl credentials`, see kustomization.yaml), so that the actors' Secret
+          # is signed by the same CA; the CA's key is not in the cluster.
+          # GOALRL_RUN_DIR, GOALRL_CONFIG, GOALRL_CREDENTIALS and GOALRL_IDLE are for tests/deploy.rs.
           args:
             - |
               set -eu
               dir="${GOALRL_RUN_DIR:-/runs/run}"
               config="${GOALRL_CONFIG:-/config/config.toml}"
-              secret="${GOALRL_SECRET:-/secret/secret}"
-              listen="tcp/0.0.0.0:${GOALRL_PORT:-7447}"
+              creds="${GOALRL_CREDENTIALS:-/credentials}"
+              listen="tls/0.0.0.0:${GOALRL_PORT:-7447}"
               idle() { if [ "${GOALRL_IDLE:-1}" = 1 ]; then exec sleep infinity; fi; exit 0; }
               mkdir -p "$dir"
               if [ -f "$dir/DONE" ]; then echo "goalrl: $dir is done; idling"; idle; fi
-              [ -f "$dir/secret" ] || install -m 600 "$secret" "$dir/secret"
+              [ -f "$dir/secret" ] || install -m 600 "$creds/secret" "$dir/secret"
+              if [ ! -f "$dir/tls/learner.key" ]; then
+                install -d -m 700 "$dir/tls"
+                install -m 644 "$creds/ca.pem" "$creds/learner.pem" "$dir/tls/"
+                install -m 600 "$creds/learner.key" "$dir/tls/"
+              fi
               if ls "$dir"/checkpoints/ckpt-*.bin > /dev/null 2>&1; then
                 set -- train --resume "$dir" --actors 0 --listen "$listen"
               else
@@ -72,7 +80,7 @@ spec:
           volumeMounts:
             - {name: runs, mountPath: /runs}
             - {name: config, mountPath: /config, readOnly: true}
-            - {name: secret, mountPath: /secret, readOnly: true}
+            - {name: credentials, mountPath: /credentials, readOnly: true}
             # iceoryx2 (learner ↔ gateway) needs more shared memory than a pod's default 64 MiB.
             - {name: shm, mountPath: /dev/shm}
       volumes:
@@ -80,8 +88,8 @@ spec:
           persistentVolumeClaim: {claimName: goalrl-runs}
         - name: config
           configMap: {name: goalrl-config}
-        - name: secret
-          secret: {secretName: goalrl-secret, defaultMode: 0400}
+        - name: credentials
+          secret: {secretName: goalrl-learner-tls, defaultMode: 0400}
         - name: shm
           emptyDir: {medium: Memory, sizeLimit: 1Gi}
 ---

@@ -96,11 +96,16 @@ fn ca_issuer(tls_dir: &Path) -> Result<Issuer<'static, KeyPair>, GatewayError> {
 
 /// Makes the run's CA, the learner's certificate and the actor hosts' folder in
 /// `run_dir/tls` (with a copy of the run's `secret`), unless they exist; returns the actor
-/// hosts' folder.
+/// hosts' folder. A learner certificate made elsewhere (`goalrl credentials`, installed from a
+/// Kubernetes Secret) is kept as it is: a missing actor-host folder is signed again only where
+/// the CA's key is at hand, and never with a new CA.
 pub fn ensure_run_credentials(run_dir: &Path, secret: &Path) -> Result<PathBuf, GatewayError> {
     let dir = run_dir.join(RUN_DIR);
     let actor_dir = dir.join(ACTOR_HOST_DIR);
-    if dir.join("learner.key").exists() && actor_dir.join("actor.key").exists() {
+    if dir.join("learner.key").exists() {
+        if !actor_dir.join("actor.key").exists() && dir.join("ca.key").exists() {
+            issue_actor_credentials(&dir, &actor_dir, SystemTime::now() + VALIDITY, secret)?;
+        }
         return Ok(actor_dir);
     }
     private_dir(&dir)?;
@@ -216,6 +221,32 @@ mod tests {
         issue_actor_credentials(&dir, &out, SystemTime::now() + VALIDITY, &secret).unwrap();
         assert_ne!(std::fs::read(out.join("actor.pem")).unwrap(), before);
         assert!(connect_settings(&out).is_ok() && listen_settings(&dir).is_ok());
+        // A lost actor-host folder is signed again by the same CA; the learner's files stay.
+        let (ca, learner) =
+            (std::fs::read(dir.join("ca.pem")).unwrap(), std::fs::read(dir.join("learner.pem")).unwrap());
+        std::fs::remove_dir_all(&actor).unwrap();
+        ensure_run_credentials(tmp.path(), &secret).unwrap();
+        assert!(connect_settings(&actor).is_ok());
+        assert_eq!(std::fs::read(actor.join("ca.pem")).unwrap(), ca);
+        assert_eq!(std::fs::read(dir.join("learner.pem")).unwrap(), learner);
+    }
+
+    /// A learner installed without the CA's key (a Kubernetes Secret) keeps its certificate and
+    /// gets no new CA.
+    #[test]
+    fn a_learner_certificate_without_its_ca_key_is_kept() {
+        let tmp = tempfile::tempdir().unwrap();
+        let secret = tmp.path().join("secret");
+        std::fs::write(&secret, "s3cret\n").unwrap();
+        ensure_run_credentials(tmp.path(), &secret).unwrap();
+        let dir = tmp.path().join(RUN_DIR);
+        std::fs::remove_file(dir.join("ca.key")).unwrap();
+        std::fs::remove_dir_all(dir.join(ACTOR_HOST_DIR)).unwrap();
+        let ca = std::fs::read(dir.join("ca.pem")).unwrap();
+        ensure_run_credentials(tmp.path(), &secret).unwrap();
+        assert_eq!(std::fs::read(dir.join("ca.pem")).unwrap(), ca);
+        assert!(!dir.join("ca.key").exists() && !dir.join(ACTOR_HOST_DIR).exists());
+        assert!(listen_settings(&dir).is_ok());
     }
 
     #[test]

@@ -34,6 +34,28 @@ pub fn ensure_join(run_dir: &Path, locator: &str) -> Result<()> {
     Ok(())
 }
 
+/// `goalrl credentials DIR`: what `ensure_join` makes for a `tls/` run, made ahead of it in
+/// `dir`; prints which files go to the learner and which to the actor hosts. With
+/// `actor_host`, signs that folder with `dir`'s CA instead, valid for `days`.
+pub fn make_credentials(dir: &Path, actor_host: Option<&Path>, days: f64) -> Result<()> {
+    if let Some(out) = actor_host {
+        let tls = dir.join(goalrl_remote::tls::RUN_DIR);
+        let until = std::time::SystemTime::now() + std::time::Duration::from_secs_f64(days * 86400.0);
+        goalrl_remote::tls::issue_actor_credentials(&tls, out, until, &dir.join("secret"))
+            .with_context(|| format!("signing {} with the CA of {}", out.display(), dir.display()))?;
+        println!("actor hosts: {} (goalrl actors --credentials)", out.display());
+        return Ok(());
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let secret = ensure_secret(dir)?;
+    let actor_host = goalrl_remote::tls::ensure_run_credentials(dir, &secret)?;
+    let tls = dir.join(goalrl_remote::tls::RUN_DIR);
+    println!("learner: {} and {}/{{ca.pem,learner.pem,learner.key}}", secret.display(), tls.display());
+    println!("actor hosts: {} (goalrl actors --credentials)", actor_host.display());
+    println!("the CA's key, to keep: {}", tls.join("ca.key").display());
+    Ok(())
+}
+
 /// What an actor host runs to join the run in `run_dir` listening on `locator`.
 pub fn join_command(locator: &str, run_dir: &Path) -> String {
     let locator = locator.replace("0.0.0.0", "<this-host>");
