@@ -200,8 +200,44 @@ pub struct Config {
     pub attention: Option<AttentionConfig>,
     pub reacher_a3c: A3cConfig,
     pub setter_a3c: SetterA3c,
-    pub optimizer: RmsPropConfig,
+    pub optimizer: OptimizerSection,
     pub run: RunSection,
+}
+
+/// How the learning rate moves over a run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrAnneal {
+    /// The thesis's: η throughout.
+    #[default]
+    Constant,
+    /// η × (1 − the share of the budget spent), to 0 at its end, as Mnih et al. (2016) anneal
+    /// A3C's: of run.max_minutes (a run always has one) or run.max_env_steps, whichever is
+    /// nearer its end.
+    Linear,
+}
+
+/// `[optimizer]`: RMSprop's settings (table 5.1) and the learning rate's schedule.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimizerSection {
+    pub learning_rate: f32,
+    pub decay: f32,
+    pub epsilon: f32,
+    pub anneal: LrAnneal,
+}
+
+impl Default for OptimizerSection {
+    fn default() -> Self {
+        let RmsPropConfig { learning_rate, decay, epsilon } = RmsPropConfig::default();
+        Self { learning_rate, decay, epsilon, anneal: LrAnneal::Constant }
+    }
+}
+
+impl From<OptimizerSection> for RmsPropConfig {
+    fn from(o: OptimizerSection) -> Self {
+        Self { learning_rate: o.learning_rate, decay: o.decay, epsilon: o.epsilon }
+    }
 }
 
 /// The interval a numeric setting must lie in; every one excludes NaN and ±inf.
@@ -576,7 +612,7 @@ impl Config {
             grad_clip: self.run.grad_clip,
             reacher: self.reacher_a3c,
             setter: self.setter_a3c.into(),
-            optimizer: self.optimizer,
+            optimizer: self.optimizer.into(),
         }
     }
 }
@@ -595,6 +631,16 @@ mod tests {
         assert_eq!(A3cConfig::default().correction, Correction::Vtrace);
         let c = Config::parse("", &["reacher_a3c.correction=\"none\"".into()]).unwrap();
         assert_eq!(c.reacher_a3c.correction, Correction::None);
+    }
+
+    /// The anneal is a switch of [optimizer] beside RMSprop's settings, which reach the learner
+    /// unchanged; a schedule of another name is refused.
+    #[test]
+    fn the_anneal_is_a_switch_beside_rmsprops_settings() {
+        let c = Config::parse("[optimizer]\nanneal = \"linear\"", &[]).unwrap();
+        assert_eq!(c.optimizer.anneal, LrAnneal::Linear);
+        assert_eq!(c.learner().optimizer, RmsPropConfig::default());
+        assert!(Config::parse("[optimizer]\nanneal = \"cosine\"", &[]).is_err());
     }
 
     /// One goal rule at both levels: the task judges random goals by `agent.goal_threshold`

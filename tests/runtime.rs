@@ -46,6 +46,31 @@ fn serial_run_trains_and_writes_metrics_and_a_checkpoint() {
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), dir.display().to_string());
 }
 
+/// The `lr_scale` column of every metrics.csv row.
+fn lr_scales(dir: &Path) -> Vec<f64> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let col =
+        text.lines().next().unwrap().split(',').position(|h| h == "lr_scale").expect("an lr_scale column");
+    metrics_rows(dir).iter().map(|r| r[col].parse().unwrap()).collect()
+}
+
+/// `optimizer.anneal = "linear"` takes the learning rate down over the budget, where the learner
+/// applies it (metrics.csv reports the factor); without it the factor stays 1.
+#[test]
+fn a_linear_anneal_lowers_the_learning_rate_over_the_budget() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("anneal");
+    let sets = ["--set", "optimizer.anneal=\"linear\"", "--set", "run.report_every_s=0.05"];
+    assert!(train(&dir, &[&["--serial", "--max-env-steps", "40000"][..], &sets].concat()).status.success());
+    let lr = lr_scales(&dir);
+    assert!(lr.len() >= 2, "{lr:?}");
+    assert!(lr.windows(2).all(|w| w[1] <= w[0]) && lr.iter().all(|&f| (0.0..=1.0).contains(&f)), "{lr:?}");
+    assert!(*lr.last().unwrap() < 0.25, "the last report is near the budget's end: {lr:?}");
+    let flat = tmp.path().join("constant");
+    assert!(train(&flat, &["--serial", "--max-env-steps", "20000"]).status.success());
+    assert!(lr_scales(&flat).iter().all(|&f| f == 1.0));
+}
+
 #[test]
 fn processes_train_and_resume_continues_the_counters() {
     let tmp = tempfile::tempdir().unwrap();

@@ -40,7 +40,13 @@ impl RmsProp {
 
     /// One update of `params` with gradient `grad` (already clipped).
     pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        self.step_scaled(params, grad, 1.0);
+    }
+
+    /// One update at `lr_scale` × the learning rate (a schedule's point).
+    pub fn step_scaled(&mut self, params: &mut [f32], grad: &[f32], lr_scale: f32) {
         let RmsPropConfig { learning_rate, decay, epsilon } = self.config;
+        let learning_rate = learning_rate * lr_scale;
         for ((p, &g), s) in params.iter_mut().zip(grad).zip(&mut self.square_avg) {
             *s = decay * *s + (1.0 - decay) * g * g;
             *p -= learning_rate * g / (*s + epsilon).sqrt();

@@ -57,6 +57,8 @@ pub struct Learner {
     pub params: Vec<f32>,
     pub optimizer: RmsProp,
     pub counters: Counters,
+    /// The learning rate's factor now (1 but under `optimizer.anneal`, set by the worker).
+    pub lr_scale: f32,
     grad: Vec<f32>,
     reacher_ws: ReacherWorkspace,
     setter_ws: SetterWorkspace,
@@ -72,6 +74,7 @@ impl Learner {
             cfg,
             params,
             counters: Counters::default(),
+            lr_scale: 1.0,
             reacher_ws: ReacherWorkspace::default(),
             setter_ws: SetterWorkspace::default(),
         }
@@ -153,7 +156,7 @@ impl Learner {
                 return None;
             }
         };
-        self.optimizer.step(&mut self.params, &self.grad);
+        self.optimizer.step_scaled(&mut self.params, &self.grad, self.lr_scale);
         self.counters.version += 1;
         if setter {
             self.counters.setter_updates += 1;

@@ -100,6 +100,8 @@ pub struct Report<'a> {
     pub updates_per_s: f64,
     pub counters: &'a Counters,
     pub window: &'a Window,
+    /// The learning rate's factor at the report (`optimizer.anneal`).
+    pub lr_scale: f64,
 }
 
 type Column = (&'static str, fn(&Report) -> f64);
@@ -133,6 +135,7 @@ const COLUMNS: &[Column] = &[
     ("skipped", |r| r.counters.skipped_updates as f64),
     // Last, so that a resumed run's older metrics.csv keeps its columns in place.
     ("success_pct", |r| r.window.success_pct()),
+    ("lr_scale", |r| r.lr_scale),
 ];
 
 /// The header line of `metrics.csv`.
@@ -234,6 +237,7 @@ mod tests {
             updates_per_s: 0.0,
             counters: &counters,
             window: &window,
+            lr_scale: 0.25,
         };
         MetricsWriter::open(&path, 0).unwrap().write(&report).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
@@ -243,6 +247,7 @@ mod tests {
         assert_eq!(head.len(), row.len());
         let cell = |name: &str| row[head.iter().position(|h| *h == name).unwrap()];
         assert_eq!((cell("env_steps"), cell("dropped_stale"), cell("return_mean")), ("1000", "3", ""));
+        assert_eq!(cell("lr_scale").parse::<f64>().unwrap(), 0.25);
         assert!(report.progress_line().contains("return —"), "{}", report.progress_line());
         let _ = std::fs::remove_dir_all(&dir);
     }

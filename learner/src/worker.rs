@@ -26,6 +26,8 @@ pub struct LearnerArgs {
     pub checkpoint_every: Duration,
     pub max_env_steps: Option<u64>,
     pub max_time: Option<Duration>,
+    /// Anneal the learning rate linearly to 0 over the budget (`optimizer.anneal = "linear"`).
+    pub lr_anneal: bool,
     /// Also write a checkpoint into `evals/`, never pruned, each time the trained env steps
     /// pass a multiple of this (`run.eval_every_steps`: the supervisor evaluates every one).
     pub eval_every_steps: Option<u64>,
@@ -140,6 +142,14 @@ fn next_multiple(steps: u64, every: u64) -> u64 {
     (steps / every + 1) * every
 }
 
+/// The share of the run's budget spent, in [0, 1]: of its env steps or its time, whichever
+/// is nearer its end.
+fn budget_share(max_env_steps: Option<u64>, max_time: Option<Duration>, env_steps: u64, wall_s: f64) -> f64 {
+    let steps = max_env_steps.map_or(0.0, |m| env_steps as f64 / m.max(1) as f64);
+    let time = max_time.map_or(0.0, |m| wall_s / m.as_secs_f64().max(1e-9));
+    steps.max(time).clamp(0.0, 1.0)
+}
+
 /// The header of the learner's snapshot: its version and consumption counters.
 fn param_header(learner: &Learner, layout_hash: u64) -> ParamHeader {
     ParamHeader {
@@ -182,7 +192,7 @@ impl Reporter {
         self.last.elapsed() >= self.every
     }
 
-    fn report(&mut self, c: &Counters, wall_s: f64) -> Result<(), LearnerError> {
+    fn report(&mut self, c: &Counters, wall_s: f64, lr_scale: f32) -> Result<(), LearnerError> {
         let dt = self.last.elapsed().as_secs_f64().max(1e-9);
         let report = Report {
             wall_s,
@@ -190,6 +200,7 @@ impl Reporter {
             updates_per_s: (c.version - self.updates_at_last) as f64 / dt,
             counters: c,
             window: &self.window,
+            lr_scale: lr_scale as f64,
         };
         self.metrics
             .write(&report)
@@ -282,6 +293,11 @@ pub fn run<S: iceoryx2::service::Service>(
         if !more {
             let _ = p.listener.timed_wait(|_| {}, Duration::from_millis(50));
         }
+        if args.lr_anneal {
+            let share =
+                budget_share(args.max_env_steps, args.max_time, learner.counters.env_steps, wall(&start));
+            learner.lr_scale = (1.0 - share) as f32;
+        }
         // ---- drain both fragment streams, then the episode statistics
         let (r, st) = take_waiting(&p, &mut learner, &mut batcher, &mut reporter.window, &mut acked, args)?;
         // ---- tell the actors what was taken (flow control) and what changed
@@ -306,7 +322,7 @@ pub fn run<S: iceoryx2::service::Service>(
             || args.max_time.is_some_and(|m| wall(&start) >= m.as_secs_f64());
         let stopping = budget_spent || stop.load(Ordering::Relaxed);
         if reporter.due() || stopping {
-            reporter.report(&c, wall(&start))?;
+            reporter.report(&c, wall(&start), learner.lr_scale)?;
         }
         if last_ckpt.elapsed() >= args.checkpoint_every && !stopping {
             let p = save_checkpoint(&learner, args, wall(&start))?;
@@ -326,4 +342,20 @@ pub fn run<S: iceoryx2::service::Service>(
     tracing::info!(path = %path.display(), ?exit, steps = learner.counters.env_steps, updates = learner.counters.version, "learner done");
     p.linger();
     Ok((exit, learner.counters))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_budget_share_is_the_nearer_end_of_steps_or_time_within_0_and_1() {
+        let ten_min = Some(Duration::from_secs(600));
+        assert_eq!(budget_share(Some(1000), None, 250, 1e6), 0.25);
+        assert_eq!(budget_share(None, ten_min, 1 << 40, 150.0), 0.25);
+        assert_eq!(budget_share(Some(1000), ten_min, 500, 450.0), 0.75);
+        assert_eq!(budget_share(Some(1000), ten_min, 900, 60.0), 0.9);
+        assert_eq!(budget_share(Some(1000), None, 5000, 0.0), 1.0);
+        assert_eq!(budget_share(None, None, 5000, 1e6), 0.0);
+    }
 }

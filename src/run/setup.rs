@@ -113,6 +113,7 @@ pub(crate) fn learner_args(config: &Config, s: &Setup, run: &LearnerRun, wall: f
         checkpoint_every: Duration::from_secs_f64(config.run.checkpoint_every_s),
         max_env_steps: config.run.max_env_steps,
         max_time: config.run.max_minutes.map(|m| Duration::from_secs_f64(m * 60.0)),
+        lr_anneal: config.optimizer.anneal == crate::config::LrAnneal::Linear,
         eval_every_steps: config.run.eval_every_steps,
         deterministic: run.deterministic,
         wall_offset_s: wall,
