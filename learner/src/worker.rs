@@ -145,7 +145,7 @@ fn next_multiple(steps: u64, every: u64) -> u64 {
 /// The share of the run's budget spent, in [0, 1]: of its env steps or its time, whichever
 /// is nearer its end.
 fn budget_share(max_env_steps: Option<u64>, max_time: Option<Duration>, env_steps: u64, wall_s: f64) -> f64 {
-    let steps = max_env_steps.map_or(0.0, |m| env_steps as f64 / m.max(1) as f64);
+    let steps = max_env_steps.map_or(0.0, |m| if m == 0 { 1.0 } else { env_steps as f64 / m as f64 });
     let time = max_time.map_or(0.0, |m| wall_s / m.as_secs_f64().max(1e-9));
     steps.max(time).clamp(0.0, 1.0)
 }
@@ -293,11 +293,8 @@ pub fn run<S: iceoryx2::service::Service>(
         if !more {
             let _ = p.listener.timed_wait(|_| {}, Duration::from_millis(50));
         }
-        if args.lr_anneal {
-            let share =
-                budget_share(args.max_env_steps, args.max_time, learner.counters.env_steps, wall(&start));
-            learner.lr_scale = (1.0 - share) as f32;
-        }
+        let share = budget_share(args.max_env_steps, args.max_time, learner.counters.env_steps, wall(&start));
+        learner.lr_scale = if args.lr_anneal { (1.0 - share) as f32 } else { 1.0 };
         // ---- drain both fragment streams, then the episode statistics
         let (r, st) = take_waiting(&p, &mut learner, &mut batcher, &mut reporter.window, &mut acked, args)?;
         // ---- tell the actors what was taken (flow control) and what changed
@@ -318,8 +315,7 @@ pub fn run<S: iceoryx2::service::Service>(
             last_refresh = Instant::now();
         }
         // ---- report
-        let budget_spent = args.max_env_steps.is_some_and(|m| c.env_steps >= m)
-            || args.max_time.is_some_and(|m| wall(&start) >= m.as_secs_f64());
+        let budget_spent = budget_share(args.max_env_steps, args.max_time, c.env_steps, wall(&start)) >= 1.0;
         let stopping = budget_spent || stop.load(Ordering::Relaxed);
         if reporter.due() || stopping {
             reporter.report(&c, wall(&start), learner.lr_scale)?;
@@ -357,5 +353,6 @@ mod tests {
         assert_eq!(budget_share(Some(1000), ten_min, 900, 60.0), 0.9);
         assert_eq!(budget_share(Some(1000), None, 5000, 0.0), 1.0);
         assert_eq!(budget_share(None, None, 5000, 1e6), 0.0);
+        assert_eq!(budget_share(Some(0), None, 0, 0.0), 1.0);
     }
 }
