@@ -15,6 +15,7 @@ use goalrl_agent::attention::{AttentionConfig, AttentionKind};
 use goalrl_agent::reacher::ReacherConfig;
 use goalrl_agent::rmsprop::RmsPropConfig;
 use goalrl_agent::setter::{SetterConfig, SetterKind};
+use goalrl_agent::td3::Td3Config;
 use goalrl_learner::learner::LearnerConfig;
 use serde::{Deserialize, Serialize};
 
@@ -197,6 +198,8 @@ pub struct Config {
     pub agent: AgentSection,
     pub reacher: ReacherConfig,
     pub setter: SetterConfig,
+    /// Present: the MLP πS learns off-policy (TD3, HIRO's high level) instead of by A3C.
+    pub setter_td3: Option<Td3Config>,
     pub attention: Option<AttentionConfig>,
     pub reacher_a3c: A3cConfig,
     pub setter_a3c: SetterA3c,
@@ -415,6 +418,21 @@ impl Config {
         if self.attention.is_some_and(|a| a.hidden == 0) {
             bail!("attention.hidden must be at least 1");
         }
+        if let Some(t) = &self.setter_td3 {
+            if self.setter.kind != SetterKind::Mlp || self.agent.kind != AgentKind::Hierarchical {
+                bail!("[setter_td3] trains the MLP πS off-policy: it needs setter.kind = \"mlp\"");
+            }
+            for (key, v) in [
+                ("setter_td3.hidden", t.hidden),
+                ("setter_td3.batch", t.batch),
+                ("setter_td3.buffer", t.buffer),
+                ("setter_td3.policy_delay", t.policy_delay as usize),
+            ] {
+                if v == 0 {
+                    bail!("{key} must be at least 1");
+                }
+            }
+        }
         r.check_in_flight(r.max_in_flight, "run.max_in_flight")?;
         if r.eval_every_s.is_some() && r.eval_every_steps.is_some() {
             bail!("run.eval_every_s and run.eval_every_steps: give one schedule, not both");
@@ -535,6 +553,15 @@ impl Config {
         if let Some(m) = r.max_minutes {
             checks.push(("run.max_minutes", m, Minutes));
         }
+        if let Some(t) = &self.setter_td3 {
+            checks.push(("setter_td3.updates_per_goal", t.updates_per_goal as f64, Positive));
+            checks.push(("setter_td3.gamma", t.gamma as f64, ZeroToOne));
+            checks.push(("setter_td3.tau", t.tau as f64, PositiveUpToOne));
+            checks.push(("setter_td3.target_noise", t.target_noise as f64, NonNegative));
+            checks.push(("setter_td3.noise_clip", t.noise_clip as f64, NonNegative));
+            checks.push(("setter_td3.max_offset", t.max_offset as f64, Distance));
+            checks.push(("setter_td3.learning_rate", t.learning_rate as f64, PositiveUpToOne));
+        }
         if let Some(att) = &self.attention {
             checks.push(("attention.entropy_beta", att.entropy_beta as f64, Finite));
             checks.push(("attention.goal_scale", att.goal_scale as f64, Distance));
@@ -579,6 +606,7 @@ impl Config {
             reacher: self.reacher,
             setter: self.setter,
             attention,
+            setter_td3: self.setter_td3,
         })
     }
 
@@ -613,6 +641,7 @@ impl Config {
             reacher: self.reacher_a3c,
             setter: self.setter_a3c.into(),
             optimizer: self.optimizer.into(),
+            seed: self.run.seed,
         }
     }
 }
@@ -641,6 +670,28 @@ mod tests {
         assert_eq!(c.optimizer.anneal, LrAnneal::Linear);
         assert_eq!(c.learner().optimizer, RmsPropConfig::default());
         assert!(Config::parse("[optimizer]\nanneal = \"cosine\"", &[]).is_err());
+    }
+
+    /// `[setter_td3]` switches the MLP πS to off-policy learning: its settings reach the
+    /// agent spec; any other πS, a misspelled key or a value out of range is refused by name.
+    #[test]
+    fn the_off_policy_setter_is_a_section_of_the_mlp_setter() {
+        let text = "[body]\nkind = \"ant_maze\"\n[task]\nkind = \"target\"\n[agent]\nembedding = \"position\"\n[setter]\nkind = \"mlp\"\n";
+        let c = Config::parse(text, &[]).unwrap();
+        assert_eq!(c.setter_td3, None);
+        let with = format!("{text}[setter_td3]\nmax_offset = 5.0\n");
+        let c = Config::parse(&with, &[]).unwrap();
+        assert_eq!(c.setter_td3, Some(Td3Config { max_offset: 5.0, ..Default::default() }));
+        assert!(c.to_toml().contains("[setter_td3]"), "the resolved config keeps the switch");
+        let e = format!("{:#}", Config::parse(&with, &["setter.kind=\"linear\"".into()]).unwrap_err());
+        assert!(e.contains("[setter_td3]") && e.contains("mlp"), "{e}");
+        let e = format!("{:#}", Config::parse(&format!("{with}polcy_delay = 2\n"), &[]).unwrap_err());
+        assert!(e.contains("polcy_delay"), "{e}");
+        for (bad, key) in [("setter_td3.tau=0", "setter_td3.tau"), ("setter_td3.batch=0", "setter_td3.batch")]
+        {
+            let e = format!("{:#}", Config::parse(&with, &[bad.into()]).unwrap_err());
+            assert!(e.contains(key), "{bad}: {e}");
+        }
     }
 
     /// One goal rule at both levels: the task judges random goals by `agent.goal_threshold`

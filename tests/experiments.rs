@@ -262,6 +262,36 @@ fn a_maze_evaluation_scores_success_and_draws_the_walls() {
     assert_eq!(png_size(&figs.join("trajectory.png")), (900, 760));
 }
 
+/// `[setter_td3]`: πS learns off-policy in a real run. Once the replay holds `start`
+/// goal-steps the learner takes its TD3 steps: f's output layer (zero at the start) and the
+/// critics move, the targets follow a step behind, and evaluation runs the result.
+#[test]
+fn an_off_policy_setter_trains_through_a_real_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sets = ["setter_td3.start=2", "setter_td3.batch=4", "setter_td3.updates_per_goal=1.0"];
+    let ck = tiny_checkpoint(&tmp.path().join("td3"), "ant_maze_hiro_td3.toml", &sets);
+    let c = goalrl_learner::checkpoint::Checkpoint::load(&ck).unwrap();
+    assert!(c.counters.setter_updates > 0, "{:?}", c.counters);
+    let t = |name: &str| {
+        let e = c.layout.find(name).unwrap_or_else(|| panic!("no {name}"));
+        (&c.params[e.slot.range()], e.trainable)
+    };
+    let (out_layer, _) = t("setter.mlp2.weight");
+    assert!(out_layer.iter().any(|&w| w != 0.0), "f's output layer never moved");
+    for net in ["setter.td3.q1.l3.weight", "setter.mlp2.bias"] {
+        let target = if net.starts_with("setter.mlp") {
+            net.replace("setter.", "setter.td3.actor_target.")
+        } else {
+            net.replace("q1.", "q1_target.")
+        };
+        let ((online, trainable), (lagging, fixed)) = (t(net), t(&target));
+        assert!(trainable && !fixed, "{net} is trained, {target} set");
+        assert_ne!(online, lagging, "{target} follows {net} a step behind");
+    }
+    let out = eval(&ck, &["--episodes", "1", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
 /// `[reacher] obs_norm`: the learner's statistics reach the checkpoint, counting the steps
 /// trained on, with the observation's mean and spread; evaluation runs with them.
 #[test]

@@ -244,6 +244,7 @@ fn maze_episode_costing(
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
         setter: SetterConfig { kind: SetterKind::Mlp, hidden: 8, ..Default::default() },
         attention: None,
+        setter_td3: None,
     });
     let cfg = RolloutConfig {
         t_max: 25,

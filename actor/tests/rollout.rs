@@ -166,6 +166,7 @@ fn flat_rollout() -> (Agent, Vec<f32>, Rollout) {
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
         setter: Default::default(),
         attention: None,
+        setter_td3: None,
     });
     let p = agent.init_params(1);
     let cfg = RolloutConfig {

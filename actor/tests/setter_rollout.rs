@@ -187,6 +187,7 @@ fn agent_over(phi: &Phi, att: AttentionConfig, setter: SetterKind) -> Agent {
             ..Default::default()
         },
         attention: (setter != SetterKind::Random).then_some((att, dims)),
+        setter_td3: None,
     })
 }
 

@@ -10,6 +10,7 @@ use crate::attention::{AttentionConfig, AttentionDims};
 use crate::params::{Layout, ParamError};
 use crate::reacher::{Reacher, ReacherConfig};
 use crate::setter::{Setter, SetterConfig, SetterKind};
+use crate::td3::Td3Config;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
@@ -40,6 +41,8 @@ pub struct AgentSpec {
     pub setter: SetterConfig,
     /// A learned embedding, with the sizes of its input.
     pub attention: Option<(AttentionConfig, AttentionDims)>,
+    /// πS learns off-policy (MLP πS; `[setter_td3]`), or by A3C.
+    pub setter_td3: Option<Td3Config>,
 }
 
 /// The agent: layout and modules.
@@ -69,7 +72,15 @@ impl Agent {
                 );
                 let s = (spec.setter.kind != SetterKind::Random).then(|| {
                     let (k, c) = (spec.goal_dim, spec.context_dim);
-                    Setter::new(&mut layout, "setter", k, c, &spec.setter, spec.attention)
+                    Setter::new(
+                        &mut layout,
+                        "setter",
+                        k,
+                        c,
+                        &spec.setter,
+                        spec.attention,
+                        spec.setter_td3.as_ref(),
+                    )
                 });
                 (r, s)
             }

@@ -11,7 +11,8 @@
 //! - [`reacher`] (πR and the flat baseline; [`obs_norm`], its optional running normalisation
 //!   of the observation), [`setter`] (πS), [`attention`] (the learned
 //!   embedding's f_att and z = S·a), [`agent`] (all of them).
-//! - [`a3c`], [`returns`], [`rmsprop`], [`rewards`]: the learning math.
+//! - [`a3c`], [`returns`], [`rmsprop`], [`rewards`]: the learning math; [`td3`] and
+//!   [`replay`], the off-policy πS's (not in the thesis).
 pub mod a3c;
 pub mod activation;
 pub mod agent;
@@ -26,7 +27,9 @@ pub mod obs_norm;
 pub mod params;
 pub mod reacher;
 pub mod recurrent;
+pub mod replay;
 pub mod returns;
 pub mod rewards;
 pub mod rmsprop;
 pub mod setter;
+pub mod td3;

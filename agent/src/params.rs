@@ -109,6 +109,12 @@ impl Layout {
         Ok(())
     }
 
+    /// Marks the tensor at `slot` as one the optimiser must not touch (a target net's copy).
+    pub fn set_fixed(&mut self, slot: Slot) {
+        let e = self.entries.iter_mut().find(|e| e.slot == slot).expect("a slot of this layout");
+        e.trainable = false;
+    }
+
     /// Zeroes the entries the optimiser must not change (applied to gradients).
     pub fn mask_fixed(&self, g: &mut [f32]) {
         for e in self.entries.iter().filter(|e| !e.trainable) {

@@ -45,9 +45,22 @@ impl RmsProp {
 
     /// One update at `lr_scale` × the learning rate (a schedule's point).
     pub fn step_scaled(&mut self, params: &mut [f32], grad: &[f32], lr_scale: f32) {
+        self.step_range(params, grad, lr_scale, 0..params.len());
+    }
+
+    /// The same over the entries in `range` alone, whose statistics the others' zero
+    /// gradients then leave as they were (the off-policy πS's many steps per πR update).
+    pub fn step_range(
+        &mut self,
+        params: &mut [f32],
+        grad: &[f32],
+        lr_scale: f32,
+        range: std::ops::Range<usize>,
+    ) {
         let RmsPropConfig { learning_rate, decay, epsilon } = self.config;
         let learning_rate = learning_rate * lr_scale;
-        for ((p, &g), s) in params.iter_mut().zip(grad).zip(&mut self.square_avg) {
+        let (p, g, s) = (&mut params[range.clone()], &grad[range.clone()], &mut self.square_avg[range]);
+        for ((p, &g), s) in p.iter_mut().zip(g).zip(s) {
             *s = decay * *s + (1.0 - decay) * g * g;
             *p -= learning_rate * g / (*s + epsilon).sqrt();
         }

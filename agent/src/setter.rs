@@ -19,7 +19,7 @@
 
 use crate::a3c::{A3cConfig, LossStats, targets};
 use crate::activation::{
-    elu_backward, elu_inplace, sigmoid, sigmoid_grad_from_output, softmax, softmax_backward,
+    elu_backward, elu_inplace, sigmoid, sigmoid_grad_from_output, softmax, softmax_backward, tanh,
 };
 use crate::attention::{Attention, AttentionConfig, AttentionDims, AttentionKind, attend};
 use crate::categorical;
@@ -28,6 +28,7 @@ use crate::linear::Linear;
 use crate::mat::ensure;
 use crate::params::{Layout, ParamError, Slot, check_finite, check_lengths};
 use crate::returns::StepColumns;
+use crate::td3::{Td3, Td3Config};
 use nalgebra::DMatrix;
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -103,8 +104,80 @@ impl SetterConfig {
 enum Mean {
     Linear(Linear),
     Gated(Linear, Linear),
-    /// μ = z + l2(elu(l1(u))).
-    Mlp(Linear, Linear),
+    /// μ = z + f(u).
+    Mlp(OffsetNet),
+}
+
+/// The MLP πS's waypoint offset f(u) = l2(elu(l1(u))), or b·tanh(l2(elu(l1(u)))) with a
+/// bound b > 0 (the off-policy πS's, whose critic gradient would otherwise push it without
+/// limit).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OffsetNet {
+    pub l1: Linear,
+    pub l2: Linear,
+    /// 0: unbounded.
+    pub bound: f32,
+}
+
+impl OffsetNet {
+    /// f (k × N) from u (in × N); `h` keeps the hidden activations for the backward pass.
+    pub fn forward(&self, p: &[f32], u: &[f32], h: &mut DMatrix<f32>, out: &mut [f32]) {
+        ensure(h, self.l1.output, u.len() / self.l1.input);
+        self.l1.forward(p, u, h.as_mut_slice());
+        elu_inplace(h.as_mut_slice());
+        self.l2.forward(p, h.as_slice(), out);
+        if self.bound > 0.0 {
+            for o in out.iter_mut() {
+                *o = self.bound * tanh(*o);
+            }
+        }
+    }
+
+    /// Accumulates the gradient of f's tensors into `g` for dL/df `d_out` (overwritten with
+    /// dL/d(pre-tanh)), given `forward`'s `u`, `h` and `out`; `dh` is a buffer.
+    #[allow(clippy::too_many_arguments)] // forward's operands and the buffers, each a different one
+    pub fn backward(
+        &self,
+        p: &[f32],
+        u: &[f32],
+        h: &DMatrix<f32>,
+        out: &[f32],
+        d_out: &mut [f32],
+        g: &mut [f32],
+        dh: &mut DMatrix<f32>,
+    ) {
+        if self.bound > 0.0 {
+            for (d, &o) in d_out.iter_mut().zip(out) {
+                let t = o / self.bound;
+                *d *= self.bound * (1.0 - t * t);
+            }
+        }
+        ensure(dh, self.l1.output, h.ncols());
+        self.l2.backward(p, h.as_slice(), d_out, g, Some(dh.as_mut_slice()));
+        elu_backward(dh.as_mut_slice(), h.as_slice());
+        self.l1.backward(p, u, dh.as_slice(), g, None);
+    }
+
+    /// The same shapes under other names (the off-policy πS's target copy).
+    pub fn new(
+        layout: &mut Layout,
+        name: &str,
+        input: usize,
+        hidden: usize,
+        output: usize,
+        bound: f32,
+    ) -> Self {
+        Self {
+            l1: Linear::new(layout, &format!("{name}.mlp1"), input, hidden),
+            l2: Linear::new(layout, &format!("{name}.mlp2"), hidden, output),
+            bound,
+        }
+    }
+
+    /// The tensors' slots, for copying one net into another.
+    pub fn slots(&self) -> [Slot; 4] {
+        [self.l1.w, self.l1.b, self.l2.w, self.l2.b]
+    }
 }
 
 /// The goal-setting policy: where its tensors live and its dimensions.
@@ -120,6 +193,8 @@ pub struct Setter {
     /// The scheduled variance, kept in the parameter vector (not trained) so actors see it.
     pub var: Slot,
     pub attention: Option<Attention>,
+    /// The off-policy learner's nets (MLP πS with `[setter_td3]`), or none: A3C.
+    pub td3: Option<Td3>,
 }
 
 /// What πS decided for one environment.
@@ -186,7 +261,8 @@ pub struct SetterWorkspace {
 
 impl Setter {
     /// Adds πS's tensors under `name`; `attention` is `Some` for a learned embedding,
-    /// `context` the length of the task's context (read by the MLP πS only).
+    /// `context` the length of the task's context (read by the MLP πS only), `td3` the
+    /// off-policy learner's settings (MLP πS only; `None`: A3C).
     pub fn new(
         layout: &mut Layout,
         name: &str,
@@ -194,19 +270,19 @@ impl Setter {
         context: usize,
         cfg: &SetterConfig,
         attention: Option<(AttentionConfig, AttentionDims)>,
+        td3: Option<&Td3Config>,
     ) -> Self {
         let h = cfg.hidden;
         let context = if cfg.kind == SetterKind::Mlp { context } else { 0 };
         let u = goal_dim + context;
+        let td3 = td3.filter(|_| cfg.kind == SetterKind::Mlp);
+        let bound = td3.map_or(0.0, |t| t.max_offset);
         let mean = match cfg.kind {
             SetterKind::Gated => Mean::Gated(
                 Linear::new(layout, &format!("{name}.gate1"), goal_dim, h),
                 Linear::new(layout, &format!("{name}.gate2"), h, goal_dim),
             ),
-            SetterKind::Mlp => Mean::Mlp(
-                Linear::new(layout, &format!("{name}.mlp1"), u, h),
-                Linear::new(layout, &format!("{name}.mlp2"), h, goal_dim),
-            ),
+            SetterKind::Mlp => Mean::Mlp(OffsetNet::new(layout, name, u, h, goal_dim, bound)),
             _ => Mean::Linear(Linear::new(layout, &format!("{name}.mean"), goal_dim, goal_dim)),
         };
         let critic = (
@@ -215,12 +291,24 @@ impl Setter {
         );
         let var = layout.add_fixed(format!("{name}.var"), 1, 1);
         let attention = attention.map(|(acfg, dims)| Attention::new(layout, name, acfg, dims));
-        Self { cfg: *cfg, goal_dim, context, mean, critic, var, attention }
+        let td3 = match (td3, mean) {
+            (Some(t), Mean::Mlp(f)) => Some(Td3::new(layout, &format!("{name}.td3"), t, &f)),
+            _ => None,
+        };
+        Self { cfg: *cfg, goal_dim, context, mean, critic, var, attention, td3 }
+    }
+
+    /// The MLP πS's offset net f (none for the other kinds).
+    pub fn offset_net(&self) -> Option<&OffsetNet> {
+        match &self.mean {
+            Mean::Mlp(f) => Some(f),
+            _ => None,
+        }
     }
 
     /// The mean's and critic's input for N columns of z (k × N) and context c (c × N): z
     /// itself, or z·input_scale ⧺ c·context_scale for the MLP πS.
-    fn input(&self, z: &[f32], c: &[f32], u: &mut DMatrix<f32>) {
+    pub fn input(&self, z: &[f32], c: &[f32], u: &mut DMatrix<f32>) {
         let (k, m) = (self.goal_dim, self.context);
         let n = z.len() / k;
         ensure(u, k + m, n);
@@ -255,14 +343,17 @@ impl Setter {
                 b.init(p, rng);
             }
             // The output layer at zero: the first waypoints are where the body is (±var).
-            Mean::Mlp(a, b) => {
-                a.init(p, rng);
-                p[b.w.range()].fill(0.0);
-                p[b.b.range()].fill(0.0);
+            Mean::Mlp(f) => {
+                f.l1.init(p, rng);
+                p[f.l2.w.range()].fill(0.0);
+                p[f.l2.b.range()].fill(0.0);
             }
         }
         self.critic.0.init(p, rng);
         self.critic.1.init(p, rng);
+        if let Some(t) = &self.td3 {
+            t.init(p, rng);
+        }
         p[self.var.offset] = self.cfg.variance(0);
         if let Some(att) = &self.attention {
             att.init(p, rng);
@@ -302,13 +393,12 @@ impl Setter {
                     *m = zi * s;
                 }
             }
-            Mean::Mlp(l1, l2) => {
-                ensure(fh, l1.output, n);
-                l1.forward(p, u, fh.as_mut_slice());
-                elu_inplace(fh.as_mut_slice());
-                l2.forward(p, fh.as_slice(), mean.as_mut_slice());
-                for (m, &zi) in mean.as_mut_slice().iter_mut().zip(z) {
-                    *m += zi;
+            // fo keeps f(u) for the backward pass.
+            Mean::Mlp(f) => {
+                ensure(fo, k, n);
+                f.forward(p, u, fh, fo.as_mut_slice());
+                for ((m, &zi), &o) in mean.as_mut_slice().iter_mut().zip(z).zip(fo.as_slice()) {
+                    *m = zi + o;
                 }
             }
         }
@@ -415,7 +505,7 @@ impl Setter {
     }
 
     /// Every field's length against the batch's T and B, and finiteness, naming the field.
-    fn check_batch(&self, batch: &SetterBatch) -> Result<(), ParamError> {
+    pub fn check_batch(&self, batch: &SetterBatch) -> Result<(), ParamError> {
         batch.steps.check()?;
         let (k, tb, n) = (self.goal_dim, batch.steps.tb(), batch.steps.tb_boot());
         let mut sizes = vec![("goals", batch.goals.len(), k * tb), ("reached", batch.reached.len(), k * tb)];
@@ -556,17 +646,11 @@ impl Setter {
                 }
             }
             // z is a fixed embedding here (no attention): no dL/dz is needed.
-            Mean::Mlp(l1, l2) => {
-                ensure(&mut ws.d_f_hidden, l1.output, n);
-                l2.backward(
-                    p,
-                    ws.f_hidden.as_slice(),
-                    ws.d_mean.as_slice(),
-                    g,
-                    Some(ws.d_f_hidden.as_mut_slice()),
-                );
-                elu_backward(ws.d_f_hidden.as_mut_slice(), ws.f_hidden.as_slice());
-                l1.backward(p, ws.u.as_slice(), ws.d_f_hidden.as_slice(), g, None);
+            Mean::Mlp(f) => {
+                ensure(&mut ws.d_f_out, k, n);
+                ws.d_f_out.copy_from(&ws.d_mean);
+                let (u, fh, fo) = (ws.u.as_slice(), &ws.f_hidden, ws.f_out.as_slice());
+                f.backward(p, u, fh, fo, ws.d_f_out.as_mut_slice(), g, &mut ws.d_f_hidden);
                 ws.dz.fill(0.0);
             }
         }

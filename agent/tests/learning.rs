@@ -171,7 +171,7 @@ fn setter_solves_a_two_armed_contextual_bandit() {
     // per episode.
     let mut layout = Layout::default();
     let cfg = SetterConfig { kind: SetterKind::Linear, init_var: 1.0, min_var: 1.0, ..Default::default() };
-    let s = Setter::new(&mut layout, "setter", 1, 0, &cfg, None);
+    let s = Setter::new(&mut layout, "setter", 1, 0, &cfg, None, None);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
     let mut p = vec![0.0; layout.len];
     s.init(&mut p, &mut rng);

@@ -144,6 +144,7 @@ fn agent() -> Agent {
         reacher: Default::default(),
         setter: Default::default(),
         attention: None,
+        setter_td3: None,
     })
 }
 

@@ -53,6 +53,7 @@ fn case(cfg: SetterConfig, att: Option<AttentionConfig>) -> Case {
         att.map(|a| {
             (a, AttentionDims { parts: PARTS, input: PARTS * K + if a.indicator { IND } else { 0 } })
         }),
+        None,
     );
     let mut p = vec![0.0f32; layout.len];
     setter.init(&mut p, &mut rand_pcg::Pcg64Mcg::seed_from_u64(3));

@@ -7,8 +7,10 @@ use crate::batcher::{Batch, BatcherConfig};
 use goalrl_agent::a3c::{A3cConfig, LossStats};
 use goalrl_agent::agent::Agent;
 use goalrl_agent::reacher::ReacherWorkspace;
+use goalrl_agent::replay::Replay;
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
-use goalrl_agent::setter::SetterWorkspace;
+use goalrl_agent::setter::{SetterBatch, SetterWorkspace};
+use goalrl_agent::td3::Td3Workspace;
 use goalrl_protocol::{ReacherLayout, SetterLayout};
 use serde::{Deserialize, Serialize};
 
@@ -22,6 +24,8 @@ pub struct LearnerConfig {
     pub reacher: A3cConfig,
     pub setter: A3cConfig,
     pub optimizer: RmsPropConfig,
+    /// Seeds the off-policy πS's replay sampling and noise.
+    pub seed: u64,
 }
 
 /// Counters that survive a restart (stored in checkpoints).
@@ -62,12 +66,27 @@ pub struct Learner {
     grad: Vec<f32>,
     reacher_ws: ReacherWorkspace,
     setter_ws: SetterWorkspace,
+    /// The off-policy πS's replay (`[setter_td3]`).
+    replay: Option<Replay>,
+    td3_ws: Td3Workspace,
+    /// Gradient steps owed to the goal-steps received, and steps taken (for the policy delay).
+    td3_credit: f32,
+    td3_steps: u64,
 }
 
 impl Learner {
     pub fn new(agent: Agent, cfg: LearnerConfig, params: Vec<f32>) -> Self {
         let n = params.len();
+        let replay = agent
+            .setter
+            .as_ref()
+            .and_then(|s| s.td3.as_ref())
+            .map(|t| Replay::new(t.input, t.goal_dim, t.cfg.buffer, cfg.seed));
         Self {
+            replay,
+            td3_ws: Td3Workspace::default(),
+            td3_credit: 0.0,
+            td3_steps: 0,
             optimizer: RmsProp::new(cfg.optimizer, n),
             grad: vec![0.0; n],
             agent,
@@ -111,24 +130,85 @@ impl Learner {
                 }
                 r.loss_and_grad(params, b, &self.cfg.reacher, grad, &mut self.reacher_ws)
             }
-            Batch::Setter(b, _) => {
+            Batch::Setter(b, lag) => {
                 let s = self
                     .agent
                     .setter
                     .as_ref()
                     .expect("the batcher refuses πS fragments without a learned πS");
+                if s.td3.is_some() {
+                    return self.learn_off_policy(b, *lag);
+                }
                 s.loss_and_grad(params, b, &self.cfg.setter, grad, &mut self.setter_ws)
             }
         };
-        self.apply(loss.map_err(|e| e.to_string()), batch)
-    }
-
-    /// Clips and applies the gradient in `self.grad`, or skips a non-finite one.
-    fn apply(&mut self, loss: Result<LossStats, String>, batch: &Batch) -> Option<UpdateStats> {
         let (setter, lag_mean) = match batch {
             Batch::Reacher(_, lag) => (false, *lag),
             Batch::Setter(_, lag) => (true, *lag),
         };
+        let (loss, grad_norm) =
+            self.step(loss.map_err(|e| e.to_string()), setter, 1.0, 0..self.params.len())?;
+        self.count(setter);
+        Some(UpdateStats { setter, loss, grad_norm, lag_mean })
+    }
+
+    /// The off-policy πS: the batch's goal-steps into the replay, then the TD3 steps they are
+    /// owed (`setter_td3.updates_per_goal` each), as one parameter version. `None` while the
+    /// replay fills, or when every step was skipped.
+    fn learn_off_policy(&mut self, b: &SetterBatch, lag_mean: f32) -> Option<UpdateStats> {
+        let s = self.agent.setter.as_ref().expect("an off-policy πS");
+        let cfg = s.td3.as_ref().expect("td3 nets").cfg;
+        // The off-policy steps touch πS's block alone, from its f on.
+        let first = s.offset_net().expect("an MLP πS").l1.w.offset;
+        if let Err(e) = s.check_batch(b) {
+            self.counters.skipped_updates += 1;
+            tracing::warn!(error = %e, setter = true, "bad batch; update skipped");
+            return None;
+        }
+        let replay = self.replay.as_mut().expect("a replay beside the td3 nets");
+        let added = replay.push(s, b);
+        if replay.len() < cfg.start.max(1) {
+            return None;
+        }
+        self.td3_credit += cfg.updates_per_goal * added as f32;
+        let (mut last, mut policy_loss) = (None, None);
+        while self.td3_credit >= 1.0 {
+            self.td3_credit -= 1.0;
+            self.td3_steps += 1;
+            let actor = self.td3_steps.is_multiple_of(cfg.policy_delay.max(1) as u64);
+            self.grad.fill(0.0);
+            let replay = self.replay.as_mut().expect("a replay beside the td3 nets");
+            let (mb, rng) = replay.sample(cfg.batch);
+            let t = self.agent.setter.as_ref().and_then(|s| s.td3.as_ref()).expect("td3 nets");
+            let loss = t.loss_and_grad(&self.params, &mb, actor, rng, &mut self.grad, &mut self.td3_ws);
+            let (lr, range) =
+                (cfg.learning_rate / self.cfg.optimizer.learning_rate, first..self.params.len());
+            if let Some(done) = self.step(Ok(loss), true, lr, range) {
+                last = Some(done);
+                if actor {
+                    policy_loss = Some(loss.policy_loss);
+                    let t = self.agent.setter.as_ref().and_then(|s| s.td3.as_ref()).expect("td3 nets");
+                    t.polyak(&mut self.params, cfg.tau);
+                }
+            }
+        }
+        let (mut loss, grad_norm) = last?;
+        // The report's policy loss is the last actor step's (critic-only steps have none).
+        loss.policy_loss = policy_loss.unwrap_or(loss.policy_loss);
+        self.count(true);
+        Some(UpdateStats { setter: true, loss, grad_norm, lag_mean })
+    }
+
+    /// Clips and applies the gradient in `self.grad` at `lr` × the (scheduled) learning rate
+    /// to the parameters in `range` (πS's own block for the off-policy steps), or skips a
+    /// non-finite one (counted).
+    fn step(
+        &mut self,
+        loss: Result<LossStats, String>,
+        setter: bool,
+        lr: f32,
+        range: std::ops::Range<usize>,
+    ) -> Option<(LossStats, f32)> {
         let loss = match loss {
             Ok(l) if l.policy_loss.is_finite() && l.value_loss.is_finite() => l,
             Ok(l) => {
@@ -156,7 +236,12 @@ impl Learner {
                 return None;
             }
         };
-        self.optimizer.step_scaled(&mut self.params, &self.grad, self.lr_scale);
+        self.optimizer.step_range(&mut self.params, &self.grad, lr * self.lr_scale, range);
+        Some((loss, grad_norm))
+    }
+
+    /// One parameter version more, of πS or πR.
+    fn count(&mut self, setter: bool) {
         self.counters.version += 1;
         if setter {
             self.counters.setter_updates += 1;
@@ -166,6 +251,5 @@ impl Learner {
         } else {
             self.counters.reacher_updates += 1;
         }
-        Some(UpdateStats { setter, loss, grad_norm, lag_mean })
     }
 }

@@ -1,0 +1,339 @@
+//! An off-policy πS (not in the thesis): the MLP πS's offset f(u) trained as TD3's actor
+//! (Fujimoto et al. 2018), the learning rule of HIRO's high level (Nachum et al. 2018), with
+//! twin critics Q(u, a) of the goal-step's summed reward and target copies of all three nets.
+//!
+//! The on-policy πS's score-function gradient A·(g − μ)/σ² moves f's output bias long before
+//! its weights on the state: on AntMaze its waypoints stayed a constant offset from the Ant.
+//! Here f follows ∂Q/∂a, which depends on the state from the first update.
+//!
+//! Per goal-step the replay holds u (the MLP πS's input), a = g − z (the offset set, noise
+//! included), r (the summed, scaled reward), u' (the next goal's input) and whether the
+//! episode ended in a true terminal. The critics' input is u ⧺ a / bound.
+
+use crate::a3c::LossStats;
+use crate::activation::{elu_backward, elu_inplace};
+use crate::linear::Linear;
+use crate::mat::ensure;
+use crate::params::{Layout, Slot};
+use crate::setter::OffsetNet;
+use nalgebra::DMatrix;
+use rand::Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+/// `[setter_td3]`: present, πS learns off-policy. Defaults: TD3's, HIRO's ±10 offset, and
+/// critics and an update ratio sized for a 2-core machine.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Td3Config {
+    /// Hidden units of each critic's two layers.
+    pub hidden: usize,
+    /// Goal-steps per gradient step.
+    pub batch: usize,
+    /// Goal-steps the replay keeps (the oldest go first).
+    pub buffer: usize,
+    /// Gradient steps per goal-step received (HIRO: 1).
+    pub updates_per_goal: f32,
+    /// Goal-steps in the replay before the first gradient step.
+    pub start: usize,
+    /// Discount per goal-step.
+    pub gamma: f32,
+    /// Polyak rate of the target nets.
+    pub tau: f32,
+    /// The target policy's smoothing noise and its clip, × `max_offset`.
+    pub target_noise: f32,
+    pub noise_clip: f32,
+    /// The actor and the targets move every this many critic steps.
+    pub policy_delay: u32,
+    /// f's bound: waypoints within ±this of where the body is, per axis (HIRO: 10 in x-y).
+    pub max_offset: f32,
+    /// The off-policy steps' learning rate (TD3's 1e-3), in the shared RMSprop; under
+    /// `optimizer.anneal` it falls with the rest.
+    pub learning_rate: f32,
+}
+
+impl Default for Td3Config {
+    fn default() -> Self {
+        Self {
+            hidden: 64,
+            batch: 128,
+            buffer: 100_000,
+            updates_per_goal: 0.25,
+            start: 1_000,
+            gamma: 0.99,
+            tau: 0.005,
+            target_noise: 0.2,
+            noise_clip: 0.5,
+            policy_delay: 2,
+            max_offset: 10.0,
+            learning_rate: 1e-3,
+        }
+    }
+}
+
+/// Q(x): Linear → ELU → Linear → ELU → Linear(1).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct QNet([Linear; 3]);
+
+/// One net's activations, kept for its backward pass.
+#[derive(Clone, Debug, Default)]
+struct QActs {
+    h1: DMatrix<f32>,
+    h2: DMatrix<f32>,
+    q: Vec<f32>,
+    d1: DMatrix<f32>,
+    d2: DMatrix<f32>,
+}
+
+impl QNet {
+    fn new(layout: &mut Layout, name: &str, input: usize, hidden: usize, fixed: bool) -> Self {
+        let mut layer = |i: usize, a: usize, b: usize| {
+            let l = Linear::new(layout, &format!("{name}.l{i}"), a, b);
+            if fixed {
+                layout.set_fixed(l.w);
+                layout.set_fixed(l.b);
+            }
+            l
+        };
+        Self([layer(1, input, hidden), layer(2, hidden, hidden), layer(3, hidden, 1)])
+    }
+
+    fn slots(&self) -> [Slot; 6] {
+        let [a, b, c] = self.0;
+        [a.w, a.b, b.w, b.b, c.w, c.b]
+    }
+
+    fn forward(&self, p: &[f32], x: &[f32], acts: &mut QActs) {
+        let [l1, l2, l3] = &self.0;
+        let n = x.len() / l1.input;
+        ensure(&mut acts.h1, l1.output, n);
+        ensure(&mut acts.h2, l2.output, n);
+        acts.q.resize(n, 0.0);
+        l1.forward(p, x, acts.h1.as_mut_slice());
+        elu_inplace(acts.h1.as_mut_slice());
+        l2.forward(p, acts.h1.as_slice(), acts.h2.as_mut_slice());
+        elu_inplace(acts.h2.as_mut_slice());
+        l3.forward(p, acts.h2.as_slice(), &mut acts.q);
+    }
+
+    /// Accumulates dL/dθ for dL/dQ `dq` into `g`, and writes dL/dx when asked.
+    fn backward(
+        &self,
+        p: &[f32],
+        x: &[f32],
+        dq: &[f32],
+        acts: &mut QActs,
+        g: &mut [f32],
+        dx: Option<&mut [f32]>,
+    ) {
+        let [l1, l2, l3] = &self.0;
+        let n = dq.len();
+        ensure(&mut acts.d2, l2.output, n);
+        ensure(&mut acts.d1, l1.output, n);
+        l3.backward(p, acts.h2.as_slice(), dq, g, Some(acts.d2.as_mut_slice()));
+        elu_backward(acts.d2.as_mut_slice(), acts.h2.as_slice());
+        l2.backward(p, acts.h1.as_slice(), acts.d2.as_slice(), g, Some(acts.d1.as_mut_slice()));
+        elu_backward(acts.d1.as_mut_slice(), acts.h1.as_slice());
+        l1.backward(p, x, acts.d1.as_slice(), g, dx);
+    }
+
+    fn init(&self, p: &mut [f32], rng: &mut impl Rng) {
+        for l in &self.0 {
+            l.init(p, rng);
+        }
+    }
+}
+
+/// The off-policy πS's nets beside the setter's own f: twin critics and the target copies.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Td3 {
+    pub cfg: Td3Config,
+    /// u's length (the MLP πS's input) and the goal dimension k.
+    pub input: usize,
+    pub goal_dim: usize,
+    q: [QNet; 2],
+    q_target: [QNet; 2],
+    /// The setter's own f, and its target copy.
+    actor: OffsetNet,
+    actor_target: OffsetNet,
+}
+
+/// A minibatch of N goal-steps, column-major (one column per goal-step).
+#[derive(Clone, Copy, Debug)]
+pub struct Td3Batch<'a> {
+    pub u: &'a [f32],
+    /// The offsets set, k × N.
+    pub a: &'a [f32],
+    pub r: &'a [f32],
+    pub next_u: &'a [f32],
+    /// 0 where the episode ended in a true terminal, else 1.
+    pub not_done: &'a [f32],
+}
+
+/// Buffers of one gradient step, reused.
+#[derive(Clone, Debug, Default)]
+pub struct Td3Workspace {
+    x: Vec<f32>,
+    dx: Vec<f32>,
+    a_next: DMatrix<f32>,
+    a_pi: DMatrix<f32>,
+    d_a: DMatrix<f32>,
+    f_hidden: DMatrix<f32>,
+    d_f_hidden: DMatrix<f32>,
+    y: Vec<f32>,
+    dq: Vec<f32>,
+    q: [QActs; 2],
+}
+
+impl Td3 {
+    /// Adds the critics and the target copies under `name`, beside `actor`, the setter's f
+    /// (whose shapes the target actor takes).
+    pub fn new(layout: &mut Layout, name: &str, cfg: &Td3Config, actor: &OffsetNet) -> Self {
+        let (input, k) = (actor.l1.input, actor.l2.output);
+        let x = input + k;
+        let q = [0, 1].map(|i| QNet::new(layout, &format!("{name}.q{}", i + 1), x, cfg.hidden, false));
+        let q_target =
+            [0, 1].map(|i| QNet::new(layout, &format!("{name}.q{}_target", i + 1), x, cfg.hidden, true));
+        let actor_target =
+            OffsetNet::new(layout, &format!("{name}.actor_target"), input, actor.l1.output, k, actor.bound);
+        for s in actor_target.slots() {
+            layout.set_fixed(s);
+        }
+        Self { cfg: *cfg, input, goal_dim: k, q, q_target, actor: *actor, actor_target }
+    }
+
+    /// Initialises the critics and copies every net into its target (after the actor's init).
+    pub fn init(&self, p: &mut [f32], rng: &mut impl Rng) {
+        for q in &self.q {
+            q.init(p, rng);
+        }
+        self.polyak(p, 1.0);
+    }
+
+    /// target ← target + τ·(net − target), for the critics and the actor.
+    pub fn polyak(&self, p: &mut [f32], tau: f32) {
+        let pairs = (0..2)
+            .flat_map(|i| self.q_target[i].slots().into_iter().zip(self.q[i].slots()))
+            .chain(self.actor_target.slots().into_iter().zip(self.actor.slots()));
+        for (t, s) in pairs {
+            for j in 0..t.len() {
+                let (ti, si) = (t.offset + j, s.offset + j);
+                p[ti] += tau * (p[si] - p[ti]);
+            }
+        }
+    }
+
+    /// The critics' input u ⧺ a / bound for N columns, into `x`.
+    fn critic_input(&self, u: &[f32], a: &[f32], x: &mut Vec<f32>) {
+        let (m, k) = (self.input, self.goal_dim);
+        let n = u.len() / m;
+        let scale = 1.0 / self.cfg.max_offset;
+        x.clear();
+        for i in 0..n {
+            x.extend_from_slice(&u[i * m..(i + 1) * m]);
+            x.extend(a[i * k..(i + 1) * k].iter().map(|v| v * scale));
+        }
+    }
+
+    /// Q of both online critics for N goal-steps (for tests and diagnostics).
+    pub fn q_values(&self, p: &[f32], u: &[f32], a: &[f32]) -> [Vec<f32>; 2] {
+        let mut x = Vec::new();
+        self.critic_input(u, a, &mut x);
+        let mut acts = QActs::default();
+        [0, 1].map(|i| {
+            self.q[i].forward(p, &x, &mut acts);
+            acts.q.clone()
+        })
+    }
+
+    /// The critics' targets y = r + γ·not_done·min(Q'₁, Q'₂)(u', a'), with a' the target
+    /// actor's offset plus clipped noise, clipped to the bound.
+    fn targets(&self, p: &[f32], b: &Td3Batch, rng: &mut impl Rng, ws: &mut Td3Workspace) {
+        let (k, n) = (self.goal_dim, b.r.len());
+        let bound = self.cfg.max_offset;
+        ensure(&mut ws.a_next, k, n);
+        self.actor_target.forward(p, b.next_u, &mut ws.f_hidden, ws.a_next.as_mut_slice());
+        let (sigma, clip) = (self.cfg.target_noise * bound, self.cfg.noise_clip * bound);
+        for a in ws.a_next.as_mut_slice() {
+            let noise = (sigma * rng.sample::<f32, _>(StandardNormal)).clamp(-clip, clip);
+            *a = (*a + noise).clamp(-bound, bound);
+        }
+        self.critic_input(b.next_u, ws.a_next.as_slice(), &mut ws.x);
+        ws.y.clear();
+        ws.y.resize(n, f32::INFINITY);
+        for i in 0..2 {
+            self.q_target[i].forward(p, &ws.x, &mut ws.q[i]);
+            for (y, &q) in ws.y.iter_mut().zip(&ws.q[i].q) {
+                *y = y.min(q);
+            }
+        }
+        for ((y, &r), &nd) in ws.y.iter_mut().zip(b.r).zip(b.not_done) {
+            *y = r + self.cfg.gamma * nd * *y;
+        }
+    }
+
+    /// One TD3 step's gradient into `g` (zeroed by the caller): the critics' Σ ½(Q_i − y)²
+    /// and, with `actor`, −Q₁(u, f(u)) into f's tensors alone. Means over the minibatch.
+    /// Returns value_loss (the two critics' mean), value (critic 1's mean Q) and, with
+    /// `actor`, policy_loss; the critics' gradient is that of 2·value_loss.
+    pub fn loss_and_grad(
+        &self,
+        p: &[f32],
+        b: &Td3Batch,
+        actor: bool,
+        rng: &mut impl Rng,
+        g: &mut [f32],
+        ws: &mut Td3Workspace,
+    ) -> LossStats {
+        let (k, n) = (self.goal_dim, b.r.len());
+        let inv_n = 1.0 / n as f32;
+        let mut stats = LossStats { samples: n, ..Default::default() };
+        let f = &self.actor;
+        if actor {
+            ensure(&mut ws.a_pi, k, n);
+            f.forward(p, b.u, &mut ws.f_hidden, ws.a_pi.as_mut_slice());
+            self.critic_input(b.u, ws.a_pi.as_slice(), &mut ws.x);
+            self.q[0].forward(p, &ws.x, &mut ws.q[0]);
+            stats.policy_loss = -ws.q[0].q.iter().sum::<f32>() * inv_n;
+            ws.dq.clear();
+            ws.dq.resize(n, -inv_n);
+            ws.dx.resize(ws.x.len(), 0.0);
+            self.q[0].backward(p, &ws.x, &ws.dq, &mut ws.q[0], g, Some(&mut ws.dx));
+            // The actor's loss moves f alone: Q₁'s share of it is undone.
+            for s in self.q[0].slots() {
+                g[s.range()].fill(0.0);
+            }
+            let (m, scale) = (self.input, 1.0 / self.cfg.max_offset);
+            ensure(&mut ws.d_a, k, n);
+            for (i, col) in ws.d_a.as_mut_slice().chunks_exact_mut(k).enumerate() {
+                for (d, &dx) in col.iter_mut().zip(&ws.dx[i * (m + k) + m..(i + 1) * (m + k)]) {
+                    *d = dx * scale;
+                }
+            }
+            f.backward(
+                p,
+                b.u,
+                &ws.f_hidden,
+                ws.a_pi.as_slice(),
+                ws.d_a.as_mut_slice(),
+                g,
+                &mut ws.d_f_hidden,
+            );
+        }
+        self.targets(p, b, rng, ws);
+        self.critic_input(b.u, b.a, &mut ws.x);
+        for i in 0..2 {
+            self.q[i].forward(p, &ws.x, &mut ws.q[i]);
+            ws.dq.clear();
+            ws.dq.extend(ws.q[i].q.iter().zip(&ws.y).map(|(q, y)| (q - y) * inv_n));
+            // Each critic's ½(Q − y)², averaged over the two.
+            stats.value_loss += ws.dq.iter().map(|d| 0.25 * (d / inv_n).powi(2)).sum::<f32>() * inv_n;
+            if i == 0 {
+                stats.value = ws.q[0].q.iter().sum::<f32>() * inv_n;
+            }
+            let q = self.q[i];
+            q.backward(p, &ws.x, &ws.dq, &mut ws.q[i], g, None);
+        }
+        stats
+    }
+}

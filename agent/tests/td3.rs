@@ -1,0 +1,292 @@
+//! The off-policy πS (TD3): its gradients against finite differences of an f64 reference
+//! written like the formulas, its replay against its definition, and a small problem whose
+//! answer depends on the state, which the on-policy πS was slow to learn.
+
+mod common;
+
+use common::*;
+use goalrl_agent::linear::Linear;
+use goalrl_agent::params::Layout;
+use goalrl_agent::replay::Replay;
+use goalrl_agent::returns::StepColumns;
+use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
+use goalrl_agent::setter::*;
+use goalrl_agent::td3::*;
+use rand::{Rng, SeedableRng};
+
+const K: usize = 2;
+const CTX: usize = 2;
+const M: usize = K + CTX;
+
+fn lin(layout: &Layout, name: &str) -> Linear {
+    let w = layout.find(&format!("{name}.weight")).unwrap_or_else(|| panic!("{name}")).slot;
+    let b = layout.find(&format!("{name}.bias")).unwrap().slot;
+    Linear { input: w.cols, output: w.rows, w, b }
+}
+
+fn setter(td3: Td3Config) -> (Layout, Setter) {
+    let mut layout = Layout::default();
+    let cfg =
+        SetterConfig { kind: SetterKind::Mlp, hidden: 5, init_var: 1.0, min_var: 1.0, ..Default::default() };
+    let s = Setter::new(&mut layout, "setter", K, CTX, &cfg, None, Some(&td3));
+    (layout, s)
+}
+
+/// f64 reference: Q(x) = l3(elu(l2(elu(l1(x))))).
+fn q64(p: &[f64], layout: &Layout, name: &str, x: &[f64]) -> f64 {
+    let h1: Vec<f64> = linear(p, &lin(layout, &format!("{name}.l1")), x).into_iter().map(elu).collect();
+    let h2: Vec<f64> = linear(p, &lin(layout, &format!("{name}.l2")), &h1).into_iter().map(elu).collect();
+    linear(p, &lin(layout, &format!("{name}.l3")), &h2)[0]
+}
+
+/// f64 reference: f(u) = b·tanh(l2(elu(l1(u)))).
+fn f64_offset(p: &[f64], layout: &Layout, name: &str, u: &[f64], bound: f64) -> Vec<f64> {
+    let h: Vec<f64> = linear(p, &lin(layout, &format!("{name}.mlp1")), u).into_iter().map(elu).collect();
+    linear(p, &lin(layout, &format!("{name}.mlp2")), &h).into_iter().map(|v| bound * v.tanh()).collect()
+}
+
+fn x_of(u: &[f64], a: &[f64], bound: f64) -> Vec<f64> {
+    u.iter().copied().chain(a.iter().map(|v| v / bound)).collect()
+}
+
+struct Data {
+    u: Vec<f32>,
+    a: Vec<f32>,
+    r: Vec<f32>,
+    next_u: Vec<f32>,
+    not_done: Vec<f32>,
+}
+
+fn data(n: usize, rng: &mut impl Rng) -> Data {
+    let mut v = |len: usize, s: f32| (0..len).map(|_| rng.random_range(-s..s)).collect::<Vec<f32>>();
+    Data {
+        u: v(M * n, 1.5),
+        a: v(K * n, 8.0),
+        r: v(n, 2.0),
+        next_u: v(M * n, 1.5),
+        not_done: (0..n).map(|i| (i % 3 != 0) as u8 as f32).collect(),
+    }
+}
+
+#[test]
+fn td3_gradients_match_finite_differences() {
+    // No target noise: the critics' targets are then a function of the parameters alone.
+    let cfg = Td3Config { hidden: 6, target_noise: 0.0, max_offset: 3.0, gamma: 0.9, ..Default::default() };
+    let (layout, s) = setter(cfg);
+    let t = s.td3.as_ref().unwrap();
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+    let mut p = vec![0.0f32; layout.len];
+    s.init(&mut p, &mut rng);
+    // Every tensor away from its initialisation (f's output layer starts at zero; the
+    // targets equal to the nets would hide a mix-up of the two).
+    for v in p.iter_mut() {
+        *v += rng.random_range(-0.3..0.3);
+    }
+    let n = 7;
+    let d = data(n, &mut rng);
+    let b = Td3Batch { u: &d.u, a: &d.a, r: &d.r, next_u: &d.next_u, not_done: &d.not_done };
+    let mut g = vec![0.0f32; layout.len];
+    let stats = t.loss_and_grad(&p, &b, true, &mut rng, &mut g, &mut Default::default());
+
+    let bound = cfg.max_offset as f64;
+    let col =
+        |v: &[f32], w: usize, i: usize| v[i * w..(i + 1) * w].iter().map(|&x| x as f64).collect::<Vec<_>>();
+    let critic_loss = |q: &[f64]| {
+        let mut total = 0.0;
+        for i in 0..n {
+            let (u, a, u2) = (col(&d.u, M, i), col(&d.a, K, i), col(&d.next_u, M, i));
+            let a2 = f64_offset(q, &layout, "setter.td3.actor_target", &u2, bound);
+            let x2 = x_of(&u2, &a2, bound);
+            let next = q64(q, &layout, "setter.td3.q1_target", &x2).min(q64(
+                q,
+                &layout,
+                "setter.td3.q2_target",
+                &x2,
+            ));
+            let y = d.r[i] as f64 + cfg.gamma as f64 * d.not_done[i] as f64 * next;
+            let x = x_of(&u, &a, bound);
+            for name in ["setter.td3.q1", "setter.td3.q2"] {
+                total += 0.5 * (q64(q, &layout, name, &x) - y).powi(2);
+            }
+        }
+        total / n as f64
+    };
+    let actor_loss = |q: &[f64]| {
+        let mut total = 0.0;
+        for i in 0..n {
+            let u = col(&d.u, M, i);
+            let a = f64_offset(q, &layout, "setter", &u, bound);
+            total -= q64(q, &layout, "setter.td3.q1", &x_of(&u, &a, bound));
+        }
+        total / n as f64
+    };
+    let q0: Vec<f64> = p.iter().map(|&v| v as f64).collect();
+    assert!((stats.policy_loss as f64 - actor_loss(&q0)).abs() < 1e-4, "policy loss {}", stats.policy_loss);
+    assert!((2.0 * stats.value_loss as f64 - critic_loss(&q0)).abs() < 1e-3 * critic_loss(&q0).max(1.0));
+    let of = |prefix: &str| -> Vec<usize> {
+        let e = layout.entries.iter().filter(|e| e.trainable && e.name.starts_with(prefix));
+        e.flat_map(|e| e.slot.range()).collect()
+    };
+    let (actor_idx, critic_idx) = (of("setter.mlp"), of("setter.td3.q"));
+    assert!(!actor_idx.is_empty() && !critic_idx.is_empty());
+    let num = finite_diff(&q0, &actor_idx, 1e-6, actor_loss);
+    assert_grads("TD3 actor", &g, &num, &actor_idx, 2e-3, 2e-5);
+    let num = finite_diff(&q0, &critic_idx, 1e-6, critic_loss);
+    assert_grads("TD3 critics", &g, &num, &critic_idx, 2e-3, 2e-5);
+    // Nothing else moves: not the targets, not the on-policy critic.
+    for e in layout.entries.iter().filter(|e| {
+        !e.name.starts_with("setter.mlp")
+            && !e.name.starts_with("setter.td3.q1.")
+            && !e.name.starts_with("setter.td3.q2.")
+    }) {
+        assert!(g[e.slot.range()].iter().all(|&v| v == 0.0), "{} has a gradient", e.name);
+    }
+    // Without the actor step, f gets none.
+    let mut g2 = vec![0.0f32; layout.len];
+    t.loss_and_grad(&p, &b, false, &mut rng, &mut g2, &mut Default::default());
+    assert!(actor_idx.iter().all(|&i| g2[i] == 0.0));
+    assert!(critic_idx.iter().all(|&i| (g2[i] - g[i]).abs() <= 1e-6 * g[i].abs().max(1.0)));
+}
+
+#[test]
+fn targets_start_as_copies_and_follow_at_rate_tau() {
+    let cfg = Td3Config { hidden: 4, tau: 0.25, ..Default::default() };
+    let (layout, s) = setter(cfg);
+    let t = s.td3.as_ref().unwrap();
+    let mut p = vec![0.0f32; layout.len];
+    s.init(&mut p, &mut rand_pcg::Pcg64Mcg::seed_from_u64(1));
+    let pairs = [
+        ("setter.td3.q1.l2.weight", "setter.td3.q1_target.l2.weight"),
+        ("setter.mlp1.weight", "setter.td3.actor_target.mlp1.weight"),
+    ];
+    let slot = |name: &str| layout.find(name).unwrap().slot;
+    for (net, target) in pairs {
+        assert_eq!(p[slot(net).range()], p[slot(target).range()], "{target} starts as {net}");
+        assert!(!layout.find(target).unwrap().trainable, "{target} is set, not trained");
+    }
+    let (net, target) = (slot(pairs[0].0), slot(pairs[0].1));
+    let before = p[target.offset];
+    p[net.offset] += 1.0;
+    t.polyak(&mut p, cfg.tau);
+    assert!((p[target.offset] - (before + 0.25)).abs() < 1e-6);
+}
+
+#[test]
+fn the_replay_holds_each_goal_step_but_those_cut_by_a_time_limit() {
+    let cfg = Td3Config::default();
+    let (_, s) = setter(cfg);
+    // T = 2 goal-steps of B = 2 fragments, time-major; the bootstrap columns follow.
+    let (t, b) = (2, 2);
+    let z: Vec<f32> = (0..(t + 1) * b * K).map(|i| i as f32).collect();
+    let parts: Vec<f32> = (0..(t + 1) * b * CTX).map(|i| 100.0 + i as f32).collect();
+    let goals: Vec<f32> = (0..t * b * K).map(|i| 2.0 * i as f32 + 0.5).collect();
+    let rewards = [1.0, 2.0, 3.0, 4.0];
+    let terminal = [0.0, 0.0, 1.0, 0.0];
+    let truncated = [0.0, 1.0, 0.0, 0.0];
+    let zeros = [0.0; 4];
+    let batch = SetterBatch {
+        steps: StepColumns {
+            t,
+            b,
+            rewards: &rewards,
+            terminal: &terminal,
+            truncated: &truncated,
+            boot: &zeros,
+            behaviour_logp: &zeros,
+        },
+        z: &z,
+        parts: &parts,
+        choice: &[],
+        goals: &goals,
+        reached: &goals,
+    };
+    let mut r = Replay::new(M, K, 3, 0);
+    assert_eq!(r.push(&s, &batch), 3, "step 1 (fragment 1, cut) is left out");
+    assert_eq!(r.len(), 3);
+    let mut u = nalgebra::DMatrix::zeros(0, 0);
+    s.input(&z, &parts, &mut u);
+    let u = u.as_slice();
+    let (mb, _) = r.sample(64);
+    for i in 0..64 {
+        let col = &mb.u[i * M..(i + 1) * M];
+        let step =
+            [0, 2, 3].into_iter().find(|&j| &u[j * M..(j + 1) * M] == col).expect("a stored goal-step");
+        assert_eq!(mb.r[i], rewards[step]);
+        assert_eq!(mb.not_done[i], 1.0 - terminal[step]);
+        assert_eq!(&mb.next_u[i * M..(i + 1) * M], &u[(step + b) * M..(step + b + 1) * M]);
+        for k in 0..K {
+            assert_eq!(mb.a[i * K + k], goals[step * K + k] - z[step * K + k], "a = g − z");
+        }
+    }
+    // A full ring drops the oldest.
+    assert_eq!(r.push(&s, &batch), 3);
+    assert_eq!(r.len(), 3);
+}
+
+/// One goal-step episodes whose best offset depends on the state: a*(u) = 4·(u₂, −u₁) for a
+/// context u₂.. of ±1 — the state dependence AntMaze's on-policy πS never learned. TD3 alone
+/// (with exploration noise, as the actors add) must bring f within 1 of a* on average.
+#[test]
+fn td3_learns_an_offset_that_depends_on_the_state() {
+    let cfg = Td3Config { hidden: 32, max_offset: 6.0, ..Default::default() };
+    let (layout, s) = setter(cfg);
+    let (t, f) = (s.td3.as_ref().unwrap(), *s.offset_net().unwrap());
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(7);
+    let mut p = vec![0.0f32; layout.len];
+    s.init(&mut p, &mut rng);
+    let mut opt = RmsProp::new(RmsPropConfig { learning_rate: 1e-3, ..Default::default() }, layout.len);
+    let best = |u: &[f32]| [4.0 * u[2], -4.0 * u[3]];
+    let offsets = |p: &[f32], u: &[f32]| {
+        let mut h = nalgebra::DMatrix::zeros(0, 0);
+        let mut out = vec![0.0; K * u.len() / M];
+        f.forward(p, u, &mut h, &mut out);
+        out
+    };
+    let error = |p: &[f32], u: &[f32]| {
+        let a = offsets(p, u);
+        let n = u.len() / M;
+        (0..n)
+            .map(|i| {
+                let b = best(&u[i * M..(i + 1) * M]);
+                ((a[2 * i] - b[0]).powi(2) + (a[2 * i + 1] - b[1]).powi(2)).sqrt()
+            })
+            .sum::<f32>()
+            / n as f32
+    };
+    let state = |rng: &mut rand_pcg::Pcg64Mcg| {
+        let sign = |rng: &mut rand_pcg::Pcg64Mcg| if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), sign(rng), sign(rng)]
+    };
+    let test_u: Vec<f32> = (0..200).flat_map(|_| state(&mut rng)).collect();
+    let before = error(&p, &test_u);
+    let mut ws = Td3Workspace::default();
+    let mut g = vec![0.0; layout.len];
+    let n = 64;
+    for step in 0..3000 {
+        let u: Vec<f32> = (0..n).flat_map(|_| state(&mut rng)).collect();
+        let mut a = offsets(&p, &u);
+        for v in a.iter_mut() {
+            *v = (*v + rng.random_range(-2.0f32..2.0)).clamp(-6.0, 6.0);
+        }
+        let r: Vec<f32> = (0..n)
+            .map(|i| {
+                let b = best(&u[i * M..(i + 1) * M]);
+                -0.1 * ((a[2 * i] - b[0]).powi(2) + (a[2 * i + 1] - b[1]).powi(2))
+            })
+            .collect();
+        let nd = vec![0.0; n];
+        let b = Td3Batch { u: &u, a: &a, r: &r, next_u: &u, not_done: &nd };
+        g.fill(0.0);
+        let actor = step % 2 == 1;
+        t.loss_and_grad(&p, &b, actor, &mut rng, &mut g, &mut ws);
+        layout.mask_fixed(&mut g);
+        clip_global_norm(&mut g, 40.0, &layout).unwrap();
+        opt.step(&mut p, &g);
+        if actor {
+            t.polyak(&mut p, cfg.tau);
+        }
+    }
+    let after = error(&p, &test_u);
+    assert!(before > 3.0, "the untrained offset is far from the best: {before}");
+    assert!(after < 1.0, "TD3 left the offset {after} from the best (from {before})");
+}
