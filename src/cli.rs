@@ -204,8 +204,8 @@ pub enum Command {
     /// Evaluates a checkpoint with the mean policy on fixed evaluation seeds (or, with
     /// --oracle, the scripted gather policy on a config).
     Eval {
-        /// The checkpoint to evaluate (a run's checkpoints/ckpt-*.bin); its run directory's
-        /// config.toml says what it was trained on.
+        /// The checkpoint to evaluate (a run's checkpoints/ckpt-*.bin); the config stored in
+        /// it (its run's config.toml) says what it was trained on.
         #[arg(long)]
         checkpoint: Option<PathBuf>,
         /// Evaluate the scripted gather policy instead of a checkpoint (needs --config).
@@ -223,6 +223,11 @@ pub enum Command {
         /// Record the first episode (positions, goals, objects, values, attention) as JSON.
         #[arg(long)]
         trace: Option<PathBuf>,
+        /// Change a key of the checkpoint's task for this evaluation, e.g. one of AntMaze's
+        /// other evaluation targets: --set 'task.eval_target=[16.0, 16.0]' (repeatable;
+        /// `task.` keys only: the agent is the checkpoint's).
+        #[arg(long = "set")]
+        sets: Vec<String>,
     },
     /// Validates a config and prints it resolved.
     CheckConfig {
@@ -298,7 +303,7 @@ pub fn run(cli: Cli) -> Result<i32> {
             crate::bench::run(&suite, json, scale, only.as_deref())?;
         }
         Command::BenchPeer { id, peers } => crate::bench::ipc::peer(&id, peers)?,
-        Command::Eval { checkpoint, oracle, config, episodes, json, trace } => {
+        Command::Eval { checkpoint, oracle, config, episodes, json, trace, sets } => {
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
             }
@@ -308,7 +313,7 @@ pub fn run(cli: Cli) -> Result<i32> {
                 (false, Some(_), Some(_)) => {
                     bail!("--config goes with --oracle: a checkpoint is evaluated on its run's config.toml")
                 }
-                (false, Some(p), None) => crate::eval::checkpoint(&p, episodes, trace.as_deref())?,
+                (false, Some(p), None) => crate::eval::checkpoint(&p, episodes, trace.as_deref(), &sets)?,
                 (false, None, _) => bail!("give --checkpoint FILE (or --oracle --config FILE)"),
             };
             if json {

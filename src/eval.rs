@@ -55,10 +55,16 @@ pub fn summary(eps: &[EpisodeStats]) -> serde_json::Value {
     })
 }
 
-/// A checkpoint, the config it was trained with, and its agent (layout checked).
-fn load(path: &Path) -> Result<(Checkpoint, Config, setup::Setup)> {
+/// A checkpoint, the config it was trained with (`sets`: changes to its task), and its agent
+/// (layout checked).
+fn load(path: &Path, sets: &[String]) -> Result<(Checkpoint, Config, setup::Setup)> {
+    if let Some(bad) = sets.iter().find(|s| !s.trim_start().starts_with("task.")) {
+        bail!(
+            "eval --set {bad}: only the task's keys (task.…) change for an evaluation; the agent is the checkpoint's"
+        );
+    }
     let ck = Checkpoint::load(path)?;
-    let cfg = Config::parse(&ck.config_toml, &[])
+    let cfg = Config::parse(&ck.config_toml, sets)
         .with_context(|| format!("the config stored in {}", path.display()))?;
     let s = setup::setup(&cfg, "eval")?;
     ck.check_layout(&s.agent.layout, path)?;
@@ -67,8 +73,13 @@ fn load(path: &Path) -> Result<(Checkpoint, Config, setup::Setup)> {
 
 /// Evaluates a checkpoint for `episodes` episodes with the mean policy; with `trace`, writes the
 /// first episode of environment 0 there as JSON ([`Trace`]).
-pub fn checkpoint(path: &Path, episodes: usize, trace: Option<&Path>) -> Result<serde_json::Value> {
-    let (ck, mut cfg, s) = load(path)?;
+pub fn checkpoint(
+    path: &Path,
+    episodes: usize,
+    trace: Option<&Path>,
+    sets: &[String],
+) -> Result<serde_json::Value> {
+    let (ck, mut cfg, s) = load(path, sets)?;
     // HIRO's tasks train on their training targets and are scored on their evaluation target.
     cfg.task.evaluation = true;
     let mut ro = setup::rollout(&cfg, s.agent.clone(), EVAL_ACTOR)?;
@@ -171,7 +182,7 @@ pub struct ValueMap {
 }
 
 pub fn value_map(path: &Path, n: usize) -> Result<ValueMap> {
-    let (ck, cfg, s) = load(path)?;
+    let (ck, cfg, s) = load(path, &[])?;
     if cfg.body.kind != BodyKind::PointMass {
         bail!(
             "the value map is drawn for the point mass only ({} has body {:?})",

@@ -256,6 +256,17 @@ fn a_maze_evaluation_scores_success_and_draws_the_walls() {
     assert_eq!(t["target"], serde_json::json!([[0.0, 16.0], 5.0]), "HIRO's evaluation target");
     let walls = t["arena"].as_array().unwrap().iter().filter(|c| c["kind"] == "wall").count();
     assert_eq!(walls, 18);
+    // HIRO's other evaluation targets, for this evaluation only; the agent's keys stay.
+    let other = tmp.path().join("maze-16-16.trace.json");
+    let mut args = vec!["--set", "task.eval_target=[16.0, 16.0]", "--episodes", "1", "--json", "--trace"];
+    args.push(other.to_str().unwrap());
+    let out = eval(&ck, &args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let t2: serde_json::Value = serde_json::from_slice(&std::fs::read(&other).unwrap()).unwrap();
+    assert_eq!(t2["target"], serde_json::json!([[16.0, 16.0], 5.0]));
+    let out = eval(&ck, &["--set", "agent.g_max=5", "--episodes", "1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("agent.g_max") && err.contains("task"), "{err}");
     let figs = tmp.path().join("maze.figs");
     let out = goalrl().arg("plot").arg("--trace").arg(&trace).arg("--out").arg(&figs).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

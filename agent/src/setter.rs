@@ -158,7 +158,7 @@ impl OffsetNet {
         self.l1.backward(p, u, dh.as_slice(), g, None);
     }
 
-    /// The same shapes under other names (the off-policy πS's target copy).
+    /// Adds f's two layers under `name` (`name.mlp1`, `name.mlp2`).
     pub fn new(
         layout: &mut Layout,
         name: &str,

@@ -1,6 +1,7 @@
 //! The algorithm side of the learner, with no I/O: one A3C update per full batch
 //! ([`Learner::learn`]: forward, V-trace or n-step returns, losses, backward, fixed entries
-//! masked, global-norm clipping, RMSprop). A non-finite loss or gradient skips the update
+//! masked, global-norm clipping, RMSprop); with `[setter_td3]`, πS's batches go into a replay
+//! and are trained on by TD3 steps instead. A non-finite loss or gradient skips the update
 //! (counted, never applied). Batches come from the [`Batcher`](crate::batcher::Batcher).
 
 use crate::batcher::{Batch, BatcherConfig};
