@@ -144,8 +144,9 @@ impl QNet {
     }
 }
 
-/// The off-policy πS's nets beside the setter's own f: twin critics and the target copies.
-#[derive(Clone, Debug, PartialEq)]
+/// The off-policy πS's nets beside the setter's own f: twin critics and the target copies
+/// (slots only, so `Copy`).
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Td3 {
     pub cfg: Td3Config,
     /// u's length (the MLP πS's input) and the goal dimension k.

@@ -158,7 +158,8 @@ impl Learner {
     /// replay fills, or when every step was skipped.
     fn learn_off_policy(&mut self, b: &SetterBatch, lag_mean: f32) -> Option<UpdateStats> {
         let s = self.agent.setter.as_ref().expect("an off-policy πS");
-        let cfg = s.td3.as_ref().expect("td3 nets").cfg;
+        let t = s.td3.expect("td3 nets");
+        let cfg = t.cfg;
         // The off-policy steps touch πS's block alone, from its f on.
         let first = s.offset_net().expect("an MLP πS").l1.w.offset;
         if let Err(e) = s.check_batch(b) {
@@ -180,7 +181,6 @@ impl Learner {
             self.grad.fill(0.0);
             let replay = self.replay.as_mut().expect("a replay beside the td3 nets");
             let (mb, rng) = replay.sample(cfg.batch);
-            let t = self.agent.setter.as_ref().and_then(|s| s.td3.as_ref()).expect("td3 nets");
             let loss = t.loss_and_grad(&self.params, &mb, actor, rng, &mut self.grad, &mut self.td3_ws);
             let (lr, range) =
                 (cfg.learning_rate / self.cfg.optimizer.learning_rate, first..self.params.len());
@@ -188,7 +188,6 @@ impl Learner {
                 last = Some(done);
                 if actor {
                     policy_loss = Some(loss.policy_loss);
-                    let t = self.agent.setter.as_ref().and_then(|s| s.td3.as_ref()).expect("td3 nets");
                     t.polyak(&mut self.params, cfg.tau);
                 }
             }
