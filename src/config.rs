@@ -13,6 +13,7 @@ use goalrl_agent::a3c::{A3cConfig, Correction};
 use goalrl_agent::agent::{AgentKind, AgentSpec};
 use goalrl_agent::attention::{AttentionConfig, AttentionKind};
 use goalrl_agent::reacher::ReacherConfig;
+use goalrl_agent::replay::Relabel;
 use goalrl_agent::rmsprop::RmsPropConfig;
 use goalrl_agent::setter::{SetterConfig, SetterKind};
 use goalrl_agent::td3::Td3Config;
@@ -432,6 +433,17 @@ impl Config {
                     bail!("{key} must be at least 1");
                 }
             }
+            if t.relabel > 0.0 {
+                // Hindsight targets recompute the target task's reward −‖x-y − target‖ from
+                // where each goal-step began and ended, so goals must last exactly g_max steps.
+                let xy_target =
+                    self.task.kind == TaskKind::Target && self.task.context_dim(self.body.kind) == 2;
+                if !xy_target || self.agent.end_goals_when_reached {
+                    bail!(
+                        "setter_td3.relabel: hindsight targets need an x-y target task (body.kind = \"ant_maze\" or \"ant_push\", task.kind = \"target\") and agent.end_goals_when_reached = false"
+                    );
+                }
+            }
         }
         r.check_in_flight(r.max_in_flight, "run.max_in_flight")?;
         if r.eval_every_s.is_some() && r.eval_every_steps.is_some() {
@@ -561,6 +573,7 @@ impl Config {
             checks.push(("setter_td3.noise_clip", t.noise_clip as f64, NonNegative));
             checks.push(("setter_td3.max_offset", t.max_offset as f64, Distance));
             checks.push(("setter_td3.learning_rate", t.learning_rate as f64, PositiveUpToOne));
+            checks.push(("setter_td3.relabel", t.relabel as f64, ZeroToOne));
         }
         if let Some(att) = &self.attention {
             checks.push(("attention.entropy_beta", att.entropy_beta as f64, Finite));
@@ -642,6 +655,12 @@ impl Config {
             setter: self.setter_a3c.into(),
             optimizer: self.optimizer.into(),
             seed: self.run.seed,
+            relabel: self.setter_td3.filter(|t| t.relabel > 0.0).map(|t| Relabel {
+                share: t.relabel,
+                steps: self.g_max(),
+                reward_scale: self.agent.setter_reward_scale,
+                context_scale: self.setter.context_scale,
+            }),
         }
     }
 }
@@ -692,6 +711,26 @@ mod tests {
             let e = format!("{:#}", Config::parse(&with, &[bad.into()]).unwrap_err());
             assert!(e.contains(key), "{bad}: {e}");
         }
+    }
+
+    /// `setter_td3.relabel`: off by default; on, the learner gets the reward's terms (g_max, πS's
+    /// reward and context scales); refused where the reward is not −‖x-y − target‖ over goals
+    /// of exactly g_max steps.
+    #[test]
+    fn hindsight_targets_need_an_xy_target_and_goals_of_fixed_length() {
+        let text = "[body]\nkind = \"ant_maze\"\n[task]\nkind = \"target\"\n[agent]\nembedding = \"position\"\ng_max = 10\nsetter_reward_scale = 0.01\nend_goals_when_reached = false\n[setter]\nkind = \"mlp\"\n[setter_td3]\n";
+        assert_eq!(Config::parse(text, &[]).unwrap().learner().relabel, None);
+        let on = ["setter_td3.relabel=0.5".to_string()];
+        let c = Config::parse(text, &on).unwrap();
+        let want =
+            Relabel { share: 0.5, steps: 10, reward_scale: 0.01, context_scale: c.setter.context_scale };
+        assert_eq!(c.learner().relabel, Some(want));
+        for bad in ["body.kind=\"ant_fall\"", "agent.end_goals_when_reached=true"] {
+            let e = format!("{:#}", Config::parse(text, &[on[0].clone(), bad.into()]).unwrap_err());
+            assert!(e.contains("setter_td3.relabel"), "{bad}: {e}");
+        }
+        let e = format!("{:#}", Config::parse(text, &["setter_td3.relabel=1.5".into()]).unwrap_err());
+        assert!(e.contains("setter_td3.relabel"), "{e}");
     }
 
     /// One goal rule at both levels: the task judges random goals by `agent.goal_threshold`

@@ -273,13 +273,19 @@ fn a_maze_evaluation_scores_success_and_draws_the_walls() {
     assert_eq!(png_size(&figs.join("trajectory.png")), (900, 760));
 }
 
-/// `[setter_td3]`: πS learns off-policy in a real run. Once the replay holds `start`
-/// goal-steps the learner takes its TD3 steps: f's output layer (zero at the start) and the
-/// critics move, the targets follow a step behind, and evaluation runs the result.
+/// `[setter_td3]`: πS learns off-policy in a real run, with hindsight targets on half of each
+/// minibatch. Once the replay holds `start` goal-steps the learner takes its TD3 steps: f's
+/// output layer (zero at the start) and the critics move, the targets follow a step behind,
+/// and evaluation runs the result.
 #[test]
 fn an_off_policy_setter_trains_through_a_real_run() {
     let tmp = tempfile::tempdir().unwrap();
-    let sets = ["setter_td3.start=2", "setter_td3.batch=4", "setter_td3.updates_per_goal=1.0"];
+    let sets = [
+        "setter_td3.start=2",
+        "setter_td3.batch=4",
+        "setter_td3.updates_per_goal=1.0",
+        "setter_td3.relabel=0.5",
+    ];
     let ck = tiny_checkpoint(&tmp.path().join("td3"), "ant_maze_hiro_td3.toml", &sets);
     let c = goalrl_learner::checkpoint::Checkpoint::load(&ck).unwrap();
     assert!(c.counters.setter_updates > 0, "{:?}", c.counters);

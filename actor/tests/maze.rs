@@ -315,3 +315,28 @@ fn the_mlp_setter_sees_the_target_and_hiros_goals_last_their_horizon() {
     let (goals, _, _) = maze_episode(true);
     assert_eq!(goals, [500, 500]);
 }
+
+/// The off-policy πS's hindsight targets recompute a goal-step's reward from its two ends
+/// alone (`Relabel::reward`, a straight path between them). On a real AntMaze episode, under
+/// the episode's own target, that recomputation is the reward the actor summed step by step.
+#[test]
+fn hindsight_rewards_from_a_goal_steps_ends_match_the_summed_rewards() {
+    use goalrl_agent::replay::Relabel;
+    let (_, frags, sl) = maze_episode(false);
+    let rl = Relabel { share: 1.0, steps: 10, reward_scale: 0.01, context_scale: 1.0 };
+    let (mut worst, mut steps) = (0.0f32, 0);
+    for f in &frags {
+        let f = sl.fields(f);
+        for t in 0..sl.t {
+            let at = |v: &[f32]| v[t * 2..(t + 1) * 2].to_vec();
+            let target = at(f.parts);
+            let got = rl.reward(&at(f.z), &at(f.reached), &target);
+            let want = f.rewards[t];
+            assert!(want < 0.0, "−distance per step, scaled: {want}");
+            worst = worst.max(((got - want) / want).abs());
+            steps += 1;
+        }
+    }
+    assert_eq!(steps, 50);
+    assert!(worst < 0.01, "the straight path is off by {:.2}% of a goal-step's reward", 100.0 * worst);
+}

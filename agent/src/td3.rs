@@ -50,6 +50,9 @@ pub struct Td3Config {
     /// The off-policy steps' learning rate (TD3's 1e-3), in the shared RMSprop; under
     /// `optimizer.anneal` it falls with the rest.
     pub learning_rate: f32,
+    /// The share of each minibatch replayed under hindsight targets ([`crate::replay::Relabel`];
+    /// not in HIRO; 0: off). Target tasks in the Ant's x-y only.
+    pub relabel: f32,
 }
 
 impl Default for Td3Config {
@@ -67,6 +70,7 @@ impl Default for Td3Config {
             policy_delay: 2,
             max_offset: 10.0,
             learning_rate: 1e-3,
+            relabel: 0.0,
         }
     }
 }

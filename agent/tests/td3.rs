@@ -7,7 +7,7 @@ mod common;
 use common::*;
 use goalrl_agent::linear::Linear;
 use goalrl_agent::params::Layout;
-use goalrl_agent::replay::Replay;
+use goalrl_agent::replay::{Relabel, Replay};
 use goalrl_agent::returns::StepColumns;
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
 use goalrl_agent::setter::*;
@@ -221,6 +221,66 @@ fn the_replay_holds_each_goal_step_but_those_cut_by_a_time_limit() {
     // A full ring drops the oldest.
     assert_eq!(r.push(&s, &batch), 3);
     assert_eq!(r.len(), 3);
+}
+
+/// Hindsight targets: with share 1 every replayed goal-step's target, in u and u' alike, is a
+/// position a stored goal-step reached, and its reward the target task's −scale·Σₜ ‖zₜ − c‖
+/// over t = 1..n along the straight path from where it began to where it ended.
+#[test]
+fn hindsight_targets_replace_the_target_and_recompute_the_reward() {
+    let (_, s) = setter(Td3Config::default());
+    let (sz, sc) = (s.cfg.input_scale, s.cfg.context_scale);
+    // One fragment of 2 goal-steps: (0, 0) → (3, 4) → (6, 8), under the target (1, 1).
+    let z = [0.0, 0.0, 3.0, 4.0, 6.0, 8.0];
+    let parts = [1.0; 6];
+    let (goals, reached) = ([1.0, 1.0, 2.0, 2.0], [3.0, 4.0, 6.0, 8.0]);
+    let zeros = [0.0; 2];
+    let batch = SetterBatch {
+        steps: StepColumns {
+            t: 2,
+            b: 1,
+            rewards: &[-7.0, -7.0],
+            terminal: &zeros,
+            truncated: &zeros,
+            boot: &zeros,
+            behaviour_logp: &zeros,
+        },
+        z: &z,
+        parts: &parts,
+        choice: &[],
+        goals: &goals,
+        reached: &reached,
+    };
+    let rl = Relabel { share: 1.0, steps: 5, reward_scale: 0.5, context_scale: sc };
+    let mut r = Replay::new(M, K, 8, 0).with_relabel(rl);
+    assert_eq!(r.push(&s, &batch), 2);
+    let mut seen = [[false; 2]; 2];
+    let (mb, _) = r.sample(64);
+    for i in 0..64 {
+        let (u, next_u) = (&mb.u[i * M..(i + 1) * M], &mb.next_u[i * M..(i + 1) * M]);
+        assert_eq!(u[K..], next_u[K..], "one target for both ends");
+        let target = [u[K] / sc, u[K + 1] / sc];
+        let c = [[3.0, 4.0], [6.0, 8.0]]
+            .iter()
+            .position(|p| (p[0] - target[0]).abs() < 1e-5 && (p[1] - target[1]).abs() < 1e-5);
+        let c = c.unwrap_or_else(|| panic!("{target:?} is no goal-step's end"));
+        let step = usize::from(u[0] != 0.0);
+        assert_eq!(u[0], z[2 * step] * sz, "u's z is the goal-step's own");
+        let (from, to) = ([z[2 * step], z[2 * step + 1]], [reached[2 * step], reached[2 * step + 1]]);
+        let want: f64 = (1..=5)
+            .map(|t| {
+                let w = t as f64 / 5.0;
+                let p = |d: usize| from[d] as f64 + (to[d] - from[d]) as f64 * w - target[d] as f64;
+                (p(0).powi(2) + p(1).powi(2)).sqrt()
+            })
+            .sum::<f64>()
+            * -0.5;
+        assert!((mb.r[i] as f64 - want).abs() < 1e-4, "step {step}, target {c}: {} vs {want}", mb.r[i]);
+        seen[step][c] = true;
+    }
+    assert_eq!(seen, [[true; 2]; 2], "every goal-step under every target");
+    // (0, 0) → (3, 4) toward its own end: 5·(4 + 3 + 2 + 1 + 0)/5 = 10 units, × −0.5.
+    assert!((rl.reward(&[0.0, 0.0], &[3.0, 4.0], &[3.0, 4.0]) + 5.0).abs() < 1e-5);
 }
 
 /// One goal-step episodes whose best offset depends on the state: a*(u) = 4·(u₂, −u₁) for a

@@ -8,7 +8,7 @@ use crate::batcher::{Batch, BatcherConfig};
 use goalrl_agent::a3c::{A3cConfig, LossStats};
 use goalrl_agent::agent::Agent;
 use goalrl_agent::reacher::ReacherWorkspace;
-use goalrl_agent::replay::Replay;
+use goalrl_agent::replay::{Relabel, Replay};
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
 use goalrl_agent::setter::{SetterBatch, SetterWorkspace};
 use goalrl_agent::td3::Td3Workspace;
@@ -27,6 +27,8 @@ pub struct LearnerConfig {
     pub optimizer: RmsPropConfig,
     /// Seeds the off-policy πS's replay sampling and noise.
     pub seed: u64,
+    /// The off-policy πS's hindsight targets (`setter_td3.relabel` > 0).
+    pub relabel: Option<Relabel>,
 }
 
 /// Counters that survive a restart (stored in checkpoints).
@@ -82,7 +84,11 @@ impl Learner {
             .setter
             .as_ref()
             .and_then(|s| s.td3.as_ref())
-            .map(|t| Replay::new(t.input, t.goal_dim, t.cfg.buffer, cfg.seed));
+            .map(|t| Replay::new(t.input, t.goal_dim, t.cfg.buffer, cfg.seed))
+            .map(|r| match cfg.relabel {
+                Some(rl) => r.with_relabel(rl),
+                None => r,
+            });
         Self {
             replay,
             td3_ws: Td3Workspace::default(),
