@@ -53,6 +53,10 @@ pub struct Td3Config {
     /// The share of each minibatch replayed under hindsight targets ([`crate::replay::Relabel`];
     /// not in HIRO; 0: off). Target tasks in the Ant's x-y only.
     pub relabel: f32,
+    /// λ of a penalty λ·Σ_d pre_d² on f's pre-tanh output in the actor's loss (not in HIRO;
+    /// 0: off). A waypoint pinned at the bound has tanh′ ≈ 0, so ∂Q/∂a can no longer move it;
+    /// the penalty's gradient does not vanish there.
+    pub preact_penalty: f32,
 }
 
 impl Default for Td3Config {
@@ -71,6 +75,7 @@ impl Default for Td3Config {
             max_offset: 10.0,
             learning_rate: 1e-3,
             relabel: 0.0,
+            preact_penalty: 0.0,
         }
     }
 }
@@ -183,6 +188,7 @@ pub struct Td3Workspace {
     a_next: DMatrix<f32>,
     a_pi: DMatrix<f32>,
     d_a: DMatrix<f32>,
+    pre: Vec<f32>,
     f_hidden: DMatrix<f32>,
     d_f_hidden: DMatrix<f32>,
     y: Vec<f32>,
@@ -278,7 +284,7 @@ impl Td3 {
     }
 
     /// One TD3 step's gradient into `g` (zeroed by the caller): the critics' Σ ½(Q_i − y)²
-    /// and, with `actor`, −Q₁(u, f(u)) into f's tensors alone. Means over the minibatch.
+    /// and, with `actor`, −Q₁(u, f(u)) (+ the pre-activation penalty) into f's tensors alone. Means over the minibatch.
     /// Returns value_loss (the two critics' mean), value (critic 1's mean Q) and, with
     /// `actor`, policy_loss; the critics' gradient is that of 2·value_loss.
     pub fn loss_and_grad(
@@ -315,7 +321,22 @@ impl Td3 {
                     *d = dx * scale;
                 }
             }
-            f.backward(
+            // dL/d(pre-tanh) here, so that f's own backward runs unbounded: the critic's
+            // share through tanh′, the penalty's 2λ·pre/N beside it.
+            for (d, &a) in ws.d_a.as_mut_slice().iter_mut().zip(ws.a_pi.as_slice()) {
+                let t = a / f.bound;
+                *d *= f.bound * (1.0 - t * t);
+            }
+            let lambda = self.cfg.preact_penalty;
+            if lambda > 0.0 {
+                ws.pre.resize(k * n, 0.0);
+                f.l2.forward(p, ws.f_hidden.as_slice(), &mut ws.pre);
+                stats.policy_loss += lambda * ws.pre.iter().map(|v| v * v).sum::<f32>() * inv_n;
+                for (d, &v) in ws.d_a.as_mut_slice().iter_mut().zip(&ws.pre) {
+                    *d += 2.0 * lambda * v * inv_n;
+                }
+            }
+            OffsetNet { bound: 0.0, ..*f }.backward(
                 p,
                 b.u,
                 &ws.f_hidden,

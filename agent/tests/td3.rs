@@ -70,8 +70,21 @@ fn data(n: usize, rng: &mut impl Rng) -> Data {
 
 #[test]
 fn td3_gradients_match_finite_differences() {
+    for preact_penalty in [0.0, 0.3] {
+        td3_gradients_match_finite_differences_at(preact_penalty);
+    }
+}
+
+fn td3_gradients_match_finite_differences_at(preact_penalty: f32) {
     // No target noise: the critics' targets are then a function of the parameters alone.
-    let cfg = Td3Config { hidden: 6, target_noise: 0.0, max_offset: 3.0, gamma: 0.9, ..Default::default() };
+    let cfg = Td3Config {
+        hidden: 6,
+        target_noise: 0.0,
+        max_offset: 3.0,
+        gamma: 0.9,
+        preact_penalty,
+        ..Default::default()
+    };
     let (layout, s) = setter(cfg);
     let t = s.td3.as_ref().unwrap();
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
@@ -111,12 +124,15 @@ fn td3_gradients_match_finite_differences() {
         }
         total / n as f64
     };
+    // −Q₁(u, f(u)) + λ·Σ pre², pre = f's output before tanh.
     let actor_loss = |q: &[f64]| {
         let mut total = 0.0;
         for i in 0..n {
             let u = col(&d.u, M, i);
             let a = f64_offset(q, &layout, "setter", &u, bound);
             total -= q64(q, &layout, "setter.td3.q1", &x_of(&u, &a, bound));
+            let pre = a.iter().map(|v| (v / bound).atanh());
+            total += preact_penalty as f64 * pre.map(|v| v * v).sum::<f64>();
         }
         total / n as f64
     };
