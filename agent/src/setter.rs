@@ -146,14 +146,32 @@ impl OffsetNet {
         g: &mut [f32],
         dh: &mut DMatrix<f32>,
     ) {
+        self.tanh_backward(out, d_out);
+        self.backward_pre(p, u, h, d_out, g, dh);
+    }
+
+    /// dL/df → dL/d(pre-tanh) in place, given `forward`'s `out` (nothing when unbounded).
+    pub fn tanh_backward(&self, out: &[f32], d_out: &mut [f32]) {
         if self.bound > 0.0 {
             for (d, &o) in d_out.iter_mut().zip(out) {
                 let t = o / self.bound;
                 *d *= self.bound * (1.0 - t * t);
             }
         }
+    }
+
+    /// [`Self::backward`] from dL/d(pre-tanh) `d_pre`.
+    pub fn backward_pre(
+        &self,
+        p: &[f32],
+        u: &[f32],
+        h: &DMatrix<f32>,
+        d_pre: &[f32],
+        g: &mut [f32],
+        dh: &mut DMatrix<f32>,
+    ) {
         ensure(dh, self.l1.output, h.ncols());
-        self.l2.backward(p, h.as_slice(), d_out, g, Some(dh.as_mut_slice()));
+        self.l2.backward(p, h.as_slice(), d_pre, g, Some(dh.as_mut_slice()));
         elu_backward(dh.as_mut_slice(), h.as_slice());
         self.l1.backward(p, u, dh.as_slice(), g, None);
     }

@@ -322,12 +322,8 @@ impl Td3 {
                     *d = dx * scale;
                 }
             }
-            // dL/d(pre-tanh) here, so that f's own backward runs unbounded: the critic's
-            // share through tanh′, the penalty's 2λ·pre/N beside it.
-            for (d, &a) in ws.d_a.as_mut_slice().iter_mut().zip(ws.a_pi.as_slice()) {
-                let t = a / f.bound;
-                *d *= f.bound * (1.0 - t * t);
-            }
+            // dL/d(pre-tanh): the critic's share through tanh′, the penalty's 2λ·pre/N beside it.
+            f.tanh_backward(ws.a_pi.as_slice(), ws.d_a.as_mut_slice());
             let lambda = self.cfg.preact_penalty;
             if lambda > 0.0 {
                 ws.pre.resize(k * n, 0.0);
@@ -337,15 +333,7 @@ impl Td3 {
                     *d += 2.0 * lambda * v * inv_n;
                 }
             }
-            OffsetNet { bound: 0.0, ..*f }.backward(
-                p,
-                b.u,
-                &ws.f_hidden,
-                ws.a_pi.as_slice(),
-                ws.d_a.as_mut_slice(),
-                g,
-                &mut ws.d_f_hidden,
-            );
+            f.backward_pre(p, b.u, &ws.f_hidden, ws.d_a.as_slice(), g, &mut ws.d_f_hidden);
         }
         self.targets(p, b, rng, ws);
         self.critic_input(b.u, b.a, &mut ws.x);
