@@ -83,9 +83,23 @@ pub fn clip_global_norm(
     max_norm: f32,
     layout: &crate::params::Layout,
 ) -> Result<f32, NonFiniteGradient> {
-    let norm = grad.iter().map(|&g| (g as f64) * (g as f64)).sum::<f64>().sqrt() as f32;
+    let all = 0..grad.len();
+    clip_norm_in(grad, all, max_norm, layout)
+}
+
+/// [`clip_global_norm`] over `grad[range]` alone, for a step whose gradient is zero elsewhere
+/// (the off-policy πS's: its block is a small part of the parameters, and this runs per step).
+pub fn clip_norm_in(
+    grad: &mut [f32],
+    range: std::ops::Range<usize>,
+    max_norm: f32,
+    layout: &crate::params::Layout,
+) -> Result<f32, NonFiniteGradient> {
+    let start = range.start;
+    let grad = &mut grad[range];
+    let norm = sum_of_squares(grad).sqrt() as f32;
     if !norm.is_finite() {
-        let index = grad.iter().position(|g| !g.is_finite()).unwrap_or(0);
+        let index = start + grad.iter().position(|g| !g.is_finite()).unwrap_or(0);
         let entry = layout.entries.iter().find(|e| e.slot.range().contains(&index));
         let (name, offset) = entry.map_or(("?".to_string(), 0), |e| (e.name.clone(), e.slot.offset));
         return Err(NonFiniteGradient { name, index: index - offset });
@@ -95,4 +109,18 @@ pub fn clip_global_norm(
         grad.iter_mut().for_each(|g| *g *= scale);
     }
     Ok(norm)
+}
+
+/// Σ g² in f64, in eight independent lanes: one running sum is a chain of dependent adds the
+/// compiler may not reorder, and over the whole parameter vector it was a third of a TD3 step.
+fn sum_of_squares(g: &[f32]) -> f64 {
+    let mut lanes = [0.0f64; 8];
+    let chunks = g.chunks_exact(8);
+    let tail = chunks.remainder().iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
+    for c in chunks {
+        for (l, &x) in lanes.iter_mut().zip(c) {
+            *l += (x as f64) * (x as f64);
+        }
+    }
+    lanes.iter().sum::<f64>() + tail
 }

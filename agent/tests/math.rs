@@ -5,7 +5,7 @@ use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
 use goalrl_agent::params::{Layout, ParamError};
 use goalrl_agent::reacher::{ReacherBatch, ReacherState, ReacherWorkspace};
 use goalrl_agent::returns::{StepColumns, Steps, gae, nstep, vtrace};
-use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
+use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm, clip_norm_in};
 
 fn steps<'a>(
     r: &'a [f32],
@@ -130,6 +130,29 @@ fn clipping_scales_to_the_norm_and_refuses_nan() {
     let mut g = [0.0f32, 0.0, f32::NAN];
     let e = clip_global_norm(&mut g, 1.0, &layout).unwrap_err();
     assert_eq!(e.to_string(), "gradient of b is not finite at index 1");
+}
+
+/// The off-policy πS's clip: the norm and the scaling of `range` alone (the rest is left as
+/// it is, a NaN there included), a NaN inside named by its tensor; the eight-lane sum against
+/// a plain one over a length that is not a multiple of eight.
+#[test]
+fn clipping_a_range_leaves_the_rest() {
+    let mut layout = Layout::default();
+    layout.add("a", 2, 1);
+    layout.add("b", 19, 1);
+    let mut g = vec![f32::NAN, 7.0];
+    g.extend((0..19).map(|i| (i as f32 - 9.0) * 0.5));
+    let want = g[2..].iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>().sqrt() as f32;
+    let before = g.clone();
+    let norm = clip_norm_in(&mut g, 2..21, 1.0, &layout).unwrap();
+    assert!((norm - want).abs() < 1e-5 * want, "{norm} vs {want}");
+    assert!(g[0].is_nan() && g[1] == 7.0);
+    let scaled: Vec<f32> = before[2..].iter().map(|x| x / want).collect();
+    close(&g[2..], &scaled);
+    let mut g = vec![0.0f32; 21];
+    g[9] = f32::INFINITY;
+    let e = clip_norm_in(&mut g, 2..21, 1.0, &layout).unwrap_err();
+    assert_eq!(e.to_string(), "gradient of b is not finite at index 7");
 }
 
 fn agent() -> Agent {

@@ -9,7 +9,7 @@ use goalrl_agent::a3c::{A3cConfig, LossStats};
 use goalrl_agent::agent::Agent;
 use goalrl_agent::reacher::ReacherWorkspace;
 use goalrl_agent::replay::{Relabel, Replay};
-use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
+use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_norm_in};
 use goalrl_agent::setter::{SetterBatch, SetterWorkspace};
 use goalrl_agent::td3::Td3Workspace;
 use goalrl_protocol::{ReacherLayout, SetterLayout};
@@ -184,7 +184,7 @@ impl Learner {
             self.td3_credit -= 1.0;
             self.td3_steps += 1;
             let actor = self.td3_steps.is_multiple_of(cfg.policy_delay.max(1) as u64);
-            self.grad.fill(0.0);
+            self.grad[first..].fill(0.0);
             let replay = self.replay.as_mut().expect("a replay beside the td3 nets");
             let (mb, rng) = replay.sample(cfg.batch);
             let loss = t.loss_and_grad(&self.params, &mb, actor, rng, &mut self.grad, &mut self.td3_ws);
@@ -234,7 +234,8 @@ impl Learner {
             }
         };
         self.agent.layout.mask_fixed(&mut self.grad);
-        let grad_norm = match clip_global_norm(&mut self.grad, self.cfg.grad_clip, &self.agent.layout) {
+        let clipped = clip_norm_in(&mut self.grad, range.clone(), self.cfg.grad_clip, &self.agent.layout);
+        let grad_norm = match clipped {
             Ok(n) => n,
             Err(e) => {
                 self.counters.skipped_updates += 1;
