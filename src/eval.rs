@@ -112,6 +112,8 @@ pub fn checkpoint(
     out["checkpoint_version"] = json!(ck.counters.version);
     out["checkpoint_wall_s"] = json!(ck.wall_s);
     out["env_steps_trained"] = json!(ck.counters.env_steps);
+    // Its own CPU time: a parent's children's rusage also counts whatever else ended meanwhile.
+    out["cpu_s"] = json!(crate::run::process::self_cpu_s());
     Ok(out)
 }
 

@@ -92,9 +92,15 @@ fn eval_prints_the_promised_fields_and_oracle_bounds_gather() {
         assert!(v[key].is_number(), "{key} missing in {v}");
     }
     assert_eq!(v["episodes"], 3);
-    // Deterministic: the same evaluation twice gives the same numbers.
+    assert!(v["cpu_s"].as_f64().is_some_and(|c| c > 0.0), "cpu_s missing in {v}");
+    // Deterministic: the same evaluation twice gives the same numbers (its CPU time aside).
     let again = eval(&ck, &["--episodes", "3", "--json"]);
-    assert_eq!(out.stdout, again.stdout);
+    let mut again: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    let mut first = v.clone();
+    for v in [&mut first, &mut again] {
+        v.as_object_mut().unwrap().remove("cpu_s");
+    }
+    assert_eq!(first, again);
     let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/pointmass_gather_gated.toml");
     let out = goalrl()
         .args(["eval", "--oracle", "--episodes", "20", "--json", "--config"])

@@ -138,14 +138,11 @@ impl Evaluator {
         }
         let (busy, csv, events) = (self.busy.clone(), self.run_dir.join("eval.csv"), self.events.clone());
         let events_dir = self.run_dir.join("eval");
-        let (t0, cpu0) = (std::time::Instant::now(), super::process::children_cpu_s());
+        let t0 = std::time::Instant::now();
         async move {
             match cmd.output().await {
                 Ok(out) if out.status.success() => {
-                    // The children that end while an evaluation runs are evaluations (and
-                    // rarely a dead actor, whose CPU time would count here too).
-                    let cost = (t0.elapsed().as_secs_f64(), super::process::children_cpu_s() - cpu0);
-                    let written = append_eval_row(&csv, &out.stdout, cost)
+                    let written = append_eval_row(&csv, &out.stdout, t0.elapsed().as_secs_f64())
                         .and_then(|row| write_eval_events(&events, &events_dir, &row));
                     if let Err(e) = written {
                         tracing::warn!("periodic evaluation of {}: {e:#}", path.display());
@@ -192,13 +189,16 @@ fn write_eval_events(events: &Mutex<Option<EventWriter>>, dir: &Path, row: &serd
     w.flush().context("writing the evaluation's TensorBoard events")
 }
 
-/// Appends `goalrl eval --json`'s summary and the evaluation's (wall, CPU) seconds to
-/// `eval.csv`, writing the header first if new, and returns the row. A file an earlier
+/// Appends `goalrl eval --json`'s summary, the evaluation's wall seconds and its CPU seconds
+/// (the summary's `cpu_s`) to `eval.csv`, writing the header first if new, and returns the row. A file an earlier
 /// version began (a resumed run) keeps its own columns.
-fn append_eval_row(csv: &Path, json: &[u8], (wall_s, cpu_s): (f64, f64)) -> Result<serde_json::Value> {
+fn append_eval_row(csv: &Path, json: &[u8], wall_s: f64) -> Result<serde_json::Value> {
     use std::io::Write;
     let mut v: serde_json::Value = serde_json::from_slice(json).context("reading goalrl eval's JSON")?;
     v["eval_wall_s"] = serde_json::json!(wall_s);
+    // The evaluation's own CPU seconds, as it reports them (a run's actors and learner that end
+    // while the last evaluation runs would otherwise count as its cost).
+    let cpu_s = v["cpu_s"].as_f64().context("goalrl eval's JSON has no cpu_s")?;
     v["eval_cpu_s"] = serde_json::json!(cpu_s);
     let cell = |c: &str| v[c].as_f64().map_or(String::new(), |x| x.to_string());
     let existing = std::fs::read_to_string(csv).ok();
@@ -226,21 +226,25 @@ fn append_eval_row(csv: &Path, json: &[u8], (wall_s, cpu_s): (f64, f64)) -> Resu
 mod tests {
     use super::*;
 
-    /// A run resumed by a newer version goes on writing the columns its eval.csv began with.
+    /// A run resumed by a newer version goes on writing the columns its eval.csv began with;
+    /// the CPU cost is the one the evaluation reports.
     #[test]
     fn eval_rows_follow_the_header_the_file_began_with() {
         let dir = tempfile::tempdir().unwrap();
         let csv = dir.path().join("eval.csv");
         let json = br#"{"checkpoint_wall_s": 60.0, "env_steps_trained": 1000, "checkpoint_version": 7,
             "episodes": 20, "return_mean": 1.5, "return_std": 0.5, "goals_reached_pct": 50.0,
-            "apples_mean": 0.0, "bombs_mean": 0.0, "goals_reached_mean": 3.0, "success_pct": 10.0}"#;
-        append_eval_row(&csv, json, (12.5, 20.25)).unwrap();
+            "apples_mean": 0.0, "bombs_mean": 0.0, "goals_reached_mean": 3.0, "success_pct": 10.0,
+            "cpu_s": 20.25}"#;
+        append_eval_row(&csv, json, 12.5).unwrap();
         let text = std::fs::read_to_string(&csv).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines, [EVAL_COLUMNS.join(",").as_str(), "60,1000,7,20,1.5,0.5,50,0,0,3,10,12.5,20.25"]);
         let old = "checkpoint_wall_s,env_steps_trained,return_mean\n";
         std::fs::write(&csv, old).unwrap();
-        append_eval_row(&csv, json, (12.5, 20.25)).unwrap();
+        append_eval_row(&csv, json, 12.5).unwrap();
         assert_eq!(std::fs::read_to_string(&csv).unwrap(), format!("{old}60,1000,1.5\n"));
+        let e = append_eval_row(&csv, br#"{"episodes": 20}"#, 12.5).unwrap_err();
+        assert_eq!(e.to_string(), "goalrl eval's JSON has no cpu_s");
     }
 }
