@@ -436,11 +436,18 @@ impl Config {
             if t.relabel > 0.0 {
                 // Hindsight targets recompute the target task's reward −‖x-y − target‖ from
                 // where each goal-step began and ended, so goals must last exactly g_max steps.
-                let xy_target =
-                    self.task.kind == TaskKind::Target && self.task.context_dim(self.body.kind) == 2;
-                if !xy_target || self.agent.end_goals_when_reached {
+                // The target must be a point of z's own space: x-y for AntMaze and AntPush,
+                // x-y-z (agent.embedding = "position_height") for AntFall.
+                let z_dim = match self.agent.embedding {
+                    Embedding::Position => 2,
+                    Embedding::PositionHeight => 3,
+                    _ => 0,
+                };
+                let target_in_z =
+                    self.task.kind == TaskKind::Target && self.task.context_dim(self.body.kind) == z_dim;
+                if !target_in_z || self.agent.end_goals_when_reached {
                     bail!(
-                        "setter_td3.relabel: hindsight targets need an x-y target task (body.kind = \"ant_maze\" or \"ant_push\", task.kind = \"target\") and agent.end_goals_when_reached = false"
+                        "setter_td3.relabel: hindsight targets need a target task whose target is in z's space (body.kind = \"ant_maze\" or \"ant_push\" with agent.embedding = \"position\"; \"ant_fall\" with \"position_height\") and agent.end_goals_when_reached = false"
                     );
                 }
             }
@@ -502,6 +509,11 @@ impl Config {
             Embedding::Position if !random_task && self.setter.kind != SetterKind::Mlp => {
                 bail!(
                     "agent.embedding = \"position\" is for random goals, or for setter.kind = \"mlp\" (waypoints from the task's context)"
+                )
+            }
+            Embedding::PositionHeight if self.setter.kind != SetterKind::Mlp => {
+                bail!(
+                    "agent.embedding = \"position_height\" is for setter.kind = \"mlp\" (waypoints from the task's context)"
                 )
             }
             Embedding::ClosestApple
@@ -605,6 +617,7 @@ impl Config {
     pub fn agent_spec(&self, task: &TaskSpec) -> Result<AgentSpec> {
         let goal_dim = match self.agent.embedding {
             Embedding::Position => task.pos_dim,
+            Embedding::PositionHeight => 3,
             _ => 2,
         };
         let phi = self.phi()?;
@@ -715,10 +728,10 @@ mod tests {
     }
 
     /// `setter_td3.relabel`: off by default; on, the learner gets the reward's terms (g_max, πS's
-    /// reward and context scales); refused where the reward is not −‖x-y − target‖ over goals
-    /// of exactly g_max steps.
+    /// reward and context scales); refused where the reward is not −‖z − target‖ over goals
+    /// of exactly g_max steps (AntFall's x-y-z target needs z = x-y-z).
     #[test]
-    fn hindsight_targets_need_an_xy_target_and_goals_of_fixed_length() {
+    fn hindsight_targets_need_a_target_in_z_and_goals_of_fixed_length() {
         let text = "[body]\nkind = \"ant_maze\"\n[task]\nkind = \"target\"\n[agent]\nembedding = \"position\"\ng_max = 10\nsetter_reward_scale = 0.01\nend_goals_when_reached = false\n[setter]\nkind = \"mlp\"\n[setter_td3]\n";
         assert_eq!(Config::parse(text, &[]).unwrap().learner().relabel, None);
         let on = ["setter_td3.relabel=0.5".to_string()];
@@ -726,10 +739,28 @@ mod tests {
         let want =
             Relabel { share: 0.5, steps: 10, reward_scale: 0.01, context_scale: c.setter.context_scale };
         assert_eq!(c.learner().relabel, Some(want));
-        for bad in ["body.kind=\"ant_fall\"", "agent.end_goals_when_reached=true"] {
-            let e = format!("{:#}", Config::parse(text, &[on[0].clone(), bad.into()]).unwrap_err());
-            assert!(e.contains("setter_td3.relabel"), "{bad}: {e}");
+        for bad in [
+            &["body.kind=\"ant_fall\""][..],
+            &["agent.embedding=\"position_height\""],
+            &["agent.end_goals_when_reached=true"],
+        ] {
+            let sets: Vec<String> =
+                [&on[..], &bad.iter().map(|b| b.to_string()).collect::<Vec<_>>()].concat();
+            let e = format!("{:#}", Config::parse(text, &sets).unwrap_err());
+            assert!(e.contains("setter_td3.relabel"), "{bad:?}: {e}");
         }
+        let fall = ["body.kind=\"ant_fall\"".to_string(), "agent.embedding=\"position_height\"".into()];
+        let c = Config::parse(text, &[&on[..], &fall[..]].concat()).unwrap();
+        assert_eq!(c.learner().relabel, Some(want), "AntFall's x-y-z target in z = x-y-z");
+        // Elsewhere x, y, z are not the observation's first values.
+        let gather =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/ant_gather_hiro_mlp.toml"))
+                .unwrap();
+        let e = format!(
+            "{:#}",
+            Config::parse(&gather, &["agent.embedding=\"position_height\"".into()]).unwrap_err()
+        );
+        assert!(e.contains("position_height") && e.contains("maze Ant"), "{e}");
         let e = format!("{:#}", Config::parse(text, &["setter_td3.relabel=1.5".into()]).unwrap_err());
         assert!(e.contains("setter_td3.relabel"), "{e}");
     }

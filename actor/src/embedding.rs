@@ -26,6 +26,9 @@ use serde::{Deserialize, Serialize};
 pub enum Embedding {
     /// The agent's position (x, or x-y).
     Position,
+    /// A maze Ant's torso x, y and height: the first three values of its observation, with
+    /// which HIRO's goal space begins (AntFall's target is in x-y-z).
+    PositionHeight,
     /// The closest uncollected apple relative to the agent.
     ClosestApple,
     /// Learned: attention over the parts of the state ([attention] section).
@@ -236,6 +239,11 @@ impl Phi {
             }
             (_, None) => None,
         };
+        if embedding == Embedding::PositionHeight && body.maze().is_none() {
+            return Err(EnvError::Config(format!(
+                "agent.embedding = \"position_height\" reads x, y, z from a maze Ant's observation: body.kind = \"ant_maze\", \"ant_push\" or \"ant_fall\", not {body:?}"
+            )));
+        }
         Ok(Self { embedding, attention, context: 0 })
     }
 
@@ -295,6 +303,11 @@ impl Phi {
         match (self.embedding, &self.attention) {
             (Embedding::Position, _) => {
                 for (zi, p) in z.iter_mut().zip(pos) {
+                    *zi = *p as f32;
+                }
+            }
+            (Embedding::PositionHeight, _) => {
+                for (zi, p) in z.iter_mut().zip(&task.body().observation()[..3]) {
                     *zi = *p as f32;
                 }
             }

@@ -5,6 +5,7 @@
 
 use goalrl_actor::body::maze::Maze;
 use goalrl_actor::body::{Ant, AntVariant, Body, BodyKind, assets_dir};
+use goalrl_actor::embedding::{Embedding, Phi};
 use goalrl_actor::task::{Target, Task, TaskConfig, TaskKind};
 
 fn ant(maze: Maze) -> Ant {
@@ -218,29 +219,32 @@ impl goalrl_actor::rollout::Sink for Collect {
 /// long, every one "reached" at once (threshold 100). Returns ([goals set, goals reached] in
 /// the episode, the πS fragments written).
 fn maze_episode(end_goals_when_reached: bool) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout) {
-    let (goals, frags, sl, _) = maze_episode_costing(end_goals_when_reached, 1.0);
+    let (goals, frags, sl, _) = maze_episode_in(Maze::Maze, Embedding::Position, end_goals_when_reached, 1.0);
     (goals, frags, sl)
 }
 
-/// [`maze_episode`] with c_t's costs scaled by `control_cost_scale`; also returns πR's rewards.
-fn maze_episode_costing(
+/// [`maze_episode`] in `maze` with z = φ(s) of `embedding` and c_t's costs scaled by
+/// `control_cost_scale`; also returns πR's rewards.
+fn maze_episode_in(
+    maze: Maze,
+    embedding: Embedding,
     end_goals_when_reached: bool,
     control_cost_scale: f32,
 ) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout, Vec<f32>) {
-    use goalrl_actor::embedding::{Embedding, Phi};
     use goalrl_actor::rollout::{Rollout, RolloutConfig};
     use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
     use goalrl_agent::setter::{SetterConfig, SetterKind};
-    let tasks: Vec<Box<dyn Task>> = vec![Box::new(task(Maze::Maze, false))];
+    let tasks: Vec<Box<dyn Task>> = vec![Box::new(task(maze, false))];
     let spec = tasks[0].spec().clone();
+    let context = tasks[0].context().len();
     let agent = Agent::new(&AgentSpec {
         kind: AgentKind::Hierarchical,
         body_obs_dim: spec.body_obs_dim,
         reacher_extra_dim: 0,
         task_obs_dim: spec.obs_dim,
         act_dim: 8,
-        goal_dim: 2,
-        context_dim: 2,
+        goal_dim: if embedding == Embedding::PositionHeight { 3 } else { 2 },
+        context_dim: context,
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
         setter: SetterConfig { kind: SetterKind::Mlp, hidden: 8, ..Default::default() },
         attention: None,
@@ -260,12 +264,12 @@ fn maze_episode_costing(
         end_goals_when_reached,
         warmup_updates: 0,
         warmup_var: 0.0,
-        phi: Phi::fixed(Embedding::Position).with_context(2),
+        phi: Phi::fixed(embedding).with_context(context),
     };
     let p = agent.init_params(1);
     let mut ro = Rollout::new(agent, cfg, tasks, 0, 3);
     let (rl, sl) = (ro.reacher_layout, ro.setter_layout);
-    assert_eq!(sl.parts_len, 2, "the πS fragment carries the target");
+    assert_eq!(sl.parts_len, context, "the πS fragment carries the target");
     let mut sink =
         Collect { layout: sl, filling: vec![vec![f32::NAN; sl.len()]], done: vec![], episodes: vec![] };
     ro.start(&p, 0, &mut sink);
@@ -283,7 +287,7 @@ fn maze_episode_costing(
 /// episode otherwise (the policy's noise does not depend on the reward).
 #[test]
 fn the_control_cost_scale_scales_only_the_reachers_costs() {
-    let r = |scale| maze_episode_costing(false, scale).3;
+    let r = |scale| maze_episode_in(Maze::Maze, Embedding::Position, false, scale).3;
     let (full, none, half) = (r(1.0), r(0.0), r(0.5));
     assert_eq!(full.len(), 500);
     for t in 0..500 {
@@ -317,26 +321,41 @@ fn the_mlp_setter_sees_the_target_and_hiros_goals_last_their_horizon() {
 }
 
 /// The off-policy πS's hindsight targets recompute a goal-step's reward from its two ends
-/// alone (`Relabel::reward`, a straight path between them). On a real AntMaze episode, under
-/// the episode's own target, that recomputation is the reward the actor summed step by step.
+/// alone (`Relabel::reward`, a straight path between them). On a real AntMaze episode (z = x-y)
+/// and a real AntFall one (z = x-y-z, its target's space), under the episode's own target, that
+/// recomputation is the reward the actor summed step by step.
 #[test]
 fn hindsight_rewards_from_a_goal_steps_ends_match_the_summed_rewards() {
     use goalrl_agent::replay::Relabel;
-    let (_, frags, sl) = maze_episode(false);
-    let rl = Relabel { share: 1.0, steps: 10, reward_scale: 0.01, context_scale: 1.0 };
-    let (mut worst, mut steps) = (0.0f32, 0);
-    for f in &frags {
-        let f = sl.fields(f);
-        for t in 0..sl.t {
-            let at = |v: &[f32]| v[t * 2..(t + 1) * 2].to_vec();
-            let target = at(f.parts);
-            let got = rl.reward(&at(f.z), &at(f.reached), &target);
-            let want = f.rewards[t];
-            assert!(want < 0.0, "−distance per step, scaled: {want}");
-            worst = worst.max(((got - want) / want).abs());
-            steps += 1;
+    for (maze, embedding, k) in
+        [(Maze::Maze, Embedding::Position, 2), (Maze::Fall, Embedding::PositionHeight, 3)]
+    {
+        let (_, frags, sl, _) = maze_episode_in(maze, embedding, false, 1.0);
+        assert_eq!((sl.k, sl.parts_len), (k, k), "{maze:?}: z and the target in one space");
+        if k == 3 {
+            // The episode starts at the origin with the torso 0.75 above AntFall's platform (4 up).
+            let z0 = &sl.fields(&frags[0]).z[..3];
+            assert!(z0[0].abs() < 0.2 && z0[1].abs() < 0.2 && (4.5..5.0).contains(&z0[2]), "{z0:?}");
         }
+        let rl = Relabel { share: 1.0, steps: 10, reward_scale: 0.01, context_scale: 1.0 };
+        let (mut worst, mut steps) = (0.0f32, 0);
+        for f in &frags {
+            let f = sl.fields(f);
+            for t in 0..sl.t {
+                let at = |v: &[f32]| v[t * k..(t + 1) * k].to_vec();
+                let (z, target) = (at(f.z), at(f.parts));
+                let got = rl.reward(&z, &at(f.reached), &target);
+                let want = f.rewards[t];
+                assert!(want < 0.0, "−distance per step, scaled: {want}");
+                worst = worst.max(((got - want) / want).abs());
+                steps += 1;
+            }
+        }
+        assert_eq!(steps, 50, "{maze:?}");
+        assert!(
+            worst < 0.01,
+            "{maze:?}: the straight path is off by {:.2}% of a goal-step's reward",
+            100.0 * worst
+        );
     }
-    assert_eq!(steps, 50);
-    assert!(worst < 0.01, "the straight path is off by {:.2}% of a goal-step's reward", 100.0 * worst);
 }
