@@ -244,7 +244,10 @@ pub fn read_trace(path: &Path) -> Result<goalrl_actor::trace::Trace> {
 /// The episode's path with its goals and objects (thesis fig. 5.4 left, 5.9): x-y for a 2-D
 /// body, x over time for a 1-D one. Returns the file written.
 pub fn trajectory(t: &goalrl_actor::trace::Trace, out: &Path) -> Result<PathBuf> {
-    figure(out, "trajectory.png", (900, 760), |root| draw_trajectory(t, root))
+    // 740 × 760 leaves a plotting area about square (the y labels' 56 px beside, the caption and
+    // x labels' ~110 px below and above), so that x and y share one scale: the success radius
+    // draws as a circle and the maze's cells as squares.
+    figure(out, "trajectory.png", (740, 760), |root| draw_trajectory(t, root))
 }
 
 /// A 1-D body's episode: its position and each goal over time.

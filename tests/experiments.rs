@@ -235,7 +235,7 @@ fn eval_trace_records_an_episode_and_plot_draws_it() {
         }
         let out = plot.output().unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        assert_eq!(png_size(&figs.join("trajectory.png")), (900, 760));
+        assert_eq!(png_size(&figs.join("trajectory.png")), (740, 760));
         if attends {
             assert_eq!(png_size(&figs.join("attention.png")), (1000, 560));
         } else {
@@ -276,7 +276,7 @@ fn a_maze_evaluation_scores_success_and_draws_the_walls() {
     let figs = tmp.path().join("maze.figs");
     let out = goalrl().arg("plot").arg("--trace").arg(&trace).arg("--out").arg(&figs).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(png_size(&figs.join("trajectory.png")), (900, 760));
+    assert_eq!(png_size(&figs.join("trajectory.png")), (740, 760));
 }
 
 /// `[setter_td3]`: πS learns off-policy in a real run, with hindsight targets on half of each
