@@ -104,6 +104,12 @@ pub fn checkpoint(
         ro.fragment(&ck.params, ck.counters.version, &mut refs, &mut sink);
     }
     sink.done.truncate(episodes);
+    if let (Some(maze), Some(t)) = (cfg.body.kind.maze(), ro.trace.as_mut()) {
+        let ends = maze.block_rects_at(&t.blocks_end);
+        t.arena.extend(
+            ends.into_iter().map(|rect| goalrl_actor::trace::TraceCell { kind: "block_end".into(), rect }),
+        );
+    }
     if let (Some(file), Some(t)) = (trace, &ro.trace) {
         let text = serde_json::to_string(t)?;
         std::fs::write(file, text).with_context(|| format!("writing the trace {}", file.display()))?;

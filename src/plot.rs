@@ -393,8 +393,10 @@ type XyChart<'a, 'b> = plotters::chart::ChartContext<
 /// A HIRO arena's cells and the target's success region, under the path.
 fn draw_arena(t: &goalrl_actor::trace::Trace, chart: &mut XyChart) -> Result<()> {
     use plotters::prelude::*;
-    // HIRO's arenas under the path: walls grey, chasms blue, movable blocks (at their start) red.
-    chart.draw_series(t.arena.iter().map(|c| {
+    // HIRO's arenas under the path: walls grey, chasms blue, movable blocks (at their start) red,
+    // outlined where the episode left them.
+    let (start, end): (Vec<_>, Vec<_>) = t.arena.iter().partition(|c| c.kind != "block_end");
+    chart.draw_series(start.into_iter().map(|c| {
         let colour = match c.kind.as_str() {
             "wall" => RGBColor(110, 110, 110).filled(),
             "chasm" => RGBColor(150, 190, 235).filled(),
@@ -402,6 +404,16 @@ fn draw_arena(t: &goalrl_actor::trace::Trace, chart: &mut XyChart) -> Result<()>
         };
         Rectangle::new([(c.rect[0], c.rect[1]), (c.rect[2], c.rect[3])], colour)
     }))?;
+    if !end.is_empty() {
+        let outline = RGBColor(200, 0, 0).stroke_width(3);
+        chart
+            .draw_series(
+                end.into_iter()
+                    .map(|c| Rectangle::new([(c.rect[0], c.rect[1]), (c.rect[2], c.rect[3])], outline)),
+            )?
+            .label("block at the end")
+            .legend(move |(x, y)| Rectangle::new([(x + 3, y - 5), (x + 15, y + 5)], outline));
+    }
     if let Some((g, radius)) = &t.target {
         // The success region: within `radius` of the target (its x-y; Fall's z is not drawn).
         let ring: Vec<(f64, f64)> = (0..=64)

@@ -534,6 +534,9 @@ impl Rollout {
             }
         }
         trace.done = step.done();
+        if trace.done {
+            trace.blocks_end = task.body().blocks().to_vec();
+        }
     }
 
     fn value_of(&mut self, p: &[f32], b: usize) -> f32 {

@@ -15,7 +15,8 @@ pub struct TraceObject {
 /// One cell of a HIRO arena, as an x-y rectangle [x0, y0, x1, y1].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TraceCell {
-    /// "wall", "chasm" or "block" (a movable block where it starts).
+    /// "wall", "chasm", "block" (a movable block where it starts) or "block_end" (where the
+    /// episode left it).
     pub kind: String,
     pub rect: [f64; 4],
 }
@@ -57,4 +58,7 @@ pub struct Trace {
     pub arena: Vec<TraceCell>,
     #[serde(default)]
     pub target: Option<(Vec<f64>, f64)>,
+    /// The movable blocks' slide joints after the episode's last step ([`crate::body::Body::blocks`]).
+    #[serde(default)]
+    pub blocks_end: Vec<f64>,
 }

@@ -95,6 +95,9 @@ fn the_fall_arena_is_a_platform_with_a_chasm_the_block_can_fill() {
     run(&mut a, 30);
     let (y, z) = (a.sim_mut().data().qpos()[15], a.sim_mut().data().qpos()[16]);
     assert!((y - 8.0).abs() < 0.5 && (-4.0 - 0.02..-3.5).contains(&z), "block at y {y}, z {z}");
+    // What the trace keeps of it: its slide joints, and its cell (8, 8) moved by y.
+    assert_eq!(a.blocks(), &[y, z]);
+    assert_eq!(Maze::Fall.block_rects_at(a.blocks()), vec![[4.0, 4.0 + y, 12.0, 12.0 + y]]);
     // On the platform it stays up.
     place(&mut a, [0.0, 0.0, 4.8], &[0.0, 0.0]);
     run(&mut a, 30);
@@ -115,6 +118,12 @@ fn the_push_block_blocks_the_way_until_it_is_moved_aside() {
     let q = a.sim_mut().data().qpos().to_vec();
     assert!(a.observation()[2] < 1.5, "on the floor: z = {}", a.observation()[2]);
     assert!((q[15] - 8.0).abs() < 0.05 && q[16].abs() < 0.05, "the block stays at ({}, {})", q[15], q[16]);
+    // What the trace keeps of it: its slide joints, and its cell (0, 8) moved by x and y.
+    assert_eq!(a.blocks(), &q[15..17]);
+    assert_eq!(
+        Maze::Push.block_rects_at(a.blocks()),
+        vec![[-4.0 + q[15], 4.0 + q[16], 4.0 + q[15], 12.0 + q[16]]]
+    );
     // Pushed, it moves.
     let mut qpos = vec![0.0; 17];
     (qpos[2], qpos[3]) = (0.75, 1.0);
@@ -268,6 +277,7 @@ fn maze_episode_in(
     };
     let p = agent.init_params(1);
     let mut ro = Rollout::new(agent, cfg, tasks, 0, 3);
+    ro.trace = Some(Default::default());
     let (rl, sl) = (ro.reacher_layout, ro.setter_layout);
     assert_eq!(sl.parts_len, context, "the πS fragment carries the target");
     let mut sink =
@@ -279,6 +289,11 @@ fn maze_episode_in(
         ro.fragment(&p, 0, &mut [body.as_mut_slice()], &mut sink);
         rewards.extend_from_slice(rl.fields(&body).rewards);
     }
+    // The trace keeps where the episode left the blocks (2 slide joints per block; none in AntMaze).
+    let t = ro.trace.as_ref().unwrap();
+    assert!(t.done && t.steps.len() == 500);
+    assert_eq!(t.blocks_end.len(), 2 * maze.has_blocks() as usize, "{maze:?}");
+    assert!(t.blocks_end.iter().all(|q| q.abs() <= 8.0), "{:?}", t.blocks_end);
     let e = &sink.episodes[0];
     ([e.goals_set, e.goals_reached], sink.done, sl, rewards)
 }

@@ -239,6 +239,9 @@ impl Body for Ant {
     fn position(&self) -> &[f64] {
         &self.xy
     }
+    fn blocks(&self) -> &[f64] {
+        &self.sim.data().qpos()[NQ..]
+    }
     /// The torso's x axis rotated by its quaternion and projected onto x-y (rllab's `get_ori`).
     fn heading(&self) -> Option<f64> {
         let q = &self.sim.data().qpos()[3..7];

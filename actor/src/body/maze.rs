@@ -110,6 +110,19 @@ impl Maze {
         out
     }
 
+    /// Every movable cell's rect [x0, y0, x1, y1] moved by its slide joints `blocks` (qpos after
+    /// the Ant's 15, two per block: x, y for `Move.XY`, y, z for `Move.YZ`).
+    pub fn block_rects_at(self, blocks: &[f64]) -> Vec<[f64; 4]> {
+        let moved = self.rects().into_iter().filter(|(c, _)| c.movable());
+        moved
+            .zip(blocks.chunks_exact(2))
+            .map(|((c, [x0, y0, x1, y1]), q)| {
+                let [dx, dy] = if c == Cell::MovableXy { [q[0], q[1]] } else { [0.0, q[0]] };
+                [x0 + dx, y0 + dy, x1 + dx, y1 + dy]
+            })
+            .collect()
+    }
+
     /// The arena's geoms and bodies, as MuJoCo XML for the `<worldbody>` (`maze_env.py`).
     pub fn worldbody_xml(self) -> String {
         let (s, elev, half) = (self.structure(), self.elevation(), HEIGHT * SCALING / 2.0);

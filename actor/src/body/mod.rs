@@ -116,6 +116,11 @@ pub trait Body: Send {
     fn heading(&self) -> Option<f64> {
         None
     }
+    /// The movable blocks' slide joints, the qpos after the body's own (HIRO's AntPush: x, y;
+    /// AntFall: y, z), which no observation contains; empty for bodies without blocks.
+    fn blocks(&self) -> &[f64] {
+        &[]
+    }
 }
 
 impl<E: Body + ?Sized> Body for Box<E> {
@@ -151,6 +156,9 @@ impl<E: Body + ?Sized> Body for Box<E> {
     }
     fn heading(&self) -> Option<f64> {
         (**self).heading()
+    }
+    fn blocks(&self) -> &[f64] {
+        (**self).blocks()
     }
 }
 
