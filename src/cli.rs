@@ -449,8 +449,7 @@ fn plot(
     let mut all: Vec<crate::plot::Group> =
         groups.iter().map(|g| crate::plot::Group::parse(g)).collect::<Result<_>>()?;
     for r in runs {
-        let name = r.file_name().and_then(|n| n.to_str()).unwrap_or("run").to_string();
-        all.push(crate::plot::Group { name, runs: vec![r.clone()] });
+        all.push(crate::plot::Group { name: crate::plot::run_name(r, runs), runs: vec![r.clone()] });
     }
     let out = out
         .or_else(|| all.first().and_then(|g| g.runs.first().cloned()))

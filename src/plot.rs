@@ -72,6 +72,22 @@ impl Group {
     }
 }
 
+/// A run's name in a legend: the last components of its path that tell it from the other
+/// `runs` (`seed-1`, or `ant_push/seed-1` beside another `seed-1`).
+pub fn run_name(run: &Path, runs: &[PathBuf]) -> String {
+    let parts: Vec<String> = run.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+    let tail = |p: &[String], n: usize| p[p.len().saturating_sub(n)..].join("/");
+    let others: Vec<Vec<String>> = runs
+        .iter()
+        .filter(|o| o.as_path() != run)
+        .map(|o| o.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect())
+        .collect();
+    (1..=parts.len())
+        .map(|n| tail(&parts, n))
+        .find(|name| others.iter().all(|o| tail(o, name.matches('/').count() + 1) != *name))
+        .unwrap_or_else(|| run.display().to_string())
+}
+
 /// `metric` of `file` over its column `x` (scaled by `x_scale`) for one run. A run without
 /// `eval.csv` (no periodic evaluation) has no evaluation curve.
 fn curve(dir: &Path, file: &str, x: &str, x_scale: f64, metric: &str) -> Result<Vec<(f64, f64)>> {
@@ -99,7 +115,10 @@ fn at(c: &[(f64, f64)], x: f64) -> f64 {
 /// A curve's points: (x, mean, std) over the runs of a group.
 type Band = Vec<(f64, f64, f64)>;
 
-/// Mean and std of a group's curves on a common grid of env steps (up to the shortest run).
+/// Mean and std of a group's curves at every x where one of them has a point, from the latest
+/// start to the earliest end. Runs evaluated on one schedule are then averaged at their own
+/// evaluations, and a single run is drawn exactly: a resampled grid would cut the peaks that
+/// HIRO's statistic (the best evaluation) reads.
 fn band(curves: &[Vec<(f64, f64)>]) -> Band {
     // A run without this metric (e.g. % of goals for the flat agent) contributes nothing.
     let curves: Vec<&Vec<(f64, f64)>> = curves.iter().filter(|c| !c.is_empty()).collect();
@@ -111,9 +130,12 @@ fn band(curves: &[Vec<(f64, f64)>]) -> Band {
     if end <= start {
         return curves.first().map(|c| c.iter().map(|p| (p.0, p.1, 0.0)).collect()).unwrap_or_default();
     }
-    (0..=60)
-        .map(|i| {
-            let x = start + (end - start) * i as f64 / 60.0;
+    let mut xs: Vec<f64> =
+        curves.iter().flat_map(|c| c.iter().map(|p| p.0)).filter(|x| (start..=end).contains(x)).collect();
+    xs.sort_by(f64::total_cmp);
+    xs.dedup();
+    xs.into_iter()
+        .map(|x| {
             let ys: Vec<f64> = curves.iter().map(|c| at(c, x)).collect();
             let m = ys.iter().sum::<f64>() / ys.len() as f64;
             let sd = (ys.iter().map(|y| (y - m).powi(2)).sum::<f64>() / ys.len() as f64).sqrt();
@@ -208,8 +230,10 @@ fn draw_bands(root: &Canvas, label: &str, x_desc: &str, series: &[(String, Band)
             upper.chain(lower).collect::<Vec<_>>(),
             color.mix(0.2).filled(),
         )))?;
+        // A dense line drawn 2 px wide overshoots its sharp spikes (the joins' mitres).
+        let width = if b.len() > 200 { 1 } else { 2 };
         chart
-            .draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))?
+            .draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), color.stroke_width(width)))?
             .label(name.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
     }
@@ -537,4 +561,36 @@ fn draw_value_map(m: &crate::eval::ValueMap, root: &Canvas) -> Result<()> {
         Rectangle::new([(0.0, a), (1.0, b)], heat(i as f64 / 100.0).filled())
     }))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{band, run_name};
+    use std::path::PathBuf;
+
+    #[test]
+    fn a_runs_name_is_the_shortest_tail_that_tells_it_apart() {
+        let runs: Vec<PathBuf> = ["runs/hiro/push/seed-1", "runs/hiro/maze/seed-2", "runs/hiro/maze/seed-1"]
+            .map(PathBuf::from)
+            .into();
+        let names: Vec<String> = runs.iter().map(|r| run_name(r, &runs)).collect();
+        assert_eq!(names, ["push/seed-1", "seed-2", "maze/seed-1"]);
+        assert_eq!(run_name(&runs[0], &runs[..1]), "seed-1");
+    }
+
+    /// A band keeps every evaluation's value: one run exactly, and runs on one schedule as their
+    /// mean ± std at each point (a resampled grid would cut a lone peak such as 94% at 4 M).
+    #[test]
+    fn a_band_keeps_each_runs_points() {
+        let one = vec![(0.0, 0.0), (3.5, 38.0), (4.0, 94.0), (4.5, 48.0)];
+        let b = band(std::slice::from_ref(&one));
+        assert_eq!(b, one.iter().map(|&(x, y)| (x, y, 0.0)).collect::<Vec<_>>());
+        let other = vec![(0.0, 0.0), (3.5, 0.0), (4.0, 6.0), (4.5, 12.0), (5.0, 0.0)];
+        let b = band(&[one, other]);
+        assert_eq!(b.len(), 4, "up to the shorter run's end: {b:?}");
+        assert_eq!(b[2], (4.0, 50.0, 44.0));
+        // A point of one run only is averaged with the other run interpolated there.
+        let b = band(&[vec![(0.0, 0.0), (2.0, 2.0)], vec![(0.0, 0.0), (1.0, 4.0), (2.0, 0.0)]]);
+        assert_eq!(b, vec![(0.0, 0.0, 0.0), (1.0, 2.5, 1.5), (2.0, 1.0, 1.0)]);
+    }
 }
