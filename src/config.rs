@@ -434,10 +434,10 @@ impl Config {
                 }
             }
             if t.relabel > 0.0 {
-                // Hindsight targets recompute the target task's reward −‖x-y − target‖ from
-                // where each goal-step began and ended, so goals must last exactly g_max steps.
-                // The target must be a point of z's own space: x-y for AntMaze and AntPush,
-                // x-y-z (agent.embedding = "position_height") for AntFall.
+                // Hindsight targets recompute the target task's reward −‖z − target‖ from where
+                // each goal-step began and ended, so goals must last exactly g_max steps, and the
+                // target must be a point of z's space: x-y for AntMaze and AntPush, x-y-z
+                // (agent.embedding = "position_height") for AntFall.
                 let z_dim = match self.agent.embedding {
                     Embedding::Position => 2,
                     Embedding::PositionHeight => 3,
