@@ -420,37 +420,7 @@ impl Config {
             bail!("attention.hidden must be at least 1");
         }
         if let Some(t) = &self.setter_td3 {
-            if self.setter.kind != SetterKind::Mlp || self.agent.kind != AgentKind::Hierarchical {
-                bail!("[setter_td3] trains the MLP πS off-policy: it needs setter.kind = \"mlp\"");
-            }
-            for (key, v) in [
-                ("setter_td3.hidden", t.hidden),
-                ("setter_td3.batch", t.batch),
-                ("setter_td3.buffer", t.buffer),
-                ("setter_td3.policy_delay", t.policy_delay as usize),
-            ] {
-                if v == 0 {
-                    bail!("{key} must be at least 1");
-                }
-            }
-            if t.relabel > 0.0 {
-                // Hindsight targets recompute the target task's reward −‖z − target‖ from where
-                // each goal-step began and ended, so goals must last exactly g_max steps, and the
-                // target must be a point of z's space: x-y for AntMaze and AntPush, x-y-z
-                // (agent.embedding = "position_height") for AntFall.
-                let z_dim = match self.agent.embedding {
-                    Embedding::Position => 2,
-                    Embedding::PositionHeight => 3,
-                    _ => 0,
-                };
-                let target_in_z =
-                    self.task.kind == TaskKind::Target && self.task.context_dim(self.body.kind) == z_dim;
-                if !target_in_z || self.agent.end_goals_when_reached {
-                    bail!(
-                        "setter_td3.relabel: hindsight targets need a target task whose target is in z's space (body.kind = \"ant_maze\" or \"ant_push\" with agent.embedding = \"position\"; \"ant_fall\" with \"position_height\") and agent.end_goals_when_reached = false"
-                    );
-                }
-            }
+            self.validate_setter_td3(t)?;
         }
         r.check_in_flight(r.max_in_flight, "run.max_in_flight")?;
         if r.eval_every_s.is_some() && r.eval_every_steps.is_some() {
@@ -473,6 +443,37 @@ impl Config {
         }
         if self.agent.kind == AgentKind::Hierarchical {
             self.validate_hierarchical()?;
+        }
+        Ok(())
+    }
+
+    /// `[setter_td3]` against the πS it trains and the task its hindsight targets come from.
+    fn validate_setter_td3(&self, t: &Td3Config) -> Result<()> {
+        if self.setter.kind != SetterKind::Mlp || self.agent.kind != AgentKind::Hierarchical {
+            bail!("[setter_td3] trains the MLP πS off-policy: it needs setter.kind = \"mlp\"");
+        }
+        for (key, v) in [
+            ("setter_td3.hidden", t.hidden),
+            ("setter_td3.batch", t.batch),
+            ("setter_td3.buffer", t.buffer),
+            ("setter_td3.policy_delay", t.policy_delay as usize),
+        ] {
+            if v == 0 {
+                bail!("{key} must be at least 1");
+            }
+        }
+        if t.relabel > 0.0 {
+            // Hindsight targets recompute the target task's reward −‖z − target‖ from where each
+            // goal-step began and ended, so goals must last exactly g_max steps, and the target
+            // must be a point of z's space: x-y for AntMaze and AntPush (a maze Ant's position is
+            // x-y), x-y-z (agent.embedding = "position_height") for AntFall.
+            let target_in_z = self.task.kind == TaskKind::Target
+                && self.task.context_dim(self.body.kind) == self.agent.embedding.dim(2);
+            if !target_in_z || self.agent.end_goals_when_reached {
+                bail!(
+                    "setter_td3.relabel: hindsight targets need a target task whose target is in z's space (body.kind = \"ant_maze\" or \"ant_push\" with agent.embedding = \"position\"; \"ant_fall\" with \"position_height\") and agent.end_goals_when_reached = false"
+                );
+            }
         }
         Ok(())
     }
@@ -615,11 +616,7 @@ impl Config {
 
     /// The agent this config describes, for a task of the given sizes.
     pub fn agent_spec(&self, task: &TaskSpec) -> Result<AgentSpec> {
-        let goal_dim = match self.agent.embedding {
-            Embedding::Position => task.pos_dim,
-            Embedding::PositionHeight => 3,
-            _ => 2,
-        };
+        let goal_dim = self.agent.embedding.dim(task.pos_dim);
         let phi = self.phi()?;
         let attention = self.attention.zip(phi.attention().map(|a| a.dims()));
         Ok(AgentSpec {

@@ -38,6 +38,17 @@ pub enum Embedding {
 /// Values per part of the learned embedding: every part is a point in the plane.
 pub const PART_DIM: usize = 2;
 
+impl Embedding {
+    /// Dimensions of z for a body whose position has `pos_dim` values.
+    pub fn dim(self, pos_dim: usize) -> usize {
+        match self {
+            Embedding::Position => pos_dim,
+            Embedding::PositionHeight => 3,
+            Embedding::ClosestApple | Embedding::Attention => PART_DIM,
+        }
+    }
+}
+
 /// Where a part's two values come from.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Source {

@@ -252,7 +252,7 @@ fn maze_episode_in(
         reacher_extra_dim: 0,
         task_obs_dim: spec.obs_dim,
         act_dim: 8,
-        goal_dim: if embedding == Embedding::PositionHeight { 3 } else { 2 },
+        goal_dim: embedding.dim(2),
         context_dim: context,
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
         setter: SetterConfig { kind: SetterKind::Mlp, hidden: 8, ..Default::default() },
