@@ -462,6 +462,11 @@ impl Config {
                 bail!("{key} must be at least 1");
             }
         }
+        if t.max_offset_height > 0.0 && self.agent.embedding != Embedding::PositionHeight {
+            bail!(
+                "setter_td3.max_offset_height bounds the height of z = x-y-z: it needs agent.embedding = \"position_height\""
+            );
+        }
         if t.relabel > 0.0 {
             // Hindsight targets recompute the target task's reward −‖z − target‖ from where each
             // goal-step began and ended, so goals must last exactly g_max steps, and the target
@@ -585,6 +590,7 @@ impl Config {
             checks.push(("setter_td3.target_noise", t.target_noise as f64, NonNegative));
             checks.push(("setter_td3.noise_clip", t.noise_clip as f64, NonNegative));
             checks.push(("setter_td3.max_offset", t.max_offset as f64, Distance));
+            checks.push(("setter_td3.max_offset_height", t.max_offset_height as f64, NonNegative));
             checks.push(("setter_td3.learning_rate", t.learning_rate as f64, PositiveUpToOne));
             checks.push(("setter_td3.relabel", t.relabel as f64, ZeroToOne));
             checks.push(("setter_td3.preact_penalty", t.preact_penalty as f64, NonNegative));
@@ -760,6 +766,12 @@ mod tests {
         assert!(e.contains("position_height") && e.contains("maze Ant"), "{e}");
         let e = format!("{:#}", Config::parse(text, &["setter_td3.relabel=1.5".into()]).unwrap_err());
         assert!(e.contains("setter_td3.relabel"), "{e}");
+        // The height's own bound, on z = x-y-z only.
+        let height = ["setter_td3.max_offset_height=0.5".to_string()];
+        let c = Config::parse(text, &[&fall[..], &height[..]].concat()).unwrap();
+        assert_eq!(c.setter_td3.unwrap().height_bound(), 0.5);
+        let e = format!("{:#}", Config::parse(text, &height).unwrap_err());
+        assert!(e.contains("setter_td3.max_offset_height") && e.contains("position_height"), "{e}");
     }
 
     /// One goal rule at both levels: the task judges random goals by `agent.goal_threshold`

@@ -108,15 +108,17 @@ enum Mean {
     Mlp(OffsetNet),
 }
 
-/// The MLP πS's waypoint offset f(u) = l2(elu(l1(u))), or b·tanh(l2(elu(l1(u)))) with a
-/// bound b > 0 (the off-policy πS's, whose critic gradient would otherwise push it without
-/// limit).
+/// The MLP πS's waypoint offset f(u) = l2(elu(l1(u))), or b_d·tanh(l2(elu(l1(u)))) on axis d
+/// with bounds b > 0 (the off-policy πS's, whose critic gradient would otherwise push it
+/// without limit).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OffsetNet {
     pub l1: Linear,
     pub l2: Linear,
     /// 0: unbounded.
     pub bound: f32,
+    /// The third axis's bound (the height, under `agent.embedding = "position_height"`).
+    pub height_bound: f32,
 }
 
 impl OffsetNet {
@@ -127,10 +129,16 @@ impl OffsetNet {
         elu_inplace(h.as_mut_slice());
         self.l2.forward(p, h.as_slice(), out);
         if self.bound > 0.0 {
-            for o in out.iter_mut() {
-                *o = self.bound * tanh(*o);
+            let k = self.l2.output;
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = self.axis_bound(i % k) * tanh(*o);
             }
         }
+    }
+
+    /// The bound on axis d of f.
+    pub fn axis_bound(&self, d: usize) -> f32 {
+        if d == 2 { self.height_bound } else { self.bound }
     }
 
     /// Accumulates the gradient of f's tensors into `g` for dL/df `d_out` (overwritten with
@@ -153,9 +161,11 @@ impl OffsetNet {
     /// dL/df → dL/d(pre-tanh) in place, given `forward`'s `out` (nothing when unbounded).
     pub fn tanh_backward(&self, out: &[f32], d_out: &mut [f32]) {
         if self.bound > 0.0 {
-            for (d, &o) in d_out.iter_mut().zip(out) {
-                let t = o / self.bound;
-                *d *= self.bound * (1.0 - t * t);
+            let k = self.l2.output;
+            for (i, (d, &o)) in d_out.iter_mut().zip(out).enumerate() {
+                let b = self.axis_bound(i % k);
+                let t = o / b;
+                *d *= b * (1.0 - t * t);
             }
         }
     }
@@ -176,7 +186,8 @@ impl OffsetNet {
         self.l1.backward(p, u, dh.as_slice(), g, None);
     }
 
-    /// Adds f's two layers under `name` (`name.mlp1`, `name.mlp2`).
+    /// Adds f's two layers under `name` (`name.mlp1`, `name.mlp2`), bounded by `bound` on every
+    /// axis.
     pub fn new(
         layout: &mut Layout,
         name: &str,
@@ -189,6 +200,7 @@ impl OffsetNet {
             l1: Linear::new(layout, &format!("{name}.mlp1"), input, hidden),
             l2: Linear::new(layout, &format!("{name}.mlp2"), hidden, output),
             bound,
+            height_bound: bound,
         }
     }
 
@@ -295,12 +307,15 @@ impl Setter {
         let u = goal_dim + context;
         let td3 = td3.filter(|_| cfg.kind == SetterKind::Mlp);
         let bound = td3.map_or(0.0, |t| t.max_offset);
+        let height_bound = td3.map_or(0.0, |t| t.height_bound());
         let mean = match cfg.kind {
             SetterKind::Gated => Mean::Gated(
                 Linear::new(layout, &format!("{name}.gate1"), goal_dim, h),
                 Linear::new(layout, &format!("{name}.gate2"), h, goal_dim),
             ),
-            SetterKind::Mlp => Mean::Mlp(OffsetNet::new(layout, name, u, h, goal_dim, bound)),
+            SetterKind::Mlp => {
+                Mean::Mlp(OffsetNet { height_bound, ..OffsetNet::new(layout, name, u, h, goal_dim, bound) })
+            }
             _ => Mean::Linear(Linear::new(layout, &format!("{name}.mean"), goal_dim, goal_dim)),
         };
         let critic = (
@@ -461,6 +476,16 @@ impl Setter {
             .iter()
             .map(|&m| if mean { m } else { m + std * rng.sample::<f32, _>(StandardNormal) })
             .collect();
+        // A bounded f's noisy offsets stay within its bounds, as HIRO clips its goals to their
+        // range (the height's bound can be far below the exploration noise).
+        if let Mean::Mlp(f) = &self.mean
+            && f.bound > 0.0
+        {
+            for (d, (g, &z)) in out.goal.iter_mut().zip(&out.z).enumerate() {
+                let b = f.axis_bound(d);
+                *g = z + (*g - z).clamp(-b, b);
+            }
+        }
         self.critic_forward(p, ws.u.as_slice(), &mut ws.c_hidden, &mut ws.values);
         out.value = ws.values[0];
         out

@@ -8,7 +8,7 @@
 //!
 //! Per goal-step the replay holds u (the MLP πS's input), a = g − z (the offset set, noise
 //! included), r (the summed, scaled reward), u' (the next goal's input) and whether the
-//! episode ended in a true terminal. The critics' input is u ⧺ a / bound.
+//! episode ended in a true terminal. The critics' input is u ⧺ a / bound, per axis.
 
 use crate::a3c::LossStats;
 use crate::activation::{elu_backward, elu_inplace};
@@ -47,6 +47,9 @@ pub struct Td3Config {
     pub policy_delay: u32,
     /// f's bound: waypoints within ±this of where the body is, per axis (HIRO: 10 in x-y).
     pub max_offset: f32,
+    /// The height's bound under `agent.embedding = "position_height"` (HIRO's 15-d goals: 0.5;
+    /// 0: `max_offset`, as on the other axes).
+    pub max_offset_height: f32,
     /// The off-policy steps' learning rate (TD3's 1e-3), in the shared RMSprop; under
     /// `optimizer.anneal` it falls with the rest.
     pub learning_rate: f32,
@@ -73,10 +76,18 @@ impl Default for Td3Config {
             noise_clip: 0.5,
             policy_delay: 2,
             max_offset: 10.0,
+            max_offset_height: 0.0,
             learning_rate: 1e-3,
             relabel: 0.0,
             preact_penalty: 0.0,
         }
+    }
+}
+
+impl Td3Config {
+    /// The bound on the height axis of a waypoint's offset.
+    pub fn height_bound(&self) -> f32 {
+        if self.max_offset_height > 0.0 { self.max_offset_height } else { self.max_offset }
     }
 }
 
@@ -205,8 +216,10 @@ impl Td3 {
         let q = [0, 1].map(|i| QNet::new(layout, &format!("{name}.q{}", i + 1), x, cfg.hidden, false));
         let q_target =
             [0, 1].map(|i| QNet::new(layout, &format!("{name}.q{}_target", i + 1), x, cfg.hidden, true));
-        let actor_target =
-            OffsetNet::new(layout, &format!("{name}.actor_target"), input, actor.l1.output, k, actor.bound);
+        let actor_target = OffsetNet {
+            height_bound: actor.height_bound,
+            ..OffsetNet::new(layout, &format!("{name}.actor_target"), input, actor.l1.output, k, actor.bound)
+        };
         for s in actor_target.slots() {
             layout.set_fixed(s);
         }
@@ -234,15 +247,14 @@ impl Td3 {
         }
     }
 
-    /// The critics' input u ⧺ a / bound for N columns, into `x`.
+    /// The critics' input u ⧺ a / bound (per axis) for N columns, into `x`.
     fn critic_input(&self, u: &[f32], a: &[f32], x: &mut Vec<f32>) {
         let (m, k) = (self.input, self.goal_dim);
         let n = u.len() / m;
-        let scale = 1.0 / self.cfg.max_offset;
         x.clear();
         for i in 0..n {
             x.extend_from_slice(&u[i * m..(i + 1) * m]);
-            x.extend(a[i * k..(i + 1) * k].iter().map(|v| v * scale));
+            x.extend(a[i * k..(i + 1) * k].iter().enumerate().map(|(d, v)| v / self.actor.axis_bound(d)));
         }
     }
 
@@ -258,14 +270,14 @@ impl Td3 {
     }
 
     /// The critics' targets y = r + γ·not_done·min(Q'₁, Q'₂)(u', a'), with a' the target
-    /// actor's offset plus clipped noise, clipped to the bound.
+    /// actor's offset plus clipped noise, clipped to the bound (both per axis).
     fn targets(&self, p: &[f32], b: &Td3Batch, rng: &mut impl Rng, ws: &mut Td3Workspace) {
         let (k, n) = (self.goal_dim, b.r.len());
-        let bound = self.cfg.max_offset;
         ensure(&mut ws.a_next, k, n);
         self.actor_target.forward(p, b.next_u, &mut ws.f_hidden, ws.a_next.as_mut_slice());
-        let (sigma, clip) = (self.cfg.target_noise * bound, self.cfg.noise_clip * bound);
-        for a in ws.a_next.as_mut_slice() {
+        for (i, a) in ws.a_next.as_mut_slice().iter_mut().enumerate() {
+            let bound = self.actor.axis_bound(i % k);
+            let (sigma, clip) = (self.cfg.target_noise * bound, self.cfg.noise_clip * bound);
             let noise = (sigma * rng.sample::<f32, _>(StandardNormal)).clamp(-clip, clip);
             *a = (*a + noise).clamp(-bound, bound);
         }
@@ -315,11 +327,12 @@ impl Td3 {
             for s in self.q[0].slots() {
                 g[s.range()].fill(0.0);
             }
-            let (m, scale) = (self.input, 1.0 / self.cfg.max_offset);
+            let m = self.input;
             ensure(&mut ws.d_a, k, n);
             for (i, col) in ws.d_a.as_mut_slice().chunks_exact_mut(k).enumerate() {
-                for (d, &dx) in col.iter_mut().zip(&ws.dx[i * (m + k) + m..(i + 1) * (m + k)]) {
-                    *d = dx * scale;
+                let dxs = &ws.dx[i * (m + k) + m..(i + 1) * (m + k)];
+                for (axis, (d, &dx)) in col.iter_mut().zip(dxs).enumerate() {
+                    *d = dx / self.actor.axis_bound(axis);
                 }
             }
             // dL/d(pre-tanh): the critic's share through tanh′, the penalty's 2λ·pre/N beside it.

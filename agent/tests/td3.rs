@@ -25,10 +25,15 @@ fn lin(layout: &Layout, name: &str) -> Linear {
 }
 
 fn setter(td3: Td3Config) -> (Layout, Setter) {
+    setter_k(td3, K)
+}
+
+/// The MLP πS with goals of dimension k (3: z = x-y-z, whose height may have its own bound).
+fn setter_k(td3: Td3Config, k: usize) -> (Layout, Setter) {
     let mut layout = Layout::default();
     let cfg =
         SetterConfig { kind: SetterKind::Mlp, hidden: 5, init_var: 1.0, min_var: 1.0, ..Default::default() };
-    let s = Setter::new(&mut layout, "setter", K, CTX, &cfg, None, Some(&td3));
+    let s = Setter::new(&mut layout, "setter", k, CTX, &cfg, None, Some(&td3));
     (layout, s)
 }
 
@@ -39,14 +44,15 @@ fn q64(p: &[f64], layout: &Layout, name: &str, x: &[f64]) -> f64 {
     linear(p, &lin(layout, &format!("{name}.l3")), &h2)[0]
 }
 
-/// f64 reference: f(u) = b·tanh(l2(elu(l1(u)))).
-fn f64_offset(p: &[f64], layout: &Layout, name: &str, u: &[f64], bound: f64) -> Vec<f64> {
+/// f64 reference: f(u)_d = b_d·tanh(l2(elu(l1(u))))_d.
+fn f64_offset(p: &[f64], layout: &Layout, name: &str, u: &[f64], bounds: &[f64]) -> Vec<f64> {
     let h: Vec<f64> = linear(p, &lin(layout, &format!("{name}.mlp1")), u).into_iter().map(elu).collect();
-    linear(p, &lin(layout, &format!("{name}.mlp2")), &h).into_iter().map(|v| bound * v.tanh()).collect()
+    let pre = linear(p, &lin(layout, &format!("{name}.mlp2")), &h);
+    pre.into_iter().zip(bounds).map(|(v, b)| b * v.tanh()).collect()
 }
 
-fn x_of(u: &[f64], a: &[f64], bound: f64) -> Vec<f64> {
-    u.iter().copied().chain(a.iter().map(|v| v / bound)).collect()
+fn x_of(u: &[f64], a: &[f64], bounds: &[f64]) -> Vec<f64> {
+    u.iter().copied().chain(a.iter().zip(bounds).map(|(v, b)| v / b)).collect()
 }
 
 struct Data {
@@ -57,35 +63,38 @@ struct Data {
     not_done: Vec<f32>,
 }
 
-fn data(n: usize, rng: &mut impl Rng) -> Data {
+fn data(n: usize, k: usize, rng: &mut impl Rng) -> Data {
     let mut v = |len: usize, s: f32| (0..len).map(|_| rng.random_range(-s..s)).collect::<Vec<f32>>();
     Data {
-        u: v(M * n, 1.5),
-        a: v(K * n, 8.0),
+        u: v((k + CTX) * n, 1.5),
+        a: v(k * n, 8.0),
         r: v(n, 2.0),
-        next_u: v(M * n, 1.5),
+        next_u: v((k + CTX) * n, 1.5),
         not_done: (0..n).map(|i| (i % 3 != 0) as u8 as f32).collect(),
     }
 }
 
 #[test]
 fn td3_gradients_match_finite_differences() {
-    for preact_penalty in [0.0, 0.3] {
-        td3_gradients_match_finite_differences_at(preact_penalty);
+    // z = x-y, with and without the penalty; z = x-y-z with a height bound of its own.
+    for (preact_penalty, k, max_offset_height) in [(0.0, 2, 0.0), (0.3, 2, 0.0), (0.3, 3, 0.5)] {
+        td3_gradients_match_finite_differences_at(preact_penalty, k, max_offset_height);
     }
 }
 
-fn td3_gradients_match_finite_differences_at(preact_penalty: f32) {
+fn td3_gradients_match_finite_differences_at(preact_penalty: f32, k: usize, max_offset_height: f32) {
     // No target noise: the critics' targets are then a function of the parameters alone.
     let cfg = Td3Config {
         hidden: 6,
         target_noise: 0.0,
         max_offset: 3.0,
+        max_offset_height,
         gamma: 0.9,
         preact_penalty,
         ..Default::default()
     };
-    let (layout, s) = setter(cfg);
+    let m = k + CTX;
+    let (layout, s) = setter_k(cfg, k);
     let t = s.td3.as_ref().unwrap();
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
     let mut p = vec![0.0f32; layout.len];
@@ -96,18 +105,20 @@ fn td3_gradients_match_finite_differences_at(preact_penalty: f32) {
         *v += rng.random_range(-0.3..0.3);
     }
     let n = 7;
-    let d = data(n, &mut rng);
+    let d = data(n, k, &mut rng);
     let b = Td3Batch { u: &d.u, a: &d.a, r: &d.r, next_u: &d.next_u, not_done: &d.not_done };
     let mut g = vec![0.0f32; layout.len];
     let stats = t.loss_and_grad(&p, &b, true, &mut rng, &mut g, &mut Default::default());
 
-    let bound = cfg.max_offset as f64;
+    let bounds: Vec<f64> =
+        (0..k).map(|d| (if d == 2 { cfg.height_bound() } else { cfg.max_offset }) as f64).collect();
+    let bound = &bounds[..];
     let col =
         |v: &[f32], w: usize, i: usize| v[i * w..(i + 1) * w].iter().map(|&x| x as f64).collect::<Vec<_>>();
     let critic_loss = |q: &[f64]| {
         let mut total = 0.0;
         for i in 0..n {
-            let (u, a, u2) = (col(&d.u, M, i), col(&d.a, K, i), col(&d.next_u, M, i));
+            let (u, a, u2) = (col(&d.u, m, i), col(&d.a, k, i), col(&d.next_u, m, i));
             let a2 = f64_offset(q, &layout, "setter.td3.actor_target", &u2, bound);
             let x2 = x_of(&u2, &a2, bound);
             let next = q64(q, &layout, "setter.td3.q1_target", &x2).min(q64(
@@ -128,10 +139,10 @@ fn td3_gradients_match_finite_differences_at(preact_penalty: f32) {
     let actor_loss = |q: &[f64]| {
         let mut total = 0.0;
         for i in 0..n {
-            let u = col(&d.u, M, i);
+            let u = col(&d.u, m, i);
             let a = f64_offset(q, &layout, "setter", &u, bound);
             total -= q64(q, &layout, "setter.td3.q1", &x_of(&u, &a, bound));
-            let pre = a.iter().map(|v| (v / bound).atanh());
+            let pre = a.iter().zip(bound).map(|(v, b)| (v / b).atanh());
             total += preact_penalty as f64 * pre.map(|v| v * v).sum::<f64>();
         }
         total / n as f64
@@ -365,4 +376,30 @@ fn td3_learns_an_offset_that_depends_on_the_state() {
     let after = error(&p, &test_u);
     assert!(before > 3.0, "the untrained offset is far from the best: {before}");
     assert!(after < 1.0, "TD3 left the offset {after} from the best (from {before})");
+}
+
+/// The actors' goals: f's mean plus N(0, var) noise, each axis's offset clipped to its bound, as
+/// HIRO clips its goals to their range. With a height bound of 0.5 and σ = 1 many height
+/// offsets sit at the bound, while x-y's offsets (bound 6) are the noise's.
+#[test]
+fn noisy_offsets_stay_within_each_axis_bound() {
+    let cfg = Td3Config { max_offset: 6.0, max_offset_height: 0.5, ..Default::default() };
+    let (layout, s) = setter_k(cfg, 3);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+    let mut p = vec![0.0f32; layout.len];
+    s.init(&mut p, &mut rng);
+    let (z, context) = ([1.0, -2.0, 4.75], [0.3, -0.7]);
+    let mut at_bound = [0usize; 3];
+    for _ in 0..400 {
+        let act = s.act(&p, &z, &context, false, &mut rng);
+        for d in 0..3 {
+            let (off, b) = (act.goal[d] - z[d], if d == 2 { 0.5 } else { 6.0 });
+            assert!(off.abs() <= b + 1e-6, "axis {d}: offset {off} beyond ±{b}");
+            at_bound[d] += (off.abs() > b - 1e-6) as usize;
+        }
+        assert_eq!(s.act(&p, &z, &context, true, &mut rng).goal, act.mean, "evaluation takes the mean");
+    }
+    // P(|N(0, 1)| > 0.5) ≈ 0.62; f starts near 0 (its output layer at zero).
+    assert!(at_bound[2] > 200, "height offsets at the bound: {}", at_bound[2]);
+    assert_eq!(at_bound[..2], [0, 0], "x-y's noise is far inside ±6");
 }
