@@ -6,6 +6,7 @@ pub mod system;
 
 use anyhow::{Result, bail};
 use goalrl_actor::body::{Ant, AntVariant, Body, HalfCheetah, MujocoBody, PointMass, assets_dir};
+use goalrl_actor::body::maze::Maze;
 use goalrl_actor::body::{BodyConfig, BodyKind};
 use goalrl_actor::task::{TaskConfig, TaskKind, make_task};
 use rand::{Rng, SeedableRng};
@@ -85,6 +86,12 @@ fn envs(scale: f64) -> Result<Vec<serde_json::Value>> {
     rows.push(mujoco_row("env.ant", &mut ant, budget, |e| e.sim_mut()));
     let mut ant = Ant::new(&dir.join("ant.xml"), AntVariant::Rllab)?;
     rows.push(mujoco_row("env.ant_rllab", &mut ant, budget, |e| e.sim_mut()));
+    for (name, maze) in
+        [("env.ant_maze", Maze::Maze), ("env.ant_push", Maze::Push), ("env.ant_fall", Maze::Fall)]
+    {
+        let mut ant = Ant::new(&dir.join("ant.xml"), AntVariant::Maze(maze))?;
+        rows.push(mujoco_row(name, &mut ant, budget, |e| e.sim_mut()));
+    }
     Ok(rows)
 }
 
