@@ -5,8 +5,8 @@ pub mod ipc;
 pub mod system;
 
 use anyhow::{Result, bail};
-use goalrl_actor::body::{Ant, AntVariant, Body, HalfCheetah, MujocoBody, PointMass, assets_dir};
 use goalrl_actor::body::maze::Maze;
+use goalrl_actor::body::{Ant, AntVariant, Body, HalfCheetah, MujocoBody, PointMass, assets_dir};
 use goalrl_actor::body::{BodyConfig, BodyKind};
 use goalrl_actor::task::{TaskConfig, TaskKind, make_task};
 use rand::{Rng, SeedableRng};
