@@ -476,15 +476,15 @@ impl Setter {
             .iter()
             .map(|&m| if mean { m } else { m + std * rng.sample::<f32, _>(StandardNormal) })
             .collect();
-        // A bounded f's noisy offsets stay within its bounds, as HIRO clips its goals to their
-        // range (the height's bound can be far below the exploration noise).
+        // The height's noisy offset stays within its bound, as HIRO clips its goals to their
+        // range: that bound can be far below the exploration noise. x-y's are left as they were,
+        // so that TD3 runs before and after this rule are one configuration.
         if let Mean::Mlp(f) = &self.mean
             && f.bound > 0.0
+            && k == 3
         {
-            for (d, (g, &z)) in out.goal.iter_mut().zip(&out.z).enumerate() {
-                let b = f.axis_bound(d);
-                *g = z + (*g - z).clamp(-b, b);
-            }
+            let b = f.height_bound;
+            out.goal[2] = out.z[2] + (out.goal[2] - out.z[2]).clamp(-b, b);
         }
         self.critic_forward(p, ws.u.as_slice(), &mut ws.c_hidden, &mut ws.values);
         out.value = ws.values[0];

@@ -378,28 +378,27 @@ fn td3_learns_an_offset_that_depends_on_the_state() {
     assert!(after < 1.0, "TD3 left the offset {after} from the best (from {before})");
 }
 
-/// The actors' goals: f's mean plus N(0, var) noise, each axis's offset clipped to its bound, as
-/// HIRO clips its goals to their range. With a height bound of 0.5 and σ = 1 many height
-/// offsets sit at the bound, while x-y's offsets (bound 6) are the noise's.
+/// The actors' goals: f's mean plus N(0, var) noise, the height's offset clipped to its bound,
+/// as HIRO clips its goals to their range. With a height bound of 0.5 and σ = 1 many height
+/// offsets sit at the bound; x-y's are not clipped (with a bound of 1, some lie beyond it).
 #[test]
-fn noisy_offsets_stay_within_each_axis_bound() {
-    let cfg = Td3Config { max_offset: 6.0, max_offset_height: 0.5, ..Default::default() };
+fn noisy_height_offsets_stay_within_their_bound() {
+    let cfg = Td3Config { max_offset: 1.0, max_offset_height: 0.5, ..Default::default() };
     let (layout, s) = setter_k(cfg, 3);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
     let mut p = vec![0.0f32; layout.len];
     s.init(&mut p, &mut rng);
     let (z, context) = ([1.0, -2.0, 4.75], [0.3, -0.7]);
-    let mut at_bound = [0usize; 3];
+    let (mut at_bound, mut beyond) = (0, 0);
     for _ in 0..400 {
         let act = s.act(&p, &z, &context, false, &mut rng);
-        for d in 0..3 {
-            let (off, b) = (act.goal[d] - z[d], if d == 2 { 0.5 } else { 6.0 });
-            assert!(off.abs() <= b + 1e-6, "axis {d}: offset {off} beyond ±{b}");
-            at_bound[d] += (off.abs() > b - 1e-6) as usize;
-        }
+        let off = act.goal[2] - z[2];
+        assert!(off.abs() <= 0.5 + 1e-6, "height offset {off} beyond ±0.5");
+        at_bound += (off.abs() > 0.5 - 1e-6) as usize;
+        beyond += (0..2).filter(|&d| (act.goal[d] - z[d]).abs() > 1.0).count();
         assert_eq!(s.act(&p, &z, &context, true, &mut rng).goal, act.mean, "evaluation takes the mean");
     }
-    // P(|N(0, 1)| > 0.5) ≈ 0.62; f starts near 0 (its output layer at zero).
-    assert!(at_bound[2] > 200, "height offsets at the bound: {}", at_bound[2]);
-    assert_eq!(at_bound[..2], [0, 0], "x-y's noise is far inside ±6");
+    // P(|N(0, 1)| > 0.5) ≈ 0.62 and P(|N(0, 1)| > 1) ≈ 0.32; f starts near 0 (its output layer at zero).
+    assert!(at_bound > 200, "height offsets at the bound: {at_bound}");
+    assert!(beyond > 150, "x-y offsets beyond ±1, unclipped: {beyond} of 800");
 }
