@@ -313,6 +313,29 @@ fn an_off_policy_setter_trains_through_a_real_run() {
     }
     let out = eval(&ck, &["--episodes", "1", "--json"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // The replay is checkpointed: a resumed run goes on with it, its oldest goal-steps first.
+    let first = c.off_policy.expect("the replay in the checkpoint");
+    assert!(
+        first.replay.len >= 2 && first.steps > 0,
+        "{} goal-steps, {} steps",
+        first.replay.len,
+        first.steps
+    );
+    let dir = ck.parent().unwrap().parent().unwrap();
+    let out = goalrl()
+        .args(["train", "--serial", "--max-env-steps", "1600", "--resume"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && log.contains(&format!("replay={}", first.replay.len)), "{log}");
+    let c = goalrl_learner::checkpoint::Checkpoint::load(
+        &goalrl_learner::checkpoint::latest(&dir.join("checkpoints")).unwrap(),
+    )
+    .unwrap();
+    let second = c.off_policy.unwrap();
+    assert!(second.replay.len > first.replay.len && second.steps > first.steps);
+    assert_eq!(second.replay.u[..first.replay.u.len()], first.replay.u[..]);
 }
 
 /// `[reacher] obs_norm`: the learner's statistics reach the checkpoint, counting the steps

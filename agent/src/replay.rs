@@ -1,6 +1,6 @@
 //! The off-policy πS's replay: a ring of goal-steps, filled from πS batches and sampled
-//! uniformly into minibatches ([`crate::td3::Td3Batch`]). It lives in the learner's memory only:
-//! a resumed run starts it empty again.
+//! uniformly into minibatches ([`crate::td3::Td3Batch`]). Its [`ReplayState`] goes into the
+//! learner's checkpoints, so a resumed run samples from the replay it stopped with.
 //!
 //! With [`Relabel`] (not in HIRO), part of each minibatch is replayed under hindsight targets
 //! (Andrychowicz et al. 2017, their "random" strategy): the target in u and u' is replaced by a
@@ -11,6 +11,7 @@ use crate::setter::{Setter, SetterBatch};
 use crate::td3::Td3Batch;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
 
 /// Hindsight targets for a target task whose context is a target in z's own space and whose
 /// per-step reward is −‖z − target‖.
@@ -73,6 +74,36 @@ pub struct Replay {
     noise: Pcg64Mcg,
 }
 
+/// What a replay holds, for a checkpoint: its filled columns (the oldest first) and both
+/// generators, so a restored replay draws the minibatches the saved one would have.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReplayState {
+    pub input: usize,
+    pub goal_dim: usize,
+    pub capacity: usize,
+    pub len: usize,
+    /// Where the next goal-step goes.
+    pub next: usize,
+    pub z: Vec<f32>,
+    pub reached: Vec<f32>,
+    pub u: Vec<f32>,
+    pub a: Vec<f32>,
+    pub r: Vec<f32>,
+    pub next_u: Vec<f32>,
+    pub not_done: Vec<f32>,
+    pub rng: Pcg64Mcg,
+    pub noise: Pcg64Mcg,
+}
+
+/// A [`ReplayState`] that does not fit the replay it is restored into.
+#[derive(Debug, thiserror::Error)]
+#[error("the saved replay {what} is {saved}, this agent's {expected}")]
+pub struct ReplayMismatch {
+    pub what: &'static str,
+    pub saved: usize,
+    pub expected: usize,
+}
+
 impl Replay {
     /// Room for `capacity` goal-steps of input length `input` and goal dimension `goal_dim`.
     pub fn new(input: usize, goal_dim: usize, capacity: usize, seed: u64) -> Self {
@@ -109,6 +140,66 @@ impl Replay {
 
     pub fn is_empty(&self) -> bool {
         self.len == 0
+    }
+
+    /// The filled part and the generators (the scratch and the relabelling are not state).
+    pub fn state(&self) -> ReplayState {
+        let (n, m, k) = (self.len, self.input, self.goal_dim);
+        ReplayState {
+            input: m,
+            goal_dim: k,
+            capacity: self.capacity,
+            len: n,
+            next: self.next,
+            z: self.z[..n * k].to_vec(),
+            reached: self.reached[..n * k].to_vec(),
+            u: self.u[..n * m].to_vec(),
+            a: self.a[..n * k].to_vec(),
+            r: self.r[..n].to_vec(),
+            next_u: self.next_u[..n * m].to_vec(),
+            not_done: self.not_done[..n].to_vec(),
+            rng: self.rng.clone(),
+            noise: self.noise.clone(),
+        }
+    }
+
+    /// Takes over a saved replay of the same shape.
+    pub fn restore(&mut self, s: ReplayState) -> Result<(), ReplayMismatch> {
+        let check = |what, saved, expected| match saved == expected {
+            true => Ok(()),
+            false => Err(ReplayMismatch { what, saved, expected }),
+        };
+        check("input length", s.input, self.input)?;
+        check("goal dimension", s.goal_dim, self.goal_dim)?;
+        check("capacity", s.capacity, self.capacity)?;
+        let (n, m, k) = (s.len, s.input, s.goal_dim);
+        if n > s.capacity || s.next >= s.capacity.max(1) {
+            return Err(ReplayMismatch {
+                what: "length (next slot) within its capacity",
+                saved: n,
+                expected: s.capacity,
+            });
+        }
+        for (what, v, per) in [
+            ("z", &s.z, k),
+            ("reached", &s.reached, k),
+            ("u", &s.u, m),
+            ("a", &s.a, k),
+            ("r", &s.r, 1),
+            ("next_u", &s.next_u, m),
+            ("not_done", &s.not_done, 1),
+        ] {
+            check(what, v.len(), n * per)?;
+        }
+        self.z[..n * k].copy_from_slice(&s.z);
+        self.reached[..n * k].copy_from_slice(&s.reached);
+        self.u[..n * m].copy_from_slice(&s.u);
+        self.a[..n * k].copy_from_slice(&s.a);
+        self.r[..n].copy_from_slice(&s.r);
+        self.next_u[..n * m].copy_from_slice(&s.next_u);
+        self.not_done[..n].copy_from_slice(&s.not_done);
+        (self.len, self.next, self.rng, self.noise) = (n, s.next, s.rng, s.noise);
+        Ok(())
     }
 
     /// Adds every goal-step of a (checked) πS batch whose successor is known: all but those

@@ -7,7 +7,7 @@ mod common;
 use common::*;
 use goalrl_agent::linear::Linear;
 use goalrl_agent::params::Layout;
-use goalrl_agent::replay::{Relabel, Replay};
+use goalrl_agent::replay::{Relabel, Replay, ReplayState};
 use goalrl_agent::returns::StepColumns;
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
 use goalrl_agent::setter::*;
@@ -308,6 +308,59 @@ fn hindsight_targets_replace_the_target_and_recompute_the_reward() {
     assert_eq!(seen, [[true; 2]; 2], "every goal-step under every target");
     // (0, 0) → (3, 4) toward its own end: 5·(4 + 3 + 2 + 1 + 0)/5 = 10 units, × −0.5.
     assert!((rl.reward(&[0.0, 0.0], &[3.0, 4.0], &[3.0, 4.0]) + 5.0).abs() < 1e-5);
+}
+
+/// A replay saved with a checkpoint and restored into a fresh one (`--resume`) holds the same
+/// goal-steps and draws the same minibatches and target noise the saved one would have drawn;
+/// a saved replay of another shape is refused, naming what differs.
+#[test]
+fn a_restored_replay_draws_what_the_saved_one_would() {
+    let (_, s) = setter(Td3Config::default());
+    let z = [0.0, 0.0, 3.0, 4.0, 6.0, 8.0];
+    let (parts, goals, reached, zeros) = ([1.0; 6], [1.0, 1.0, 2.0, 2.0], [3.0, 4.0, 6.0, 8.0], [0.0; 2]);
+    let batch = SetterBatch {
+        steps: StepColumns {
+            t: 2,
+            b: 1,
+            rewards: &[-7.0, -5.0],
+            terminal: &zeros,
+            truncated: &zeros,
+            boot: &zeros,
+            behaviour_logp: &zeros,
+        },
+        z: &z,
+        parts: &parts,
+        choice: &[],
+        goals: &goals,
+        reached: &reached,
+    };
+    let rl = Relabel { share: 0.5, steps: 5, reward_scale: 0.5, context_scale: 0.1 };
+    let mut saved = Replay::new(M, K, 8, 3).with_relabel(rl);
+    saved.push(&s, &batch);
+    saved.sample(5); // the generators have moved on from their seeds
+    let config = bincode::config::standard();
+    let bytes = bincode::serde::encode_to_vec(saved.state(), config).unwrap();
+    let (state, _): (ReplayState, _) = bincode::serde::decode_from_slice(&bytes, config).unwrap();
+    assert_eq!(state.len, 2);
+    let mut restored = Replay::new(M, K, 8, 99).with_relabel(rl);
+    restored.restore(state.clone()).unwrap();
+    assert_eq!(restored.len(), 2);
+    for _ in 0..3 {
+        let (a, na) = saved.sample(16);
+        let (a, na) = ((a.u.to_vec(), a.a.to_vec(), a.r.to_vec(), a.next_u.to_vec()), na.random::<u64>());
+        let (b, nb) = restored.sample(16);
+        let (b, nb) = ((b.u.to_vec(), b.a.to_vec(), b.r.to_vec(), b.next_u.to_vec()), nb.random::<u64>());
+        assert_eq!((a, na), (b, nb));
+    }
+    // Both go on filling the ring at the same slot.
+    assert_eq!((saved.push(&s, &batch), restored.push(&s, &batch)), (2, 2));
+    assert_eq!(saved.state(), restored.state());
+    let err = Replay::new(M, K, 4, 0).restore(state.clone()).unwrap_err().to_string();
+    assert!(err.contains("capacity is 8, this agent's 4"), "{err}");
+    let mut short = state;
+    short.u.pop();
+    let err = Replay::new(M, K, 8, 0).restore(short).unwrap_err().to_string();
+    assert!(err.contains("replay u is 7, this agent's 8"), "{err}");
 }
 
 /// One goal-step episodes whose best offset depends on the state: a*(u) = 4·(u₂, −u₁) for a

@@ -1,15 +1,15 @@
 //! Checkpoints: format version, resolved config, named parameter layout, parameters, optimiser
-//! state and counters, in bincode. Written to a temporary file and renamed, so a crash never
+//! state, counters and the off-policy πS's replay, in bincode. Written to a temporary file and renamed, so a crash never
 //! leaves a half-written checkpoint; the newest `KEEP` are kept.
 
-use crate::learner::Counters;
+use crate::learner::{Counters, OffPolicyState};
 use goalrl_agent::params::Layout;
 use goalrl_agent::rmsprop::RmsProp;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Bumped when the checkpoint structure changes.
-pub const FORMAT_VERSION: u32 = 1;
+/// Bumped when the checkpoint structure changes (2: the off-policy πS's replay; 1 is still read).
+pub const FORMAT_VERSION: u32 = 2;
 /// Checkpoints kept in a run directory.
 pub const KEEP: usize = 3;
 const MAGIC: &[u8; 8] = b"GOALRLCK";
@@ -23,6 +23,28 @@ pub struct Checkpoint {
     pub optimizer: RmsProp,
     pub counters: Counters,
     pub wall_s: f64,
+    /// The TD3 replay and its counters (`[setter_td3]`; `None` in evaluation checkpoints,
+    /// which do not need it).
+    pub off_policy: Option<OffPolicyState>,
+}
+
+/// Format 1: the same without the replay.
+#[derive(Deserialize)]
+struct CheckpointV1 {
+    format_version: u32,
+    config_toml: String,
+    layout: Layout,
+    params: Vec<f32>,
+    optimizer: RmsProp,
+    counters: Counters,
+    wall_s: f64,
+}
+
+impl From<CheckpointV1> for Checkpoint {
+    fn from(c: CheckpointV1) -> Self {
+        let CheckpointV1 { format_version, config_toml, layout, params, optimizer, counters, wall_s } = c;
+        Self { format_version, config_toml, layout, params, optimizer, counters, wall_s, off_policy: None }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -89,16 +111,18 @@ impl Checkpoint {
         if fnv(body).to_le_bytes() != sum {
             return Err(CheckpointError::Corrupt { path: path.into(), reason: "checksum mismatch".into() });
         }
-        let (ck, _): (Checkpoint, _) =
-            bincode::serde::decode_from_slice(body, bincode::config::standard())
-                .map_err(|e| CheckpointError::Corrupt { path: path.into(), reason: e.to_string() })?;
-        if ck.format_version != FORMAT_VERSION {
-            return Err(CheckpointError::Format {
-                path: path.into(),
-                got: ck.format_version,
-                expected: FORMAT_VERSION,
-            });
-        }
+        let corrupt = |e: bincode::error::DecodeError| CheckpointError::Corrupt {
+            path: path.into(),
+            reason: e.to_string(),
+        };
+        let std = bincode::config::standard();
+        // The version leads the body, so it picks the structure to read.
+        let (version, _): (u32, _) = bincode::serde::decode_from_slice(body, std).map_err(corrupt)?;
+        let ck: Checkpoint = match version {
+            FORMAT_VERSION => bincode::serde::decode_from_slice(body, std).map_err(corrupt)?.0,
+            1 => bincode::serde::decode_from_slice::<CheckpointV1, _>(body, std).map_err(corrupt)?.0.into(),
+            got => return Err(CheckpointError::Format { path: path.into(), got, expected: FORMAT_VERSION }),
+        };
         if ck.params.len() != ck.layout.len || ck.optimizer.square_avg.len() != ck.layout.len {
             return Err(CheckpointError::Corrupt {
                 path: path.into(),

@@ -8,7 +8,7 @@ use crate::batcher::{Batch, BatcherConfig};
 use goalrl_agent::a3c::{A3cConfig, LossStats};
 use goalrl_agent::agent::Agent;
 use goalrl_agent::reacher::ReacherWorkspace;
-use goalrl_agent::replay::{Relabel, Replay};
+use goalrl_agent::replay::{Relabel, Replay, ReplayState};
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_norm_in};
 use goalrl_agent::setter::{SetterBatch, SetterWorkspace};
 use goalrl_agent::td3::Td3Workspace;
@@ -46,6 +46,17 @@ pub struct Counters {
     pub skipped_updates: u64,
     pub consumed_reacher: u64,
     pub consumed_setter: u64,
+}
+
+/// The off-policy πS's state beside its parameters: the replay, and the counters that pace its
+/// TD3 steps (checkpointed, so that `--resume` goes on with the replay it stopped with).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OffPolicyState {
+    pub replay: ReplayState,
+    /// Gradient steps owed to the goal-steps received.
+    pub credit: f32,
+    /// Gradient steps taken (the policy delay counts them).
+    pub steps: u64,
 }
 
 /// What one update measured.
@@ -104,6 +115,25 @@ impl Learner {
             reacher_ws: ReacherWorkspace::default(),
             setter_ws: SetterWorkspace::default(),
         }
+    }
+
+    /// The off-policy πS's replay and step counters (`None` without `[setter_td3]`).
+    pub fn off_policy_state(&self) -> Option<OffPolicyState> {
+        let replay = self.replay.as_ref()?.state();
+        Some(OffPolicyState { replay, credit: self.td3_credit, steps: self.td3_steps })
+    }
+
+    /// Takes over a saved [`OffPolicyState`]; refuses one that does not fit this agent.
+    pub fn restore_off_policy(&mut self, s: OffPolicyState) -> Result<(), String> {
+        let replay = self.replay.as_mut().ok_or("it has a TD3 replay, this agent has no [setter_td3]")?;
+        replay.restore(s.replay).map_err(|e| e.to_string())?;
+        (self.td3_credit, self.td3_steps) = (s.credit, s.steps);
+        Ok(())
+    }
+
+    /// Goal-steps in the off-policy πS's replay (`None` without `[setter_td3]`).
+    pub fn replay_len(&self) -> Option<usize> {
+        self.replay.as_ref().map(Replay::len)
     }
 
     /// What a [`Batcher`](crate::batcher::Batcher) for this learner checks fragments against.

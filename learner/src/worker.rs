@@ -108,10 +108,11 @@ fn drain<S: iceoryx2::service::Service>(
 
 /// Writes the learner's state into the run's `checkpoints/` (temporary file, then renamed).
 fn save_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result<PathBuf, LearnerError> {
-    Ok(checkpoint_of(learner, args, wall_s).save(&args.run_dir.join("checkpoints"))?)
+    Ok(checkpoint_of(learner, args, wall_s, true).save(&args.run_dir.join("checkpoints"))?)
 }
 
-fn checkpoint_of(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Checkpoint {
+/// The learner's state; with `replay`, the off-policy πS's replay too (for resuming).
+fn checkpoint_of(learner: &Learner, args: &LearnerArgs, wall_s: f64, replay: bool) -> Checkpoint {
     Checkpoint {
         format_version: crate::checkpoint::FORMAT_VERSION,
         config_toml: args.spec.config_toml.clone(),
@@ -120,13 +121,14 @@ fn checkpoint_of(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Checkpoi
         optimizer: learner.optimizer.clone(),
         counters: learner.counters,
         wall_s,
+        off_policy: if replay { learner.off_policy_state() } else { None },
     }
 }
 
 /// Keeps a checkpoint in `evals/` (`run.eval_every_steps`); returns where the next is due.
 fn save_eval_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result<u64, LearnerError> {
     let steps = learner.counters.env_steps;
-    let p = checkpoint_of(learner, args, wall_s).write(&args.run_dir.join("evals"))?;
+    let p = checkpoint_of(learner, args, wall_s, false).write(&args.run_dir.join("evals"))?;
     tracing::info!(path = %p.display(), steps, "evaluation checkpoint");
     Ok(next_eval_due(args, steps))
 }

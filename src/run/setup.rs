@@ -9,7 +9,7 @@ use goalrl_actor::task::{TaskSpec, make_task};
 use goalrl_actor::worker::ActorArgs;
 use goalrl_agent::agent::Agent;
 use goalrl_learner::batcher::Batcher;
-use goalrl_learner::checkpoint::{self, Checkpoint};
+use goalrl_learner::checkpoint::{self, Checkpoint, CheckpointError};
 use goalrl_learner::learner::Learner;
 use goalrl_learner::worker::LearnerArgs;
 use goalrl_protocol::ipc::Sizes;
@@ -84,7 +84,17 @@ pub fn learner(config: &Config, s: &Setup, run_dir: &Path, resume: bool) -> Resu
     l.params = ck.params;
     l.optimizer = ck.optimizer;
     l.counters = ck.counters;
-    tracing::info!(path = %path.display(), version = l.counters.version, steps = l.counters.env_steps, "resumed");
+    match ck.off_policy {
+        Some(s) => l
+            .restore_off_policy(s)
+            .map_err(|reason| CheckpointError::Incompatible { path: path.clone(), reason })?,
+        None if l.replay_len().is_some() => {
+            tracing::warn!(path = %path.display(), "the checkpoint has no TD3 replay (format 1): it starts empty")
+        }
+        None => {}
+    }
+    let replay = l.replay_len();
+    tracing::info!(path = %path.display(), version = l.counters.version, steps = l.counters.env_steps, replay, "resumed");
     Ok((l, ck.wall_s))
 }
 
