@@ -30,6 +30,7 @@ pub struct Checkpoint {
 
 /// Format 1: the same without the replay.
 #[derive(Deserialize)]
+#[cfg_attr(test, derive(Serialize))]
 struct CheckpointV1 {
     format_version: u32,
     config_toml: String,
@@ -85,12 +86,7 @@ impl Checkpoint {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         let path = dir.join(format!("ckpt-{:012}.bin", self.counters.version));
         let tmp = dir.join(format!(".ckpt-{:012}.tmp", self.counters.version));
-        let mut bytes = MAGIC.to_vec();
-        bytes.extend(
-            bincode::serde::encode_to_vec(self, bincode::config::standard()).expect("checkpoints encode"),
-        );
-        let sum = fnv(&bytes[8..]);
-        bytes.extend_from_slice(&sum.to_le_bytes());
+        let bytes = framed(self);
         {
             use std::io::Write;
             let mut f = std::fs::File::create(&tmp).map_err(io(&tmp))?;
@@ -180,6 +176,17 @@ pub fn latest(dir: &Path) -> Result<PathBuf, CheckpointError> {
     list(dir)?.pop().ok_or_else(|| CheckpointError::None(dir.into()))
 }
 
+/// The file's bytes: the magic, the bincode body, its checksum.
+fn framed(value: &impl Serialize) -> Vec<u8> {
+    let mut bytes = MAGIC.to_vec();
+    bytes.extend(
+        bincode::serde::encode_to_vec(value, bincode::config::standard()).expect("checkpoints encode"),
+    );
+    let sum = fnv(&bytes[8..]);
+    bytes.extend_from_slice(&sum.to_le_bytes());
+    bytes
+}
+
 fn fnv(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for &b in bytes {
@@ -187,4 +194,41 @@ fn fnv(bytes: &[u8]) -> u64 {
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
     h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use goalrl_agent::rmsprop::RmsPropConfig;
+
+    fn v1(format_version: u32) -> CheckpointV1 {
+        let mut layout = Layout::default();
+        layout.add("w", 2, 3);
+        CheckpointV1 {
+            format_version,
+            config_toml: "[body]".into(),
+            params: vec![0.5; layout.len],
+            optimizer: RmsProp::new(RmsPropConfig::default(), layout.len),
+            layout,
+            counters: Counters { env_steps: 7, ..Default::default() },
+            wall_s: 1.5,
+        }
+    }
+
+    /// A run directory of an earlier version (format 1, no replay) still resumes and evaluates;
+    /// a version this build does not know is named.
+    #[test]
+    fn a_format_1_checkpoint_is_read_without_a_replay() {
+        let dir = std::env::temp_dir().join(format!("goalrl-ckpt-v1-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("ckpt-000000000001.bin");
+        std::fs::write(&path, framed(&v1(1))).unwrap();
+        let ck = Checkpoint::load(&path).unwrap();
+        assert_eq!((ck.format_version, ck.counters.env_steps, ck.wall_s), (1, 7, 1.5));
+        assert_eq!((ck.params, ck.off_policy), (vec![0.5; 6], None));
+        std::fs::write(&path, framed(&v1(9))).unwrap();
+        let err = Checkpoint::load(&path).unwrap_err().to_string();
+        assert!(err.contains("format version 9, this build reads 2"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

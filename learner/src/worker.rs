@@ -323,8 +323,9 @@ pub fn run<S: iceoryx2::service::Service>(
             reporter.report(&c, wall(&start), learner.lr_scale)?;
         }
         if last_ckpt.elapsed() >= args.checkpoint_every && !stopping {
+            let t0 = Instant::now();
             let p = save_checkpoint(&learner, args, wall(&start))?;
-            tracing::debug!(path = %p.display(), "checkpoint");
+            tracing::debug!(path = %p.display(), ms = t0.elapsed().as_secs_f64() * 1e3, "checkpoint");
             last_ckpt = Instant::now();
         }
         if c.env_steps >= next_eval {
@@ -336,8 +337,10 @@ pub fn run<S: iceoryx2::service::Service>(
     };
     // ---- stop the actors, write the final checkpoint
     p.shut_down();
+    let t0 = Instant::now();
     let path = save_checkpoint(&learner, args, wall(&start))?;
-    tracing::info!(path = %path.display(), ?exit, steps = learner.counters.env_steps, updates = learner.counters.version, "learner done");
+    let (ms, replay) = (t0.elapsed().as_secs_f64() * 1e3, learner.replay_len());
+    tracing::info!(path = %path.display(), ?exit, steps = learner.counters.env_steps, updates = learner.counters.version, checkpoint_ms = ms, replay, "learner done");
     p.linger();
     Ok((exit, learner.counters))
 }
