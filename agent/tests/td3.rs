@@ -250,6 +250,30 @@ fn the_replay_holds_each_goal_step_but_those_cut_by_a_time_limit() {
     assert_eq!(r.len(), 3);
 }
 
+/// One fragment of 2 goal-steps: (0, 0) → (3, 4) → (6, 8), under the target (1, 1).
+const TWO_STEPS_Z: [f32; 6] = [0.0, 0.0, 3.0, 4.0, 6.0, 8.0];
+const TWO_STEPS_REACHED: [f32; 4] = [3.0, 4.0, 6.0, 8.0];
+
+fn two_goal_steps(rewards: &[f32; 2]) -> SetterBatch<'_> {
+    const ZEROS: [f32; 2] = [0.0; 2];
+    SetterBatch {
+        steps: StepColumns {
+            t: 2,
+            b: 1,
+            rewards,
+            terminal: &ZEROS,
+            truncated: &ZEROS,
+            boot: &ZEROS,
+            behaviour_logp: &ZEROS,
+        },
+        z: &TWO_STEPS_Z,
+        parts: &[1.0; 6],
+        choice: &[],
+        goals: &[1.0, 1.0, 2.0, 2.0],
+        reached: &TWO_STEPS_REACHED,
+    }
+}
+
 /// Hindsight targets: with share 1 every replayed goal-step's target, in u and u' alike, is a
 /// position a stored goal-step reached, and its reward the target task's −scale·Σₜ ‖zₜ − c‖
 /// over t = 1..n along the straight path from where it began to where it ended.
@@ -257,27 +281,8 @@ fn the_replay_holds_each_goal_step_but_those_cut_by_a_time_limit() {
 fn hindsight_targets_replace_the_target_and_recompute_the_reward() {
     let (_, s) = setter(Td3Config::default());
     let (sz, sc) = (s.cfg.input_scale, s.cfg.context_scale);
-    // One fragment of 2 goal-steps: (0, 0) → (3, 4) → (6, 8), under the target (1, 1).
-    let z = [0.0, 0.0, 3.0, 4.0, 6.0, 8.0];
-    let parts = [1.0; 6];
-    let (goals, reached) = ([1.0, 1.0, 2.0, 2.0], [3.0, 4.0, 6.0, 8.0]);
-    let zeros = [0.0; 2];
-    let batch = SetterBatch {
-        steps: StepColumns {
-            t: 2,
-            b: 1,
-            rewards: &[-7.0, -7.0],
-            terminal: &zeros,
-            truncated: &zeros,
-            boot: &zeros,
-            behaviour_logp: &zeros,
-        },
-        z: &z,
-        parts: &parts,
-        choice: &[],
-        goals: &goals,
-        reached: &reached,
-    };
+    let (z, reached) = (TWO_STEPS_Z, TWO_STEPS_REACHED);
+    let batch = two_goal_steps(&[-7.0, -7.0]);
     let rl = Relabel { share: 1.0, steps: 5, reward_scale: 0.5, context_scale: sc };
     let mut r = Replay::new(M, K, 8, 0).with_relabel(rl);
     assert_eq!(r.push(&s, &batch), 2);
@@ -316,24 +321,7 @@ fn hindsight_targets_replace_the_target_and_recompute_the_reward() {
 #[test]
 fn a_restored_replay_draws_what_the_saved_one_would() {
     let (_, s) = setter(Td3Config::default());
-    let z = [0.0, 0.0, 3.0, 4.0, 6.0, 8.0];
-    let (parts, goals, reached, zeros) = ([1.0; 6], [1.0, 1.0, 2.0, 2.0], [3.0, 4.0, 6.0, 8.0], [0.0; 2]);
-    let batch = SetterBatch {
-        steps: StepColumns {
-            t: 2,
-            b: 1,
-            rewards: &[-7.0, -5.0],
-            terminal: &zeros,
-            truncated: &zeros,
-            boot: &zeros,
-            behaviour_logp: &zeros,
-        },
-        z: &z,
-        parts: &parts,
-        choice: &[],
-        goals: &goals,
-        reached: &reached,
-    };
+    let batch = two_goal_steps(&[-7.0, -5.0]);
     let rl = Relabel { share: 0.5, steps: 5, reward_scale: 0.5, context_scale: 0.1 };
     let mut saved = Replay::new(M, K, 8, 3).with_relabel(rl);
     saved.push(&s, &batch);
