@@ -8,7 +8,8 @@
 #   scripts/hiro.sh ant_push_hiro configs/ant_maze_hiro.toml success_pct 0.92 "1 2 3 4 5" \
 #       --set body.kind=\"ant_push\"
 # Runs go to runs/hiro/NAME/seed-S; flags after SEEDS apply to fresh runs only (a resumed run
-# keeps its resolved config.toml).
+# keeps its resolved config.toml). Each run's config.toml, metrics.csv and eval.csv are then kept
+# under docs/runs/ (scripts/keep_run.sh), which outlives the machine's run directories.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -36,5 +37,6 @@ for seed in $seeds; do
     rm -rf "$dir"
     "$bin" train --config "$config" --actors 2 --seed "$seed" --run-dir "$dir" "$@"
   fi
+  scripts/keep_run.sh "$dir"
 done
 python3 scripts/hiro_table.py "$metric" "$figure" "${dirs[@]}"
