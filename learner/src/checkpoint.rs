@@ -1,6 +1,6 @@
 //! Checkpoints: format version, resolved config, named parameter layout, parameters, optimiser
-//! state, counters and the off-policy πS's replay, in bincode. Written to a temporary file and renamed, so a crash never
-//! leaves a half-written checkpoint; the newest `KEEP` are kept.
+//! state, counters and the off-policy πS's replay, in bincode. Written to a temporary file and
+//! renamed, so a crash never leaves a half-written checkpoint; the newest `KEEP` are kept.
 
 use crate::learner::{Counters, OffPolicyState};
 use goalrl_agent::params::Layout;
