@@ -106,9 +106,16 @@ fn drain<S: iceoryx2::service::Service>(
     Ok(d)
 }
 
-/// Writes the learner's state into the run's `checkpoints/` (temporary file, then renamed).
-fn save_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result<PathBuf, LearnerError> {
-    Ok(checkpoint_of(learner, args, wall_s, true).save(&args.run_dir.join("checkpoints"))?)
+/// Writes the learner's state into the run's `checkpoints/` (temporary file, then renamed);
+/// returns the path and the milliseconds it took.
+fn save_checkpoint(
+    learner: &Learner,
+    args: &LearnerArgs,
+    wall_s: f64,
+) -> Result<(PathBuf, f64), LearnerError> {
+    let t0 = Instant::now();
+    let path = checkpoint_of(learner, args, wall_s, true).save(&args.run_dir.join("checkpoints"))?;
+    Ok((path, t0.elapsed().as_secs_f64() * 1e3))
 }
 
 /// The learner's state; with `replay`, the off-policy πS's replay too (for resuming).
@@ -323,9 +330,8 @@ pub fn run<S: iceoryx2::service::Service>(
             reporter.report(&c, wall(&start), learner.lr_scale)?;
         }
         if last_ckpt.elapsed() >= args.checkpoint_every && !stopping {
-            let t0 = Instant::now();
-            let p = save_checkpoint(&learner, args, wall(&start))?;
-            tracing::debug!(path = %p.display(), ms = t0.elapsed().as_secs_f64() * 1e3, "checkpoint");
+            let (p, ms) = save_checkpoint(&learner, args, wall(&start))?;
+            tracing::debug!(path = %p.display(), ms, "checkpoint");
             last_ckpt = Instant::now();
         }
         if c.env_steps >= next_eval {
@@ -337,10 +343,8 @@ pub fn run<S: iceoryx2::service::Service>(
     };
     // ---- stop the actors, write the final checkpoint
     p.shut_down();
-    let t0 = Instant::now();
-    let path = save_checkpoint(&learner, args, wall(&start))?;
-    let (ms, replay) = (t0.elapsed().as_secs_f64() * 1e3, learner.replay_len());
-    tracing::info!(path = %path.display(), ?exit, steps = learner.counters.env_steps, updates = learner.counters.version, checkpoint_ms = ms, replay, "learner done");
+    let (path, checkpoint_ms) = save_checkpoint(&learner, args, wall(&start))?;
+    tracing::info!(path = %path.display(), ?exit, steps = learner.counters.env_steps, updates = learner.counters.version, checkpoint_ms, replay = learner.replay_len(), "learner done");
     p.linger();
     Ok((exit, learner.counters))
 }
