@@ -483,7 +483,7 @@ impl Setter {
             && f.bound > 0.0
             && k == 3
         {
-            let b = f.height_bound;
+            let b = f.axis_bound(2);
             out.goal[2] = out.z[2] + (out.goal[2] - out.z[2]).clamp(-b, b);
         }
         self.critic_forward(p, ws.u.as_slice(), &mut ws.c_hidden, &mut ws.values);
