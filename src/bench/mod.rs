@@ -8,6 +8,7 @@ use anyhow::{Result, bail};
 use goalrl_actor::body::maze::Maze;
 use goalrl_actor::body::{Ant, AntVariant, Body, HalfCheetah, MujocoBody, PointMass, assets_dir};
 use goalrl_actor::body::{BodyConfig, BodyKind};
+use goalrl_actor::body::{ant_model_xml, walls_in_world_body};
 use goalrl_actor::task::{TaskConfig, TaskKind, make_task};
 use rand::{Rng, SeedableRng};
 use serde_json::json;
@@ -92,7 +93,50 @@ fn envs(scale: f64) -> Result<Vec<serde_json::Value>> {
         let mut ant = Ant::new(&dir.join("ant.xml"), AntVariant::Maze(maze))?;
         rows.push(mujoco_row(name, &mut ant, budget, |e| e.sim_mut()));
     }
+    for (name, variant) in [
+        ("env.ant_rllab.static_walls", AntVariant::Rllab),
+        ("env.ant_maze.static_walls", AntVariant::Maze(Maze::Maze)),
+        ("env.ant_push.static_walls", AntVariant::Maze(Maze::Push)),
+        ("env.ant_fall.static_walls", AntVariant::Maze(Maze::Fall)),
+    ] {
+        rows.push(static_walls_row(name, &ant_model_xml(&dir.join("ant.xml"), variant)?, budget)?);
+    }
     Ok(rows)
+}
+
+/// Bare steps (ctrl write + FRAME_SKIP × mj_step) of the arena's model with its walls as
+/// static bodies (ours) against the same model with them fused into the world body (as they
+/// were), alternated in rounds; the ratio is of medians.
+fn static_walls_row(name: &str, xml: &str, budget: Duration) -> Result<serde_json::Value> {
+    let mut sims = [
+        MujocoBody::from_xml(name.as_ref(), xml)?,
+        MujocoBody::from_xml(name.as_ref(), &walls_in_world_body(xml))?,
+    ];
+    let actions = action_table(sims[0].data().ctrl().len());
+    let rounds = 5;
+    let mut rates = [Vec::new(), Vec::new()];
+    for _ in 0..rounds {
+        for (sim, rates) in sims.iter_mut().zip(&mut rates) {
+            let data = sim.data_mut();
+            data.reset();
+            rates.push(rate(budget / rounds, |n| {
+                for (c, &a) in data.ctrl_mut().iter_mut().zip(&actions[n % 1024]) {
+                    *c = a as f64;
+                }
+                for _ in 0..goalrl_actor::body::FRAME_SKIP {
+                    data.step();
+                }
+                if n % 1000 == 999 {
+                    data.reset();
+                }
+            }));
+        }
+    }
+    let [o, f] = rates.map(|mut v| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    });
+    Ok(json!({"bench": name, "steps_per_s": o, "fused_steps_per_s": f, "ratio": o / f}))
 }
 
 /// Our env step against a bare loop (ctrl write + FRAME_SKIP × mj_step) on the same model,

@@ -16,8 +16,8 @@
 //! ±11 walls, HIRO's contact `solimp`, observation qpos[..15] ⧺ qvel[..14] (the Ant's own: the
 //! blocks' joints are not observed), and a reset that puts the blocks back at rest.
 
-use super::maze::Maze;
-use super::mujoco::MujocoBody;
+use super::maze::{Maze, static_box};
+use super::mujoco::{MujocoBody, XmlEdit};
 use super::{Body, BodyStep, EndReason, EnvError, RewardTerms, check_action};
 use std::path::Path;
 
@@ -67,16 +67,14 @@ fn fall_xml(xml: &str) -> Result<String, String> {
 /// Gymnasium's ant.xml made into rllab's: timestep 0.02, motor gear 30, the arena's walls.
 fn rllab_xml(xml: &str) -> Result<String, String> {
     let w = RLLAB_WALLS;
-    let walls = [(0.0, -w, w + 0.5, 0.5), (0.0, w, w + 0.5, 0.5), (-w, 0.0, 0.5, w + 0.5), (w, 0.0, 0.5, w + 0.5)]
-        .iter()
-        .enumerate()
-        .map(|(i, (x, y, sx, sy))| {
-            format!(
-                r#"<geom name="wall{}" type="box" pos="{x} {y} 0" size="{sx} {sy} 1" conaffinity="1" condim="3" rgba="0.8 0.9 0.8 1"/>"#,
-                i + 1
-            )
-        })
-        .collect::<String>();
+    let walls =
+        [(0.0, -w, w + 0.5, 0.5), (0.0, w, w + 0.5, 0.5), (-w, 0.0, 0.5, w + 0.5), (w, 0.0, 0.5, w + 0.5)]
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y, sx, sy))| {
+                static_box(&format!("wall{}", i + 1), [x, y, 0.0], [sx, sy, 1.0], "0.8 0.9 0.8 1")
+            })
+            .collect::<String>();
     edit(rllab_body_xml(xml)?, "</worldbody>", &format!("{walls}</worldbody>"))
 }
 
@@ -99,23 +97,79 @@ pub struct Ant {
     xy: [f64; 2],
 }
 
+/// The edit that makes `variant` of Gymnasium's ant.xml, and the name of the model it makes.
+fn edit_of(variant: AntVariant) -> Option<(&'static str, XmlEdit)> {
+    match variant {
+        AntVariant::Gymnasium { .. } => None,
+        AntVariant::Rllab => Some(("rllab.xml", rllab_xml)),
+        AntVariant::Maze(Maze::Maze) => Some(("maze.xml", maze_xml)),
+        AntVariant::Maze(Maze::Push) => Some(("push.xml", push_xml)),
+        AntVariant::Maze(Maze::Fall) => Some(("fall.xml", fall_xml)),
+    }
+}
+
+/// The MuJoCo XML of `variant`, made from Gymnasium's ant.xml at `path`: what [`Ant::new`]
+/// compiles.
+pub fn model_xml(path: &Path, variant: AntVariant) -> Result<String, EnvError> {
+    let bad = |reason: String| EnvError::Model { path: path.into(), reason };
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    match edit_of(variant) {
+        None => Ok(text),
+        Some((_, edit)) => edit(&text).map_err(bad),
+    }
+}
+
+/// `xml` with every static box ([`static_box`]) put back into the world body as a geom at
+/// the body's position: the model as it was before walls were bodies, to compare against.
+/// (MuJoCo's `fusestatic` would not do: it leaves the world's children, and fuses the Ant's
+/// jointless leg bodies into the torso.)
+pub fn walls_in_world_body(xml: &str) -> String {
+    let mut out = String::with_capacity(xml.len());
+    let mut rest = xml;
+    while let Some(i) = rest.find("<body name=\"") {
+        out.push_str(&rest[..i]);
+        rest = &rest[i..];
+        let parsed = (|| {
+            let name = rest["<body name=\"".len()..].split('"').next()?;
+            let head = format!(r#"<body name="{name}" pos=""#);
+            let pos = rest.strip_prefix(&head)?.split('"').next()?;
+            let open = format!(r#"{head}{pos}"><geom name="{name}" "#);
+            let geom = rest.strip_prefix(&open)?.split_once("/></body>")?.0;
+            Some((
+                format!(r#"<geom name="{name}" pos="{pos}" {geom}/>"#),
+                open.len() + geom.len() + "/></body>".len(),
+            ))
+        })();
+        match parsed {
+            Some((geom, len)) => {
+                out.push_str(&geom);
+                rest = &rest[len..];
+            }
+            None => {
+                out.push_str("<body");
+                rest = &rest["<body".len()..];
+            }
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
 impl Ant {
-    /// Loads Gymnasium's `ant.xml` from `path` (for the rllab variant, edited).
+    /// Loads Gymnasium's `ant.xml` from `path` (for the rllab and maze variants, edited).
     pub fn new(path: &Path, variant: AntVariant) -> Result<Self, EnvError> {
-        let edited = |name: &str, edit| MujocoBody::load_edited(&path.with_extension(name), path, Some(edit));
-        let sim = match variant {
-            AntVariant::Gymnasium { .. } => MujocoBody::load(path)?,
-            AntVariant::Rllab => edited("rllab.xml", rllab_xml)?,
-            AntVariant::Maze(Maze::Maze) => edited("maze.xml", maze_xml)?,
-            AntVariant::Maze(Maze::Push) => edited("push.xml", push_xml)?,
-            AntVariant::Maze(Maze::Fall) => edited("fall.xml", fall_xml)?,
+        let sim = match edit_of(variant) {
+            None => MujocoBody::load(path)?,
+            Some((name, edit)) => MujocoBody::load_edited(&path.with_extension(name), path, Some(edit))?,
         };
-        // A movable block adds a body and two slide joints (Push: x-y, Fall: y-z).
-        let blocks = match variant {
-            AntVariant::Maze(m) if m.has_blocks() => 1,
-            _ => 0,
+        // A movable block adds a body and two slide joints (Push: x-y, Fall: y-z); each wall
+        // and platform is a static body (rllab's arena: 4 walls).
+        let (blocks, arena) = match variant {
+            AntVariant::Maze(m) => (m.has_blocks() as usize, m.static_bodies()),
+            AntVariant::Rllab => (0, 4),
+            AntVariant::Gymnasium { .. } => (0, 0),
         };
-        sim.check_sizes(path, "Ant", [NQ + 2 * blocks, NV + 2 * blocks, NU, NBODY + blocks])?;
+        sim.check_sizes(path, "Ant", [NQ + 2 * blocks, NV + 2 * blocks, NU, NBODY + blocks + arena])?;
         let obs_dim = match variant {
             AntVariant::Gymnasium { contact_forces } => {
                 NQ - 2 + NV + if contact_forces { (NBODY - 1) * 6 } else { 0 }
@@ -247,5 +301,75 @@ impl Body for Ant {
         let q = &self.sim.data().qpos()[3..7];
         let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
         Some((2.0 * (x * y + w * z)).atan2(1.0 - 2.0 * (y * y + z * z)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::mujoco::assets_dir;
+    use super::*;
+    use mujoco_rs::prelude::*;
+
+    /// Each contact's two geom names, sorted: the two models number (and so order) geoms differently.
+    fn contacts(sim: &MujocoBody) -> Vec<[String; 2]> {
+        let (d, m) = (sim.data(), sim.data().model());
+        let name = |g: i32| {
+            let body = m.geom_bodyid()[g as usize] as usize;
+            let geom = m.id_to_name(MjtObjBase::mjOBJ_GEOM, g as usize);
+            geom.or(m.id_to_name(MjtObjBase::mjOBJ_BODY, body)).unwrap_or("?").to_string()
+        };
+        let pair = |c: &mujoco_rs::wrappers::mj_auxiliary::MjContact| {
+            let mut p = [name(c.geom[0]), name(c.geom[1])];
+            p.sort();
+            p
+        };
+        let mut v: Vec<_> = d.contact().iter().map(pair).collect();
+        v.sort();
+        v
+    }
+
+    /// The walls and platforms are static bodies only for speed ([`static_box`]): put back into
+    /// the world body, the model finds the same contacts and moves the same, with the Ant
+    /// dropped onto a wall's (or the platform's) top.
+    #[test]
+    fn arena_bodies_collide_as_the_world_bodys_geoms_would() {
+        let arenas = [
+            ("maze", AntVariant::Maze(Maze::Maze), 18, [0.0, 8.0, 5.0]),
+            ("push", AntVariant::Maze(Maze::Push), 19, [8.0, 0.0, 5.0]),
+            ("fall, a wall", AntVariant::Maze(Maze::Fall), 22 + 16, [0.0, -8.0, 9.0]),
+            ("fall, the platform", AntVariant::Maze(Maze::Fall), 22 + 16, [0.0, 0.0, 4.9]),
+            ("rllab", AntVariant::Rllab, 4, [11.0, 0.0, 2.0]),
+        ];
+        for (arena, variant, statics, xyz) in arenas {
+            let path = assets_dir().join("ant.xml");
+            let ours = model_xml(&path, variant).unwrap();
+            let mut a = MujocoBody::from_xml(&path, &ours).unwrap();
+            let mut b = MujocoBody::from_xml(&path, &walls_in_world_body(&ours)).unwrap();
+            let nbody = |s: &MujocoBody| s.data().xpos().len();
+            assert_eq!(nbody(&a), nbody(&b) + statics, "{arena}: one static body per box");
+            for s in [&mut a, &mut b] {
+                s.data_mut().qpos_mut()[..4].copy_from_slice(&[xyz[0], xyz[1], xyz[2], 1.0]);
+            }
+            let mut touched = 0;
+            for t in 0..100 {
+                for s in [&mut a, &mut b] {
+                    for (i, c) in s.data_mut().ctrl_mut().iter_mut().enumerate() {
+                        *c = ((t * 7 + i * 13) as f64 * 0.37).sin();
+                    }
+                    s.data_mut().step();
+                }
+                let (ca, cb) = (contacts(&a), contacts(&b));
+                assert_eq!(ca, cb, "{arena}: contacts at physics step {t}");
+                touched += ca
+                    .iter()
+                    .flatten()
+                    .filter(|g| ["block_", "elevated_", "wall"].iter().any(|p| g.starts_with(p)))
+                    .count();
+                for (x, y) in a.data().qpos().iter().zip(b.data().qpos()) {
+                    assert!((x - y).abs() < 1e-9, "{arena}: qpos {x} against {y} at physics step {t}");
+                }
+            }
+            assert!(touched > 0, "{arena}: the Ant never touched the arena, so nothing was compared");
+        }
     }
 }

@@ -11,7 +11,7 @@ pub mod maze;
 mod mujoco;
 pub mod point_mass;
 
-pub use ant::{Ant, AntVariant};
+pub use ant::{Ant, AntVariant, model_xml as ant_model_xml, walls_in_world_body};
 pub use half_cheetah::HalfCheetah;
 pub use mujoco::{FRAME_SKIP, MujocoBody, assets_dir};
 pub use point_mass::PointMass;

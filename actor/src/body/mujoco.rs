@@ -36,8 +36,9 @@ pub type XmlEdit = fn(&str) -> Result<String, String>;
 /// `edit` when one is given (a variant of a Gymnasium model; `key` then names the variant).
 fn load_model(key: &Path, path: &Path, edit: Option<XmlEdit>) -> Result<Arc<MjModel>, EnvError> {
     // MuJoCo's messages go to `log` (and so to tracing) instead of stderr + MUJOCO_LOG.TXT in
-    // the working directory. SAFETY: every use of MuJoCo in goalrl goes through this function,
-    // so no other thread can be inside MuJoCo while the hook is installed.
+    // the working directory. SAFETY: every use of MuJoCo in goalrl goes through this function
+    // or `MujocoBody::from_xml`, so no other thread can be inside MuJoCo while the hook is
+    // installed.
     LOG_HOOK.call_once(|| unsafe { install_logging_hook() });
     let mut cache = MODELS.lock().unwrap_or_else(|e| e.into_inner());
     let cache = cache.get_or_insert_with(HashMap::new);
@@ -81,6 +82,18 @@ impl MujocoBody {
         let dt = model.opt().timestep * FRAME_SKIP as f64;
         let data = MjData::try_new(model)
             .map_err(|e| EnvError::Model { path: path.into(), reason: e.to_string() })?;
+        Ok(Self { data, init_qpos, dt })
+    }
+
+    /// A simulation of the model text `xml`, compiled for it alone (not shared), for benchmarks
+    /// and tests that compare variants of a model; `name` says which in errors.
+    pub fn from_xml(name: &Path, xml: &str) -> Result<Self, EnvError> {
+        let bad = |reason: String| EnvError::Model { path: name.into(), reason };
+        // As in load_model: MuJoCo's messages to tracing, not MUJOCO_LOG.TXT.
+        LOG_HOOK.call_once(|| unsafe { install_logging_hook() });
+        let model = Arc::new(MjModel::from_xml_string(xml).map_err(|e| bad(e.to_string()))?);
+        let (init_qpos, dt) = (model.qpos0().to_vec(), model.opt().timestep * FRAME_SKIP as f64);
+        let data = MjData::try_new(model).map_err(|e| bad(e.to_string()))?;
         Ok(Self { data, init_qpos, dt })
     }
 
