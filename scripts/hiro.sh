@@ -29,6 +29,7 @@ for seed in $seeds; do
     done_steps=$(tail -n 1 "$dir/metrics.csv" | cut -d, -f2)
     if [ -n "$budget" ] && [ "${done_steps%.*}" -ge "$budget" ]; then
       echo "hiro.sh: $dir has its $budget env steps; skipped"
+      scripts/keep_run.sh "$dir"
       continue
     fi
     echo "hiro.sh: $dir stopped at $done_steps env steps; resuming"
