@@ -489,7 +489,10 @@ fn evaluation_by_env_steps_evaluates_every_interval() {
     assert_eq!(train.len(), 2, "one event file per session");
     assert_eq!(train.iter().map(Vec::len).sum::<usize>(), metric_rows + 2 * 2);
     assert!(has(&train[0][1], "config") && has(&train[0][1], "eval_every_steps"), "the config as text");
-    assert!(has(&train[1][2], "train/return_mean"));
+    // Every row's scalars; return_mean is left out of a row in which no episode ended (NaN),
+    // as can happen to a session's first row on a loaded machine.
+    assert!(train[1][2..].iter().all(|r| has(r, "train/env_steps")));
+    assert!(train[1][2..].iter().any(|r| has(r, "train/return_mean")));
     assert_eq!(eval.len(), 2);
     assert_eq!(eval.iter().map(Vec::len).sum::<usize>(), after.len() + 2);
     assert!(has(&eval[1][1], "eval/success_pct"));
