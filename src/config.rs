@@ -592,6 +592,7 @@ impl Config {
             checks.push(("setter_td3.max_offset", t.max_offset as f64, Distance));
             checks.push(("setter_td3.max_offset_height", t.max_offset_height as f64, NonNegative));
             checks.push(("setter_td3.learning_rate", t.learning_rate as f64, PositiveUpToOne));
+            checks.push(("setter_td3.actor_learning_rate", t.actor_learning_rate as f64, ZeroToOne));
             checks.push(("setter_td3.relabel", t.relabel as f64, ZeroToOne));
             checks.push(("setter_td3.preact_penalty", t.preact_penalty as f64, NonNegative));
         }

@@ -338,6 +338,29 @@ fn an_off_policy_setter_trains_through_a_real_run() {
     assert_eq!(second.replay.u[..first.replay.u.len()], first.replay.u[..]);
 }
 
+/// `setter_td3.actor_learning_rate` reaches f alone: at 1e-12 (RMSprop moves a weight by at most
+/// 10 × the rate a step) f's output layer stays at its zero start while the critics train;
+/// at the default rate it moves (the test above).
+#[test]
+fn the_actors_learning_rate_moves_f_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sets = [
+        "setter_td3.start=2",
+        "setter_td3.batch=4",
+        "setter_td3.updates_per_goal=1.0",
+        "setter_td3.actor_learning_rate=1e-12",
+    ];
+    let ck = tiny_checkpoint(&tmp.path().join("td3"), "ant_maze_hiro_td3.toml", &sets);
+    let c = goalrl_learner::checkpoint::Checkpoint::load(&ck).unwrap();
+    assert!(c.counters.setter_updates > 0, "{:?}", c.counters);
+    let t = |name: &str| &c.params[c.layout.find(name).unwrap_or_else(|| panic!("no {name}")).slot.range()];
+    for f in ["setter.mlp2.weight", "setter.mlp2.bias"] {
+        let most = t(f).iter().fold(0.0f32, |m, w| m.max(w.abs()));
+        assert!(most <= 1e-8, "{f} moved by {most} at an actor learning rate of 1e-12");
+    }
+    assert_ne!(t("setter.td3.q1.l3.weight"), t("setter.td3.q1_target.l3.weight"), "the critics trained");
+}
+
 /// `[reacher] obs_norm`: the learner's statistics reach the checkpoint, counting the steps
 /// trained on, with the observation's mean and spread; evaluation runs with them.
 #[test]

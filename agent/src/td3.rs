@@ -53,6 +53,9 @@ pub struct Td3Config {
     /// The off-policy steps' learning rate (TD3's 1e-3), in the shared RMSprop; under
     /// `optimizer.anneal` it falls with the rest.
     pub learning_rate: f32,
+    /// The actor f's own learning rate (HIRO's high level: 1e-4, a tenth of its critics');
+    /// 0: `learning_rate`, as the critics'.
+    pub actor_learning_rate: f32,
     /// The share of each minibatch replayed under hindsight targets ([`crate::replay::Relabel`];
     /// not in HIRO; 0: off). Target tasks in the Ant's x-y only.
     pub relabel: f32,
@@ -78,6 +81,7 @@ impl Default for Td3Config {
             max_offset: 10.0,
             max_offset_height: 0.0,
             learning_rate: 1e-3,
+            actor_learning_rate: 0.0,
             relabel: 0.0,
             preact_penalty: 0.0,
         }
@@ -88,6 +92,11 @@ impl Td3Config {
     /// The bound on the height axis of a waypoint's offset.
     pub fn height_bound(&self) -> f32 {
         if self.max_offset_height > 0.0 { self.max_offset_height } else { self.max_offset }
+    }
+
+    /// The actor's learning rate.
+    pub fn actor_lr(&self) -> f32 {
+        if self.actor_learning_rate > 0.0 { self.actor_learning_rate } else { self.learning_rate }
     }
 }
 

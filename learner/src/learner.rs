@@ -183,8 +183,8 @@ impl Learner {
             Batch::Reacher(_, lag) => (false, *lag),
             Batch::Setter(_, lag) => (true, *lag),
         };
-        let (loss, grad_norm) =
-            self.step(loss.map_err(|e| e.to_string()), setter, 1.0, 0..self.params.len())?;
+        let all = [(0..self.params.len(), 1.0)];
+        let (loss, grad_norm) = self.step(loss.map_err(|e| e.to_string()), setter, &all)?;
         self.count(setter);
         Some(UpdateStats { setter, loss, grad_norm, lag_mean })
     }
@@ -196,8 +196,14 @@ impl Learner {
         let s = self.agent.setter.as_ref().expect("an off-policy πS");
         let t = s.td3.expect("td3 nets");
         let cfg = t.cfg;
-        // The off-policy steps touch πS's block alone, from its f on.
-        let first = s.offset_net().expect("an MLP πS").l1.w.offset;
+        // The off-policy steps touch πS's block alone: f at the actor's rate, and everything
+        // after it (the critics; the rest has no gradient or is fixed) at the critics'.
+        let f = s.offset_net().expect("an MLP πS");
+        let first = f.l1.w.offset;
+        let f_end = f.slots().iter().map(|s| s.offset + s.len()).max().expect("f's tensors");
+        let base = self.cfg.optimizer.learning_rate;
+        let parts =
+            [(first..f_end, cfg.actor_lr() / base), (f_end..self.params.len(), cfg.learning_rate / base)];
         if let Err(e) = s.check_batch(b) {
             self.counters.skipped_updates += 1;
             tracing::warn!(error = %e, setter = true, "bad batch; update skipped");
@@ -218,9 +224,7 @@ impl Learner {
             let replay = self.replay.as_mut().expect("a replay beside the td3 nets");
             let (mb, rng) = replay.sample(cfg.batch);
             let loss = t.loss_and_grad(&self.params, &mb, actor, rng, &mut self.grad, &mut self.td3_ws);
-            let (lr, range) =
-                (cfg.learning_rate / self.cfg.optimizer.learning_rate, first..self.params.len());
-            if let Some(done) = self.step(Ok(loss), true, lr, range) {
+            if let Some(done) = self.step(Ok(loss), true, &parts) {
                 last = Some(done);
                 if actor {
                     policy_loss = Some(loss.policy_loss);
@@ -235,15 +239,14 @@ impl Learner {
         Some(UpdateStats { setter: true, loss, grad_norm, lag_mean })
     }
 
-    /// Clips and applies the gradient in `self.grad` at `lr` × the (scheduled) learning rate
-    /// to the parameters in `range` (πS's own block for the off-policy steps), or skips a
-    /// non-finite one (counted).
+    /// Clips the gradient in `self.grad` over the adjoining ranges of `parts` together and
+    /// applies each range at its factor × the (scheduled) learning rate (πS's own block for the
+    /// off-policy steps), or skips a non-finite one (counted).
     fn step(
         &mut self,
         loss: Result<LossStats, String>,
         setter: bool,
-        lr: f32,
-        range: std::ops::Range<usize>,
+        parts: &[(std::ops::Range<usize>, f32)],
     ) -> Option<(LossStats, f32)> {
         let loss = match loss {
             Ok(l) if l.policy_loss.is_finite() && l.value_loss.is_finite() => l,
@@ -264,7 +267,8 @@ impl Learner {
             }
         };
         self.agent.layout.mask_fixed(&mut self.grad);
-        let clipped = clip_norm_in(&mut self.grad, range.clone(), self.cfg.grad_clip, &self.agent.layout);
+        let range = parts[0].0.start..parts[parts.len() - 1].0.end;
+        let clipped = clip_norm_in(&mut self.grad, range, self.cfg.grad_clip, &self.agent.layout);
         let grad_norm = match clipped {
             Ok(n) => n,
             Err(e) => {
@@ -273,7 +277,9 @@ impl Learner {
                 return None;
             }
         };
-        self.optimizer.step_range(&mut self.params, &self.grad, lr * self.lr_scale, range);
+        for (range, lr) in parts {
+            self.optimizer.step_range(&mut self.params, &self.grad, lr * self.lr_scale, range.clone());
+        }
         Some((loss, grad_norm))
     }
 
