@@ -117,25 +117,16 @@ fn static_walls_row(name: &str, xml: &str, budget: Duration) -> Result<serde_jso
     let mut rates = [Vec::new(), Vec::new()];
     for _ in 0..rounds {
         for (sim, rates) in sims.iter_mut().zip(&mut rates) {
-            let data = sim.data_mut();
-            data.reset();
+            sim.data_mut().reset();
             rates.push(rate(budget / rounds, |n| {
-                for (c, &a) in data.ctrl_mut().iter_mut().zip(&actions[n % 1024]) {
-                    *c = a as f64;
-                }
-                for _ in 0..goalrl_actor::body::FRAME_SKIP {
-                    data.step();
-                }
+                bare_step(sim, &actions[n % 1024]);
                 if n % 1000 == 999 {
-                    data.reset();
+                    sim.data_mut().reset();
                 }
             }));
         }
     }
-    let [o, f] = rates.map(|mut v| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    });
+    let [o, f] = rates.map(median);
     Ok(json!({"bench": name, "steps_per_s": o, "fused_steps_per_s": f, "ratio": o / f}))
 }
 
@@ -164,24 +155,30 @@ fn mujoco_row<E: Body>(
         }));
         env.reset(round as u64);
         raw.push(rate(slice, |n| {
-            let data = sim(env).data_mut();
-            for (c, &a) in data.ctrl_mut().iter_mut().zip(&actions[n % 1024]) {
-                *c = a as f64;
-            }
-            for _ in 0..goalrl_actor::body::FRAME_SKIP {
-                data.step();
-            }
+            bare_step(sim(env), &actions[n % 1024]);
             if n % 1000 == 999 {
                 env.reset(n as u64);
             }
         }));
     }
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let (o, r) = (median(&mut ours), median(&mut raw));
+    let (o, r) = (median(ours), median(raw));
     json!({"bench": name, "steps_per_s": o, "raw_steps_per_s": r, "ratio": o / r})
+}
+
+/// The bare loop's env step: the action into ctrl, then FRAME_SKIP × mj_step.
+fn bare_step(sim: &mut MujocoBody, action: &[f32]) {
+    let data = sim.data_mut();
+    for (c, &a) in data.ctrl_mut().iter_mut().zip(action) {
+        *c = a as f64;
+    }
+    for _ in 0..goalrl_actor::body::FRAME_SKIP {
+        data.step();
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 /// Median seconds per call of `f`, over rounds of calls filling about `budget`.
