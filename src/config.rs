@@ -594,6 +594,7 @@ impl Config {
             checks.push(("setter_td3.learning_rate", t.learning_rate as f64, PositiveUpToOne));
             checks.push(("setter_td3.actor_learning_rate", t.actor_learning_rate as f64, ZeroToOne));
             checks.push(("setter_td3.relabel", t.relabel as f64, ZeroToOne));
+            checks.push(("setter_td3.achieved_offsets", t.achieved_offsets as f64, ZeroToOne));
             checks.push(("setter_td3.preact_penalty", t.preact_penalty as f64, NonNegative));
         }
         if let Some(att) = &self.attention {
@@ -767,6 +768,9 @@ mod tests {
         assert!(e.contains("position_height") && e.contains("maze Ant"), "{e}");
         let e = format!("{:#}", Config::parse(text, &["setter_td3.relabel=1.5".into()]).unwrap_err());
         assert!(e.contains("setter_td3.relabel"), "{e}");
+        let e =
+            format!("{:#}", Config::parse(text, &["setter_td3.achieved_offsets=-0.5".into()]).unwrap_err());
+        assert!(e.contains("setter_td3.achieved_offsets"), "{e}");
         // The height's own bound, on z = x-y-z only.
         let height = ["setter_td3.max_offset_height=0.5".to_string()];
         let c = Config::parse(text, &[&fall[..], &height[..]].concat()).unwrap();

@@ -6,9 +6,14 @@
 //! (Andrychowicz et al. 2017, their "random" strategy): the target in u and u' is replaced by a
 //! position another stored goal-step reached, and the reward recomputed as HIRO's target task
 //! defines it.
+//!
+//! With [`Achieved`] (not in HIRO), part of each minibatch is replayed with the offset the
+//! goal-step achieved in place of the one πS set: HAC's hindsight actions (Levy et al. 2019),
+//! and one of the candidates of HIRO's off-policy correction. As πR changes, a stored offset
+//! says less about where the Ant went; the achieved one says it exactly.
 
 use crate::setter::{Setter, SetterBatch};
-use crate::td3::Td3Batch;
+use crate::td3::{Td3, Td3Batch};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
@@ -49,6 +54,16 @@ impl Relabel {
     }
 }
 
+/// Hindsight offsets: a replayed goal-step's offset a = g − z becomes reached − z, clipped
+/// per axis to f's bound (an offset f can set).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Achieved {
+    /// The share of each minibatch replayed with its achieved offset.
+    pub share: f32,
+    /// f's bound per axis of z.
+    pub bounds: Vec<f32>,
+}
+
 /// Goal-steps as columns of u, a, r, u', not_done, with where each began and ended in z.
 #[derive(Clone, Debug)]
 pub struct Replay {
@@ -58,6 +73,7 @@ pub struct Replay {
     len: usize,
     next: usize,
     relabel: Option<Relabel>,
+    achieved: Option<Achieved>,
     z: Vec<f32>,
     reached: Vec<f32>,
     u: Vec<f32>,
@@ -114,6 +130,7 @@ impl Replay {
             len: 0,
             next: 0,
             relabel: None,
+            achieved: None,
             z: vec![0.0; goal_dim * capacity],
             reached: vec![0.0; goal_dim * capacity],
             u: vec![0.0; input * capacity],
@@ -128,10 +145,33 @@ impl Replay {
         }
     }
 
+    /// The replay of `td3`'s goal-steps: its buffer, its hindsight offsets
+    /// (`setter_td3.achieved_offsets`) and, when given, hindsight targets.
+    pub fn for_td3(td3: &Td3, seed: u64, relabel: Option<Relabel>) -> Self {
+        let r = Self::new(td3.input, td3.goal_dim, td3.cfg.buffer, seed);
+        let r = match relabel {
+            Some(rl) => r.with_relabel(rl),
+            None => r,
+        };
+        match td3.cfg.achieved_offsets {
+            share if share > 0.0 => r.with_achieved(Achieved {
+                share,
+                bounds: (0..td3.goal_dim).map(|d| td3.axis_bound(d)).collect(),
+            }),
+            _ => r,
+        }
+    }
+
     /// The same replay, sampling part of each minibatch under hindsight targets.
     pub fn with_relabel(self, relabel: Relabel) -> Self {
         assert_eq!(self.input, 2 * self.goal_dim, "u is z ⧺ a target in z's space");
         Self { relabel: Some(relabel), ..self }
+    }
+
+    /// The same replay, sampling part of each minibatch with the offsets achieved.
+    pub fn with_achieved(self, achieved: Achieved) -> Self {
+        assert_eq!(achieved.bounds.len(), self.goal_dim, "a bound per axis of z");
+        Self { achieved: Some(achieved), ..self }
     }
 
     pub fn len(&self) -> usize {
@@ -142,7 +182,7 @@ impl Replay {
         self.len == 0
     }
 
-    /// The filled part and the generators (the scratch and the relabelling are not state).
+    /// The filled part and the generators (the scratch and the relabellings are not state).
     pub fn state(&self) -> ReplayState {
         let (n, m, k) = (self.len, self.input, self.goal_dim);
         ReplayState {
@@ -245,6 +285,12 @@ impl Replay {
             r.push(self.r[i]);
             next_u.extend_from_slice(&self.next_u[i * m..(i + 1) * m]);
             not_done.push(self.not_done[i]);
+            if let Some(ach) = self.achieved.as_ref().filter(|h| self.rng.random::<f32>() < h.share) {
+                let at = a.len() - k;
+                for (d, &b) in ach.bounds.iter().enumerate() {
+                    a[at + d] = (self.reached[i * k + d] - self.z[i * k + d]).clamp(-b, b);
+                }
+            }
             let Some(rl) = self.relabel.filter(|rl| self.rng.random::<f32>() < rl.share) else {
                 continue;
             };

@@ -59,6 +59,9 @@ pub struct Td3Config {
     /// The share of each minibatch replayed under hindsight targets ([`crate::replay::Relabel`];
     /// not in HIRO; 0: off). Target tasks in the Ant's x-y only.
     pub relabel: f32,
+    /// The share of each minibatch replayed with the offset its goal-step achieved
+    /// ([`crate::replay::Achieved`], HAC's hindsight actions; not in HIRO; 0: off).
+    pub achieved_offsets: f32,
     /// λ of a penalty λ·Σ_d pre_d² on f's pre-tanh output in the actor's loss (not in HIRO;
     /// 0: off). A waypoint pinned at the bound has tanh′ ≈ 0, so ∂Q/∂a can no longer move it;
     /// the penalty's gradient does not vanish there.
@@ -83,6 +86,7 @@ impl Default for Td3Config {
             learning_rate: 1e-3,
             actor_learning_rate: 0.0,
             relabel: 0.0,
+            achieved_offsets: 0.0,
             preact_penalty: 0.0,
         }
     }
@@ -254,6 +258,11 @@ impl Td3 {
                 p[ti] += tau * (p[si] - p[ti]);
             }
         }
+    }
+
+    /// f's bound on axis d of z.
+    pub fn axis_bound(&self, d: usize) -> f32 {
+        self.actor.axis_bound(d)
     }
 
     /// The critics' input u ⧺ a / bound (per axis) for N columns, into `x`.

@@ -7,7 +7,7 @@ mod common;
 use common::*;
 use goalrl_agent::linear::Linear;
 use goalrl_agent::params::Layout;
-use goalrl_agent::replay::{Relabel, Replay, ReplayState};
+use goalrl_agent::replay::{Achieved, Relabel, Replay, ReplayState};
 use goalrl_agent::returns::StepColumns;
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_global_norm};
 use goalrl_agent::setter::*;
@@ -313,6 +313,37 @@ fn hindsight_targets_replace_the_target_and_recompute_the_reward() {
     assert_eq!(seen, [[true; 2]; 2], "every goal-step under every target");
     // (0, 0) → (3, 4) toward its own end: 5·(4 + 3 + 2 + 1 + 0)/5 = 10 units, × −0.5.
     assert!((rl.reward(&[0.0, 0.0], &[3.0, 4.0], &[3.0, 4.0]) + 5.0).abs() < 1e-5);
+}
+
+/// Hindsight offsets: at share 1 each replayed goal-step's offset is the one it achieved,
+/// reached − z, clipped to f's bound per axis; its u, r and u' stay its own. At share 0.5 about
+/// half are, and the rest keep the offset πS set.
+#[test]
+fn hindsight_offsets_replace_the_offset_with_the_one_achieved() {
+    // Both goal-steps achieved (3, 4); πS set (1, 1) and (−1, −2). f's bound 2.5 clips 3.
+    let cfg = Td3Config { achieved_offsets: 1.0, max_offset: 2.5, ..Default::default() };
+    let (_, s) = setter(cfg);
+    let sz = s.cfg.input_scale;
+    let batch = two_goal_steps(&[-7.0, -5.0]);
+    let mut all = Replay::for_td3(s.td3.as_ref().unwrap(), 5, None);
+    all.push(&s, &batch);
+    let (h, _) = all.sample(32);
+    let mut seen = [false; 2];
+    for i in 0..32 {
+        let step = usize::from(h.u[i * M] != 0.0);
+        assert_eq!(h.r[i], [-7.0, -5.0][step], "column {i}: goal-step {step}'s own reward");
+        assert_eq!(h.next_u[i * M], TWO_STEPS_Z[2 * step + 2] * sz, "column {i}: its own u'");
+        assert_eq!(h.a[i * K..(i + 1) * K], [2.5, 2.5], "column {i}");
+        seen[step] = true;
+    }
+    assert_eq!(seen, [true; 2]);
+    let bounds = vec![2.5, 10.0];
+    let mut half = Replay::new(M, K, 8, 5).with_achieved(Achieved { share: 0.5, bounds });
+    half.push(&s, &batch);
+    let (h, _) = half.sample(400);
+    let n = h.a.chunks_exact(K).filter(|a| *a == [2.5, 4.0]).count();
+    assert!((140..260).contains(&n), "{n} of 400 achieved");
+    assert!(h.a.chunks_exact(K).all(|a| a == [2.5, 4.0] || a == [1.0, 1.0] || a == [-1.0, -2.0]));
 }
 
 /// A replay saved with a checkpoint and restored into a fresh one (`--resume`) holds the same

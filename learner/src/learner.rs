@@ -95,11 +95,7 @@ impl Learner {
             .setter
             .as_ref()
             .and_then(|s| s.td3.as_ref())
-            .map(|t| Replay::new(t.input, t.goal_dim, t.cfg.buffer, cfg.seed))
-            .map(|r| match cfg.relabel {
-                Some(rl) => r.with_relabel(rl),
-                None => r,
-            });
+            .map(|t| Replay::for_td3(t, cfg.seed, cfg.relabel));
         Self {
             replay,
             td3_ws: Td3Workspace::default(),
