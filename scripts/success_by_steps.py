@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Training success rate and return of target-task runs, per 1 M env steps.
+"""Training success rate and return of target-task runs, per 1 M env steps, and the share of
+episodes that moved a block where metrics.csv has it (AntPush, AntFall).
 
     scripts/success_by_steps.py RUN_DIR...
 
@@ -24,6 +25,11 @@ for run in sys.argv[1:]:
         eps = sum(float(r["episodes"]) for r in w) or 1.0
         success = sum(float(r["success_pct"]) * float(r["episodes"]) for r in w) / eps
         ret = sum(float(r["return_mean"]) * float(r["episodes"]) for r in w) / eps
-        cells.append(f"{lo / 1e6:.0f}M: {success:.0f}% / {ret / 1000:.1f}k")
+        cell = f"{lo / 1e6:.0f}M: {success:.0f}% / {ret / 1000:.1f}k"
+        moved = [r for r in w if r.get("block_moved_pct")]
+        if moved:
+            eps_m = sum(float(r["episodes"]) for r in moved) or 1.0
+            cell += f" / moved {sum(float(r['block_moved_pct']) * float(r['episodes']) for r in moved) / eps_m:.0f}%"
+        cells.append(cell)
         lo += WINDOW
     print(run, " ".join(cells))

@@ -11,7 +11,7 @@ use goalrl_actor::rollout::Sink;
 use goalrl_actor::task::{TaskKind, make_task};
 use goalrl_actor::trace::Trace;
 use goalrl_learner::checkpoint::Checkpoint;
-use goalrl_protocol::EpisodeStats;
+use goalrl_protocol::{BLOCK_MOVED, EpisodeStats};
 use serde_json::json;
 use std::path::Path;
 
@@ -52,6 +52,8 @@ pub fn summary(eps: &[EpisodeStats]) -> serde_json::Value {
         "apples_mean": mean(&|e| e.apples as f64),
         "bombs_mean": mean(&|e| e.bombs as f64),
         "success_pct": 100.0 * mean(&|e| e.success as f64),
+        "block_shift_mean": mean(&|e| e.block_shift as f64),
+        "block_moved_pct": 100.0 * mean(&|e| (e.block_shift >= BLOCK_MOVED) as u8 as f64),
     })
 }
 

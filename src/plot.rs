@@ -144,9 +144,10 @@ fn band(curves: &[Vec<(f64, f64)>]) -> Band {
         .collect()
 }
 
-/// Draws return, goals reached, % of goals reached, apples collected (gather) and successes
-/// (targets) over env steps and over wall time, and the periodic evaluation's where there is one, one line per
-/// group (its runs averaged, ±1 std shaded) into `out`. Returns the files written.
+/// Draws return, goals reached, % of goals reached, apples collected (gather), successes and
+/// episodes that moved a block (targets) over env steps and over wall time, and the periodic
+/// evaluation's where there is one, one line per group (its runs averaged, ±1 std shaded) into
+/// `out`. Returns the files written.
 pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
     if groups.iter().all(|g| g.runs.is_empty()) {
         bail!("give at least one run directory");
@@ -169,6 +170,20 @@ pub fn learning_curves(groups: &[Group], out: &Path) -> Result<Vec<PathBuf>> {
         ),
         ("metrics.csv", "success_pct", "training episodes succeeded (%)", "curve_success", true),
         ("eval.csv", "success_pct", "evaluation success rate (%, mean policy)", "curve_eval_success", true),
+        (
+            "metrics.csv",
+            "block_moved_pct",
+            "training episodes that moved a block (%)",
+            "curve_block_moved",
+            true,
+        ),
+        (
+            "eval.csv",
+            "block_moved_pct",
+            "evaluation episodes that moved a block (%)",
+            "curve_eval_block_moved",
+            true,
+        ),
     ];
     let axes = [
         (["env_steps", "env_steps_trained"], 1.0, "environment steps", ""),

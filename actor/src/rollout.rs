@@ -636,6 +636,7 @@ impl Rollout {
                 Some(EndReason::Unstable(_)) => episode_end::UNSTABLE,
             },
             success: st.success as u32,
+            block_shift: st.block_shift as f32,
             ret: st.ret,
             policy_version: version,
         });

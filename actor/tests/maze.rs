@@ -188,6 +188,22 @@ fn targets_reward_success_and_episodes_are_hiros() {
     let o = f.body().observation().to_vec();
     let d = (o[0].powi(2) + (o[1] - 27.0).powi(2) + (o[2] - 4.5).powi(2)).sqrt();
     assert!(d > 3.0, "below the platform the distance counts the height: {d}");
+
+    // The episode's block shift: where the block is against where it started, unobserved.
+    // Untouched, it creeps (its contacts with the walls it meets at two corners push a block of
+    // 0.0002), by far less than counts as moved over a whole episode.
+    let mut p = task(Maze::Push, true);
+    p.reset(0);
+    for _ in 0..499 {
+        p.step(&[0.0; 8]).unwrap();
+    }
+    let creep = p.stats().block_shift;
+    assert!(creep < 0.1 * goalrl_protocol::BLOCK_MOVED as f64, "untouched: {creep}");
+    place(p.body_mut(), [0.0, 0.0, 0.75], &[3.0, 0.0]);
+    p.step(&[0.0; 8]).unwrap();
+    assert!((p.stats().block_shift - 3.0).abs() < 0.05, "slid by 3: {}", p.stats().block_shift);
+    p.reset(1);
+    assert_eq!(p.stats().block_shift, 0.0, "a reset puts it back");
 }
 
 #[test]
@@ -295,6 +311,8 @@ fn maze_episode_in(
     assert_eq!(t.blocks_end.len(), 2 * maze.has_blocks() as usize, "{maze:?}");
     assert!(t.blocks_end.iter().all(|q| q.abs() <= 8.0), "{:?}", t.blocks_end);
     let e = &sink.episodes[0];
+    let shift = goalrl_actor::body::maze::block_shift(&t.blocks_end) as f32;
+    assert_eq!(e.block_shift, shift, "the episode reports where it left the blocks");
     ([e.goals_set, e.goals_reached], sink.done, sl, rewards)
 }
 

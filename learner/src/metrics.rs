@@ -3,7 +3,7 @@
 //! run's config as text, in an event file beside it.
 
 use crate::learner::{Counters, UpdateStats};
-use goalrl_protocol::EpisodeStats;
+use goalrl_protocol::{BLOCK_MOVED, EpisodeStats};
 use goalrl_tensorboard::EventWriter;
 use std::io::Write;
 use std::path::Path;
@@ -19,6 +19,9 @@ pub struct Window {
     bombs: f64,
     /// Episodes the task counted a success (HIRO's targets).
     successes: f64,
+    /// Sum of the episodes' block shifts, and the episodes that moved a block (AntPush, AntFall).
+    block_shift: f64,
+    blocks_moved: f64,
     /// Sums over πR updates (lag, losses, entropy) and their count.
     lag: f64,
     policy_loss: f64,
@@ -60,6 +63,8 @@ impl Window {
         self.apples += s.apples as f64;
         self.bombs += s.bombs as f64;
         self.successes += s.success as f64;
+        self.block_shift += s.block_shift as f64;
+        self.blocks_moved += (s.block_shift >= BLOCK_MOVED) as u8 as f64;
     }
 
     fn mean(&self, x: f64) -> f64 {
@@ -86,6 +91,12 @@ impl Window {
     }
     pub fn success_pct(&self) -> f64 {
         100.0 * self.mean(self.successes)
+    }
+    pub fn block_shift_mean(&self) -> f64 {
+        self.mean(self.block_shift)
+    }
+    pub fn block_moved_pct(&self) -> f64 {
+        100.0 * self.mean(self.blocks_moved)
     }
     pub fn lag_mean(&self) -> f64 {
         per(self.lag, self.reacher_updates)
@@ -133,9 +144,11 @@ const COLUMNS: &[Column] = &[
     ("dropped_stale", |r| r.counters.dropped_stale as f64),
     ("dropped_mismatch", |r| r.counters.dropped_mismatch as f64),
     ("skipped", |r| r.counters.skipped_updates as f64),
-    // Last, so that a resumed run's older metrics.csv keeps its columns in place.
+    // Newer columns last (a resumed run's older metrics.csv keeps its own, [`MetricsWriter`]).
     ("success_pct", |r| r.window.success_pct()),
     ("lr_scale", |r| r.lr_scale),
+    ("block_shift_mean", |r| r.window.block_shift_mean()),
+    ("block_moved_pct", |r| r.window.block_moved_pct()),
 ];
 
 /// The header line of `metrics.csv`.
@@ -172,9 +185,13 @@ impl Report<'_> {
 }
 
 /// Appends rows to `metrics.csv` (header written when the file is new) and to a new
-/// TensorBoard event file in the same directory (one per session of a resumed run).
+/// TensorBoard event file in the same directory (one per session of a resumed run). A file an
+/// earlier version began (a resumed run) keeps its own columns: those it lacks are left out,
+/// those no longer known are left empty, so that every row matches its header.
 pub struct MetricsWriter {
     file: std::fs::File,
+    /// The file's columns, as indices into [`COLUMNS`] (`None`: a column no longer known).
+    columns: Vec<Option<usize>>,
     events: EventWriter,
     /// `train/<column>` for each of [`COLUMNS`].
     tags: Vec<String>,
@@ -184,11 +201,15 @@ impl MetricsWriter {
     /// Opens `path`; the event file starts with the directory's `config.toml`, if any, as the
     /// text `config` at env step `env_steps`.
     pub fn open(path: &Path, env_steps: u64) -> std::io::Result<Self> {
-        let new = !path.exists();
+        let existing = std::fs::read_to_string(path).ok();
         let mut file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
-        if new {
-            writeln!(file, "{}", header())?;
-        }
+        let columns = match existing.as_deref().and_then(|t| t.lines().next()) {
+            Some(head) => head.split(',').map(|name| COLUMNS.iter().position(|c| c.0 == name)).collect(),
+            None => {
+                writeln!(file, "{}", header())?;
+                (0..COLUMNS.len()).map(Some).collect()
+            }
+        };
         let dir = path.parent().unwrap_or(Path::new("."));
         let mut events = EventWriter::create(dir)?;
         if let Ok(config) = std::fs::read_to_string(dir.join("config.toml")) {
@@ -198,15 +219,16 @@ impl MetricsWriter {
             events.flush()?;
         }
         let tags = COLUMNS.iter().map(|(name, _)| format!("train/{name}")).collect();
-        Ok(Self { file, events, tags })
+        Ok(Self { file, columns, events, tags })
     }
 
     /// Appends one row (NaN as an empty cell) and its scalars, and flushes both.
     pub fn write(&mut self, r: &Report) -> std::io::Result<()> {
-        let line: Vec<String> = COLUMNS
+        let line: Vec<String> = self
+            .columns
             .iter()
-            .map(|(_, value)| {
-                let v = value(r);
+            .map(|c| {
+                let v = c.map_or(f64::NAN, |i| (COLUMNS[i].1)(r));
                 if v.is_nan() { String::new() } else { format!("{v}") }
             })
             .collect();
@@ -249,6 +271,40 @@ mod tests {
         assert_eq!((cell("env_steps"), cell("dropped_stale"), cell("return_mean")), ("1000", "3", ""));
         assert_eq!(cell("lr_scale").parse::<f64>().unwrap(), 0.25);
         assert!(report.progress_line().contains("return —"), "{}", report.progress_line());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_resumed_runs_older_metrics_file_keeps_its_columns_and_blocks_are_counted() {
+        let dir = std::env::temp_dir().join(format!("goalrl-metrics-old-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("metrics.csv");
+        // An earlier version's header: no block columns, and one this version no longer writes.
+        std::fs::write(&path, "wall_s,env_steps,gone,success_pct\n1,400,7,0\n").unwrap();
+        let counters = Counters { env_steps: 800, ..Default::default() };
+        let mut window = Window::default();
+        window.episode(&EpisodeStats { block_shift: 0.5, success: 1, ..Default::default() });
+        window.episode(&EpisodeStats { block_shift: 8.0, ..Default::default() });
+        assert_eq!((window.block_shift_mean(), window.block_moved_pct()), (4.25, 50.0));
+        let report = Report {
+            wall_s: 2.0,
+            steps_per_s: 1.0,
+            updates_per_s: 0.0,
+            counters: &counters,
+            window: &window,
+            lr_scale: 1.0,
+        };
+        MetricsWriter::open(&path, 400).unwrap().write(&report).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(text, "wall_s,env_steps,gone,success_pct\n1,400,7,0\n2,800,,50\n");
+        // A new file has them.
+        let fresh = dir.join("fresh").join("metrics.csv");
+        std::fs::create_dir_all(fresh.parent().unwrap()).unwrap();
+        MetricsWriter::open(&fresh, 0).unwrap().write(&report).unwrap();
+        let text = std::fs::read_to_string(&fresh).unwrap();
+        let (head, row) = (text.lines().next().unwrap(), text.lines().nth(1).unwrap());
+        assert!(head.ends_with(",block_shift_mean,block_moved_pct") && row.ends_with(",4.25,50"), "{text}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -4,7 +4,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever a message or body layout changes.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// The name of a run's service: `goalrl/<run-id>/<what>`.
 pub fn service_name(run_id: &str, what: &str) -> String {
@@ -78,9 +78,17 @@ pub struct EpisodeStats {
     pub end: u32,
     /// 1 when the task counts the episode a success (HIRO's targets: it ended within 5).
     pub success: u32,
+    /// The farthest any movable block ended from where it started (HIRO's AntPush and AntFall;
+    /// 0 elsewhere): whether the episode touched what the task is about, which no observation
+    /// shows. In the padding before `ret`, so the message's size is unchanged.
+    pub block_shift: f32,
     pub ret: f64,
     pub policy_version: u64,
 }
+
+/// A block that ended this far from its start ([`EpisodeStats::block_shift`]) counts as moved:
+/// an eighth of a cell, beyond what the Ant's brushing against it does.
+pub const BLOCK_MOVED: f32 = 1.0;
 
 /// Commands from the learner or supervisor.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]

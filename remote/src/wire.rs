@@ -35,6 +35,9 @@ impl Reader<'_> {
     fn u64(&mut self) -> u64 {
         u64::from_le_bytes(self.take())
     }
+    fn f32(&mut self) -> f32 {
+        f32::from_le_bytes(self.take())
+    }
     fn f64(&mut self) -> f64 {
         f64::from_le_bytes(self.take())
     }
@@ -208,13 +211,14 @@ pub fn decode_params(bytes: &[u8], encoding: SnapshotEncoding) -> Result<(ParamH
     Ok((h, r.bytes))
 }
 
-pub const STATS_BYTES: usize = 9 * 4 + 8 + 8;
+pub const STATS_BYTES: usize = 10 * 4 + 8 + 8;
 
 pub fn encode_stats(s: &EpisodeStats) -> Vec<u8> {
     let mut out = Vec::with_capacity(STATS_BYTES);
     for x in [s.actor, s.env, s.steps, s.goals_set, s.goals_reached, s.apples, s.bombs, s.end, s.success] {
         out.extend_from_slice(&x.to_le_bytes());
     }
+    out.extend_from_slice(&s.block_shift.to_le_bytes());
     out.extend_from_slice(&s.ret.to_le_bytes());
     out.extend_from_slice(&s.policy_version.to_le_bytes());
     out
@@ -235,6 +239,7 @@ pub fn decode_stats(bytes: &[u8]) -> Result<EpisodeStats, WireError> {
         bombs: r.u32(),
         end: r.u32(),
         success: r.u32(),
+        block_shift: r.f32(),
         ret: r.f64(),
         policy_version: r.u64(),
     })
@@ -387,6 +392,7 @@ mod tests {
             bombs: 7,
             end: 1,
             success: 1,
+            block_shift: 8.5,
             ret: -1.25,
             policy_version: 9,
         };

@@ -55,7 +55,7 @@ pub(crate) struct Evaluator {
 
 /// `eval.csv`'s columns: fields of `goalrl eval --json`, then the evaluation's own wall and CPU
 /// seconds (what it cost the training it ran beside).
-pub const EVAL_COLUMNS: [&str; 13] = [
+pub const EVAL_COLUMNS: [&str; 15] = [
     "checkpoint_wall_s",
     "env_steps_trained",
     "checkpoint_version",
@@ -69,6 +69,8 @@ pub const EVAL_COLUMNS: [&str; 13] = [
     "success_pct",
     "eval_wall_s",
     "eval_cpu_s",
+    "block_shift_mean",
+    "block_moved_pct",
 ];
 
 impl Evaluator {
@@ -235,11 +237,14 @@ mod tests {
         let json = br#"{"checkpoint_wall_s": 60.0, "env_steps_trained": 1000, "checkpoint_version": 7,
             "episodes": 20, "return_mean": 1.5, "return_std": 0.5, "goals_reached_pct": 50.0,
             "apples_mean": 0.0, "bombs_mean": 0.0, "goals_reached_mean": 3.0, "success_pct": 10.0,
-            "cpu_s": 20.25}"#;
+            "block_shift_mean": 4.5, "block_moved_pct": 30.0, "cpu_s": 20.25}"#;
         append_eval_row(&csv, json, 12.5).unwrap();
         let text = std::fs::read_to_string(&csv).unwrap();
         let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines, [EVAL_COLUMNS.join(",").as_str(), "60,1000,7,20,1.5,0.5,50,0,0,3,10,12.5,20.25"]);
+        assert_eq!(
+            lines,
+            [EVAL_COLUMNS.join(",").as_str(), "60,1000,7,20,1.5,0.5,50,0,0,3,10,12.5,20.25,4.5,30"]
+        );
         let old = "checkpoint_wall_s,env_steps_trained,return_mean\n";
         std::fs::write(&csv, old).unwrap();
         append_eval_row(&csv, json, 12.5).unwrap();

@@ -188,6 +188,12 @@ impl Maze {
     }
 }
 
+/// How far the farthest movable block is from its start: the largest norm of a block's pair of
+/// slide joints (`blocks` as [`Maze::block_rects_at`] takes them; 0 without blocks).
+pub fn block_shift(blocks: &[f64]) -> f64 {
+    blocks.chunks_exact(2).map(|q| q[0].hypot(q[1])).fold(0.0, f64::max)
+}
+
 /// A wall or platform: a box at `pos` of half-sizes `size`, as a static body of its own holding
 /// one geom of the same name. In the world body, the walls would be one body that each of the
 /// Ant's bodies overlaps in MuJoCo's broad phase, and so tested in the mid phase at every
@@ -265,5 +271,13 @@ mod tests {
         assert_eq!(count(&fall, "<geom name=\"block_"), 16 + 1);
         assert!(fall.contains(r#"name="movable_z_2_2" type="slide" axis="0 0 1" armature="0" damping="0.0" limited="true" range="-4 0""#));
         assert!(fall.contains(r#"size="3.96 3.96 2""#) && fall.contains(r#"pos="8 8 6""#));
+    }
+
+    #[test]
+    fn a_blocks_shift_is_the_farthest_any_block_moved() {
+        assert_eq!(block_shift(&[]), 0.0);
+        // AntFall's block pushed into the chasm: 8 along y, fallen 4.
+        assert!((block_shift(&[8.0, -4.0]) - 80f64.sqrt()).abs() < 1e-12);
+        assert_eq!(block_shift(&[3.0, 4.0, 0.5, 0.0]), 5.0);
     }
 }

@@ -283,6 +283,8 @@ pub struct EpisodeCounters {
     pub bombs: u32,
     /// Target: the last step ended within the success radius.
     pub success: bool,
+    /// Target: how far the farthest movable block is from its start ([`crate::body::maze::block_shift`]).
+    pub block_shift: f64,
 }
 
 /// Whether an object is an apple (+1) or a bomb (−1).

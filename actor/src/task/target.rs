@@ -161,6 +161,7 @@ impl<E: Body> Task for Target<E> {
         step.truncated = !step.terminal && self.stats.steps >= self.spec.episode_len;
         step.end = moved.end;
         self.stats.success = distance < self.success_radius;
+        self.stats.block_shift = crate::body::maze::block_shift(self.body.blocks());
         self.stats.ret += step.reward;
         Ok(step)
     }
