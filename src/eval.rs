@@ -11,7 +11,7 @@ use goalrl_actor::rollout::Sink;
 use goalrl_actor::task::{TaskKind, make_task};
 use goalrl_actor::trace::Trace;
 use goalrl_learner::checkpoint::Checkpoint;
-use goalrl_protocol::{BLOCK_MOVED, EpisodeStats};
+use goalrl_protocol::EpisodeStats;
 use serde_json::json;
 use std::path::Path;
 
@@ -53,7 +53,7 @@ pub fn summary(eps: &[EpisodeStats]) -> serde_json::Value {
         "bombs_mean": mean(&|e| e.bombs as f64),
         "success_pct": 100.0 * mean(&|e| e.success as f64),
         "block_shift_mean": mean(&|e| e.block_shift as f64),
-        "block_moved_pct": 100.0 * mean(&|e| (e.block_shift >= BLOCK_MOVED) as u8 as f64),
+        "block_moved_pct": 100.0 * mean(&|e| e.moved_a_block() as u8 as f64),
     })
 }
 

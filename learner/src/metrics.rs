@@ -3,7 +3,7 @@
 //! run's config as text, in an event file beside it.
 
 use crate::learner::{Counters, UpdateStats};
-use goalrl_protocol::{BLOCK_MOVED, EpisodeStats};
+use goalrl_protocol::EpisodeStats;
 use goalrl_tensorboard::EventWriter;
 use std::io::Write;
 use std::path::Path;
@@ -64,7 +64,7 @@ impl Window {
         self.bombs += s.bombs as f64;
         self.successes += s.success as f64;
         self.block_shift += s.block_shift as f64;
-        self.blocks_moved += (s.block_shift >= BLOCK_MOVED) as u8 as f64;
+        self.blocks_moved += s.moved_a_block() as u8 as f64;
     }
 
     fn mean(&self, x: f64) -> f64 {
@@ -247,10 +247,8 @@ mod tests {
 
     #[test]
     fn a_row_has_one_cell_per_header_column_and_empty_cells_for_nothing_to_average() {
-        let dir = std::env::temp_dir().join(format!("goalrl-metrics-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("metrics.csv");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("metrics.csv");
         let counters = Counters { env_steps: 1000, dropped_stale: 3, ..Default::default() };
         let window = Window::default();
         let report = Report {
@@ -271,15 +269,12 @@ mod tests {
         assert_eq!((cell("env_steps"), cell("dropped_stale"), cell("return_mean")), ("1000", "3", ""));
         assert_eq!(cell("lr_scale").parse::<f64>().unwrap(), 0.25);
         assert!(report.progress_line().contains("return —"), "{}", report.progress_line());
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn a_resumed_runs_older_metrics_file_keeps_its_columns_and_blocks_are_counted() {
-        let dir = std::env::temp_dir().join(format!("goalrl-metrics-old-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("metrics.csv");
+        let (dir, fresh_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let path = dir.path().join("metrics.csv");
         // An earlier version's header: no block columns, and one this version no longer writes.
         std::fs::write(&path, "wall_s,env_steps,gone,success_pct\n1,400,7,0\n").unwrap();
         let counters = Counters { env_steps: 800, ..Default::default() };
@@ -299,12 +294,10 @@ mod tests {
         let text = std::fs::read_to_string(&path).unwrap();
         assert_eq!(text, "wall_s,env_steps,gone,success_pct\n1,400,7,0\n2,800,,50\n");
         // A new file has them.
-        let fresh = dir.join("fresh").join("metrics.csv");
-        std::fs::create_dir_all(fresh.parent().unwrap()).unwrap();
+        let fresh = fresh_dir.path().join("metrics.csv");
         MetricsWriter::open(&fresh, 0).unwrap().write(&report).unwrap();
         let text = std::fs::read_to_string(&fresh).unwrap();
         let (head, row) = (text.lines().next().unwrap(), text.lines().nth(1).unwrap());
         assert!(head.ends_with(",block_shift_mean,block_moved_pct") && row.ends_with(",4.25,50"), "{text}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -90,6 +90,13 @@ pub struct EpisodeStats {
 /// an eighth of a cell, beyond what the Ant's brushing against it does.
 pub const BLOCK_MOVED: f32 = 1.0;
 
+impl EpisodeStats {
+    /// The episode left a block at least [`BLOCK_MOVED`] from its start.
+    pub fn moved_a_block(&self) -> bool {
+        self.block_shift >= BLOCK_MOVED
+    }
+}
+
 /// Commands from the learner or supervisor.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
