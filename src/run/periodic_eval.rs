@@ -1,9 +1,9 @@
 //! Periodic evaluation: checkpoints evaluated by a `goalrl eval` child at the lowest CPU
 //! priority, one row of `eval.csv` each. On a timer (`run.eval_every_s`) the newest checkpoint
 //! when it is new; by env steps (`run.eval_every_steps`) every checkpoint the learner keeps in
-//! `evals/`, in order, none skipped. Each row is also written as TensorBoard scalars
-//! (`eval/<column>` at the env steps trained) into `eval/`, a run of its own beside the
-//! learner's `train/` scalars.
+//! `evals/`, in order, none skipped, and what is still due when training ends on every core at
+//! once. Each row is also written as TensorBoard scalars (`eval/<column>` at the env steps
+//! trained) into `eval/`, a run of its own beside the learner's `train/` scalars.
 
 use anyhow::{Context, Result};
 use goalrl_learner::checkpoint;
@@ -106,7 +106,8 @@ impl Evaluator {
     }
 
     /// After training: waits for the running evaluation, then evaluates what is still due
-    /// (by env steps: every checkpoint not yet evaluated; on a timer: nothing more).
+    /// (by env steps: every checkpoint not yet evaluated, as many at once as there are cores,
+    /// their rows in checkpoint order; on a timer: nothing more).
     pub(crate) async fn finish(&mut self) {
         while self.busy.load(Ordering::Relaxed) {
             tokio::time::sleep(Duration::from_millis(100)).await;
@@ -114,21 +115,52 @@ impl Evaluator {
         if self.schedule.every != Every::Steps {
             return;
         }
-        while let Some(path) = self.next() {
-            tracing::info!("evaluating {} before the run ends", path.display());
-            self.start(path).await;
+        // Training is over, so the evaluations may have every core; they queue up in a run
+        // whose niced evaluations got no CPU beside the learner and actors.
+        let width = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let mut running = std::collections::VecDeque::new();
+        loop {
+            while running.len() < width {
+                let Some(path) = self.next() else { break };
+                tracing::info!("evaluating {} before the run ends", path.display());
+                self.take(&path);
+                running.push_back((tokio::spawn(self.evaluate(&path)), path));
+            }
+            let Some((job, path)) = running.pop_front() else { break };
+            match job.await {
+                Ok((out, wall_s)) => self.recorder().record(&path, out, wall_s),
+                Err(e) => tracing::warn!("periodic evaluation of {}: {e}", path.display()),
+            }
         }
     }
 
     /// Marks `path` as taken and returns the job that evaluates it into eval.csv.
     fn start(&mut self, path: PathBuf) -> impl Future<Output = ()> + use<> {
-        self.last = Some(path.clone());
-        if let Some(v) = version_of(&path) {
+        self.take(&path);
+        self.busy.store(true, Ordering::Relaxed);
+        let (eval, record, busy) = (self.evaluate(&path), self.recorder(), self.busy.clone());
+        async move {
+            let (out, wall_s) = eval.await;
+            record.record(&path, out, wall_s);
+            busy.store(false, Ordering::Relaxed);
+        }
+    }
+
+    /// `path` is given to an evaluation: not the next one again.
+    fn take(&mut self, path: &Path) {
+        self.last = Some(path.to_path_buf());
+        if let Some(v) = version_of(path) {
             self.evaluated.insert(v);
         }
-        self.busy.store(true, Ordering::Relaxed);
+    }
+
+    /// A `goalrl eval` child on `path` at the lowest priority: its output and wall seconds.
+    fn evaluate(
+        &self,
+        path: &Path,
+    ) -> impl Future<Output = (std::io::Result<std::process::Output>, f64)> + use<> {
         let mut cmd = tokio::process::Command::new(&self.exe);
-        cmd.arg("eval").arg("--checkpoint").arg(&path);
+        cmd.arg("eval").arg("--checkpoint").arg(path);
         cmd.args(["--episodes", &self.schedule.episodes.to_string(), "--json"]);
         cmd.stdin(std::process::Stdio::null()).kill_on_drop(true);
         // SAFETY: nice(2) in the child before exec; it only lowers that process's priority.
@@ -138,25 +170,42 @@ impl Evaluator {
                 Ok(())
             });
         }
-        let (busy, csv, events) = (self.busy.clone(), self.run_dir.join("eval.csv"), self.events.clone());
-        let events_dir = self.run_dir.join("eval");
-        let t0 = std::time::Instant::now();
         async move {
-            match cmd.output().await {
-                Ok(out) if out.status.success() => {
-                    let written = append_eval_row(&csv, &out.stdout, t0.elapsed().as_secs_f64())
-                        .and_then(|row| write_eval_events(&events, &events_dir, &row));
-                    if let Err(e) = written {
-                        tracing::warn!("periodic evaluation of {}: {e:#}", path.display());
-                    }
+            let t0 = std::time::Instant::now();
+            let out = cmd.output().await;
+            (out, t0.elapsed().as_secs_f64())
+        }
+    }
+
+    fn recorder(&self) -> Recorder {
+        let (csv, events_dir) = (self.run_dir.join("eval.csv"), self.run_dir.join("eval"));
+        Recorder { csv, events_dir, events: self.events.clone() }
+    }
+}
+
+/// Where an evaluation's row goes: eval.csv, and its TensorBoard events under eval/.
+struct Recorder {
+    csv: PathBuf,
+    events_dir: PathBuf,
+    events: Arc<Mutex<Option<EventWriter>>>,
+}
+
+impl Recorder {
+    /// Writes the row of `goalrl eval`'s output on `path`, or warns why there is none.
+    fn record(&self, path: &Path, out: std::io::Result<std::process::Output>, wall_s: f64) {
+        match out {
+            Ok(out) if out.status.success() => {
+                let written = append_eval_row(&self.csv, &out.stdout, wall_s)
+                    .and_then(|row| write_eval_events(&self.events, &self.events_dir, &row));
+                if let Err(e) = written {
+                    tracing::warn!("periodic evaluation of {}: {e:#}", path.display());
                 }
-                Ok(out) => {
-                    let err = String::from_utf8_lossy(&out.stderr);
-                    tracing::warn!("periodic evaluation of {} failed: {}", path.display(), err.trim());
-                }
-                Err(e) => tracing::warn!("periodic evaluation could not start: {e}"),
             }
-            busy.store(false, Ordering::Relaxed);
+            Ok(out) => {
+                let err = String::from_utf8_lossy(&out.stderr);
+                tracing::warn!("periodic evaluation of {} failed: {}", path.display(), err.trim());
+            }
+            Err(e) => tracing::warn!("periodic evaluation could not start: {e}"),
         }
     }
 }
