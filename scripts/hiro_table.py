@@ -6,8 +6,11 @@ figure.
 
     scripts/hiro_table.py success_pct 0.99 runs/issue21/ant_maze_hiro/seed-*
     scripts/hiro_table.py return_mean 3.02 runs/issue21/ant_gather_hiro/seed-*
+    scripts/hiro_table.py --every 500000 success_pct 0.99 runs/hiro/ant_maze_td3_paced_e100k/seed-*
 
 The metric is an eval.csv column (success_pct is a percentage: the figure is given as a rate).
+With --every N only the evaluations at multiples of N env steps count: a run evaluated every
+100 k steps (HIRO's policy-saving interval) scored as a coarser schedule would have scored it.
 """
 import csv
 import statistics
@@ -23,13 +26,20 @@ def rows(path):
 
 
 def main():
-    metric, figure, dirs = sys.argv[1], float(sys.argv[2]), sys.argv[3:]
+    args = sys.argv[1:]
+    every = None
+    if args[:1] == ["--every"]:
+        every, args = float(args[1]), args[2:]
+    metric, figure, dirs = args[0], float(args[1]), args[2:]
     scale = 0.01 if metric == "success_pct" else 1.0
     bests = []
     print("| run | evaluations | best within 10 M steps | at env steps | wall time (min) | first reached HIRO's figure |")
     print("|---|---|---|---|---|---|")
     for d in dirs:
         evals = [r for r in rows(Path(d) / "eval.csv") if float(r["env_steps_trained"]) <= BUDGET * 1.001]
+        if every:
+            # A checkpoint is kept at the first update past each multiple, a few k steps on.
+            evals = [r for r in evals if float(r["env_steps_trained"]) % every < 0.1 * every]
         if not evals:
             print(f"| {d} | 0 | — | — | — | — |")
             continue

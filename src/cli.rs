@@ -69,7 +69,8 @@ pub enum Command {
         #[arg(long)]
         eval_every_s: Option<f64>,
         /// Evaluate at every multiple of this many trained env steps, each one, none skipped,
-        /// into eval.csv (sets run.eval_every_steps; HIRO's protocol: 500000).
+        /// into eval.csv (sets run.eval_every_steps; HIRO's protocol: 100000, the interval
+        /// efficient-hrl saves its policies at, each one evaluated).
         #[arg(long)]
         eval_every_steps: Option<u64>,
         /// Continue the run in this directory from its newest checkpoint; budgets are totals,
