@@ -6,7 +6,9 @@
 From each trace's steps: where the body ended; its speed (path length of `pos` ÷ steps);
 πS's offsets g − z (`goal_world − pos` every 10th step, where a goal is set under
 HIRO's schedule): their mean and std per axis, and the share with an axis within 0.1 of
-the off-policy πS's bound of 10 (f pinned at tanh's saturation).
+the off-policy πS's bound of 10 (f pinned at tanh's saturation). Where the trace has the
+off-policy critic's probe (`critic`): how much better than f's offset the grid's best offset
+is by min(Q₁, Q₂) (mean and largest gap over the goals), and where the episode's last goal's best lies.
 """
 import json
 import statistics
@@ -31,3 +33,13 @@ for path in sys.argv[1:]:
         f"{length / len(steps):.3f} units/step, offset x {axes[0]}, y {axes[1]}, "
         f"{pinned:.0%} with an axis at the bound"
     )
+    probes = [(s["critic"], s["pos"]) for s in steps[::10] if s.get("critic")]
+    if probes:
+        gaps = [c["q_best"] - c["q"] for c, _ in probes]
+        c, at = probes[-1]
+        best = [at[d] + c["best"][d] for d in range(2)]
+        print(
+            f"  critics: min(Q₁, Q₂) at f's offset {statistics.mean(c['q'] for c, _ in probes):.3f} on average; "
+            f"the grid's best higher by {statistics.mean(gaps):.4f} (at most {max(gaps):.4f}); "
+            f"last goal's best waypoint ({best[0]:.1f}, {best[1]:.1f})"
+        )

@@ -226,7 +226,7 @@ pub enum Command {
         trace: Option<PathBuf>,
         /// Change a key of the checkpoint's task for this evaluation, e.g. one of AntMaze's
         /// other evaluation targets: --set 'task.eval_target=[16.0, 16.0]' (repeatable;
-        /// `task.` keys only: the agent is the checkpoint's).
+        /// `task.` keys and `setter_td3.greedy_grid` only: the agent is the checkpoint's).
         #[arg(long = "set")]
         sets: Vec<String>,
     },

@@ -596,6 +596,9 @@ impl Config {
             checks.push(("setter_td3.relabel", t.relabel as f64, ZeroToOne));
             checks.push(("setter_td3.achieved_offsets", t.achieved_offsets as f64, ZeroToOne));
             checks.push(("setter_td3.preact_penalty", t.preact_penalty as f64, NonNegative));
+            if t.greedy_grid == 1 || t.greedy_grid > 101 {
+                bail!("setter_td3.greedy_grid = {} is out of range: 0 (off) or 2 to 101", t.greedy_grid);
+            }
         }
         if let Some(att) = &self.attention {
             checks.push(("attention.entropy_beta", att.entropy_beta as f64, Finite));

@@ -60,9 +60,11 @@ pub fn summary(eps: &[EpisodeStats]) -> serde_json::Value {
 /// A checkpoint, the config it was trained with (`sets`: changes to its task), and its agent
 /// (layout checked).
 fn load(path: &Path, sets: &[String]) -> Result<(Checkpoint, Config, setup::Setup)> {
-    if let Some(bad) = sets.iter().find(|s| !s.trim_start().starts_with("task.")) {
+    // How the mean policy acts may change too: it leaves the layout as it is.
+    let allowed = |s: &str| s.starts_with("task.") || s.starts_with("setter_td3.greedy_grid");
+    if let Some(bad) = sets.iter().find(|s| !allowed(s.trim_start())) {
         bail!(
-            "eval --set {bad}: only the task's keys (task.…) change for an evaluation; the agent is the checkpoint's"
+            "eval --set {bad}: only the task's keys (task.…) and setter_td3.greedy_grid change for an evaluation; the agent is the checkpoint's"
         );
     }
     let ck = Checkpoint::load(path)?;

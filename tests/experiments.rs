@@ -311,8 +311,20 @@ fn an_off_policy_setter_trains_through_a_real_run() {
         assert!(trainable && !fixed, "{net} is trained, {target} set");
         assert_ne!(online, lagging, "{target} follows {net} a step behind");
     }
-    let out = eval(&ck, &["--episodes", "1", "--json"]);
+    let trace = tmp.path().join("td3.trace.json");
+    let out = eval(&ck, &["--episodes", "1", "--json", "--trace", trace.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Each traced step carries the critic's probe of its goal: the grid's best on the grid
+    // (steps of a tenth of f's bound, 10), and the value at f's offset.
+    let t: serde_json::Value = serde_json::from_slice(&std::fs::read(&trace).unwrap()).unwrap();
+    for step in t["steps"].as_array().unwrap() {
+        let c = &step["critic"];
+        assert!(c["q"].as_f64().unwrap().is_finite() && c["q_best"].as_f64().unwrap().is_finite(), "{c}");
+        for v in c["best"].as_array().unwrap() {
+            let v = v.as_f64().unwrap();
+            assert!(v.abs() <= 10.0 + 1e-4 && (v - v.round()).abs() < 1e-4, "{c}");
+        }
+    }
     // The replay is checkpointed: a resumed run goes on with it, its oldest goal-steps first.
     let first = c.off_policy.expect("the replay in the checkpoint");
     assert!(

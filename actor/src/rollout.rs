@@ -17,8 +17,12 @@ use goalrl_agent::agent::{Agent, AgentKind};
 use goalrl_agent::reacher::{ActOutput, ActScratch, ReacherState};
 use goalrl_agent::rewards::{distance, intrinsic};
 use goalrl_agent::setter::SetterAction;
+use goalrl_agent::td3::GridBest;
 use goalrl_protocol::{EpisodeStats, ReacherLayout, SetterLayout, episode_end};
 use rand::SeedableRng;
+
+/// A traced goal's critic probe: 21 × 21 offsets, a grid step of a tenth of f's bound.
+const CRITIC_GRID: usize = 21;
 
 /// Rollout settings (thesis tables 5.1 and 5.3).
 #[derive(Clone, Debug, PartialEq)]
@@ -115,6 +119,8 @@ struct GoalSlot {
     goals_reached: u32,
     /// This episode is πR's warm-up: random-part goals, no πS fragment.
     warm: bool,
+    /// Traced: the off-policy critics at the goal's offset and at their grid's best.
+    probe: Option<GridBest>,
 }
 
 impl GoalSlot {
@@ -271,7 +277,13 @@ impl Rollout {
             None => self.random_part(&parts, self.cfg.random_goal_var),
         };
         let random = self.source_of(env) == GoalSource::RandomPart;
+        let traced = env == 0 && self.trace.as_ref().is_some_and(|t| !t.done);
+        let probe = match &self.agent.setter {
+            Some(setter) if traced && !random => setter.critic_probe(p, &action, &parts, CRITIC_GRID),
+            _ => None,
+        };
         let slot = &mut self.goals[env];
+        slot.probe = probe;
         slot.goal = action.goal.clone();
         slot.steps = 0;
         slot.reached = false;
@@ -516,6 +528,7 @@ impl Rollout {
             value: self.out.values[0],
             weights: slot.action.weights.clone(),
             choice: slot.action.choice,
+            critic: slot.probe.clone(),
             ..Default::default()
         });
     }

@@ -2,6 +2,7 @@
 //! was given, the objects, πR's value estimates and πS's attention weights, step by step.
 
 use crate::task::ObjectKind;
+use goalrl_agent::td3::GridBest;
 use serde::{Deserialize, Serialize};
 
 /// One object of a gather episode, and the step it was collected at.
@@ -38,6 +39,10 @@ pub struct TraceStep {
     /// attention), and the attended part.
     pub weights: Vec<f32>,
     pub choice: usize,
+    /// The off-policy πS's critics, min(Q₁, Q₂), at the active goal's offset, and the best
+    /// offset of a grid over f's bound with its value (MLP πS with `[setter_td3]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub critic: Option<GridBest>,
     /// The goal was reached on this step.
     pub reached: bool,
     pub reward: f64,

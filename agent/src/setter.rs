@@ -28,7 +28,7 @@ use crate::linear::Linear;
 use crate::mat::ensure;
 use crate::params::{Layout, ParamError, Slot, check_finite, check_lengths};
 use crate::returns::StepColumns;
-use crate::td3::{Td3, Td3Config};
+use crate::td3::{GridBest, Td3, Td3Config};
 use nalgebra::DMatrix;
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -486,9 +486,27 @@ impl Setter {
             let b = f.axis_bound(2);
             out.goal[2] = out.z[2] + (out.goal[2] - out.z[2]).clamp(-b, b);
         }
+        if let Some(t) = self.td3.as_ref().filter(|t| mean && t.cfg.greedy_grid >= 2) {
+            let offset: Vec<f32> = out.goal.iter().zip(&out.z).map(|(g, z)| g - z).collect();
+            let b = t.grid_best(p, ws.u.as_slice(), &offset, t.cfg.greedy_grid);
+            if b.q_best > b.q {
+                out.goal = out.z.iter().zip(&b.best).map(|(z, a)| z + a).collect();
+            }
+        }
         self.critic_forward(p, ws.u.as_slice(), &mut ws.c_hidden, &mut ws.values);
         out.value = ws.values[0];
         out
+    }
+
+    /// The off-policy critics' min(Q₁, Q₂) at the offset `action` set and at the best of an
+    /// n × n grid ([`Td3::grid_best`]), from the state and context it was set in; `None`
+    /// without TD3.
+    pub fn critic_probe(&self, p: &[f32], action: &SetterAction, x: &[f32], n: usize) -> Option<GridBest> {
+        let td3 = self.td3.as_ref()?;
+        let mut u = DMatrix::zeros(0, 0);
+        self.input(&action.z, &x[..self.context.min(x.len())], &mut u);
+        let offset: Vec<f32> = action.goal.iter().zip(&action.z).map(|(g, z)| g - z).collect();
+        Some(td3.grid_best(p, u.as_slice(), &offset, n))
     }
 
     /// The behaviour log-probability of a finished goal-step: log N(target; μ, var) (+ log a_k

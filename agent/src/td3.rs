@@ -66,6 +66,10 @@ pub struct Td3Config {
     /// 0: off). A waypoint pinned at the bound has tanh′ ≈ 0, so ∂Q/∂a can no longer move it;
     /// the penalty's gradient does not vanish there.
     pub preact_penalty: f32,
+    /// The mean policy (evaluation) sets, of f's offset and an n × n grid over f's bound
+    /// ([`Td3::grid_best`]), the one with the highest min(Q₁, Q₂): one step of policy
+    /// improvement on f by its own critics (not in HIRO; 0: off, f's offset as it is).
+    pub greedy_grid: usize,
 }
 
 impl Default for Td3Config {
@@ -88,6 +92,7 @@ impl Default for Td3Config {
             relabel: 0.0,
             achieved_offsets: 0.0,
             preact_penalty: 0.0,
+            greedy_grid: 0,
         }
     }
 }
@@ -192,6 +197,14 @@ pub struct Td3 {
     actor_target: OffsetNet,
 }
 
+/// [`Td3::grid_best`]: min(Q₁, Q₂) at an offset, and the grid's best offset with its value.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GridBest {
+    pub q: f32,
+    pub best: Vec<f32>,
+    pub q_best: f32,
+}
+
 /// A minibatch of N goal-steps, column-major (one column per goal-step).
 #[derive(Clone, Copy, Debug)]
 pub struct Td3Batch<'a> {
@@ -285,6 +298,31 @@ impl Td3 {
             self.q[i].forward(p, &x, &mut acts);
             acts.q.clone()
         })
+    }
+
+    /// min(Q₁, Q₂) (TD3's pessimistic value) at offset `a` and at the best of an n × n grid of
+    /// offsets over f's bound on z's first two axes (the others at `a`'s), for one input u:
+    /// where the critics would set the waypoint f sets at `a` (`goalrl eval --trace`,
+    /// `greedy_grid`).
+    pub fn grid_best(&self, p: &[f32], u: &[f32], a: &[f32], n: usize) -> GridBest {
+        let (m, k) = (self.input, self.goal_dim);
+        assert!(u.len() == m && a.len() == k && k >= 2 && n >= 2, "grid_best: one column, n ≥ 2");
+        let mut us = Vec::with_capacity((n * n + 1) * m);
+        let mut offsets = Vec::with_capacity((n * n + 1) * k);
+        us.extend_from_slice(u);
+        offsets.extend_from_slice(a);
+        let step = |d: usize, i: usize| self.axis_bound(d) * (2.0 * i as f32 / (n - 1) as f32 - 1.0);
+        for i in 0..n {
+            for j in 0..n {
+                us.extend_from_slice(u);
+                offsets.extend([step(0, i), step(1, j)]);
+                offsets.extend_from_slice(&a[2..]);
+            }
+        }
+        let [q1, q2] = self.q_values(p, &us, &offsets);
+        let q: Vec<f32> = q1.iter().zip(&q2).map(|(a, b)| a.min(*b)).collect();
+        let best = (1..q.len()).max_by(|&x, &y| q[x].total_cmp(&q[y])).expect("n ≥ 2");
+        GridBest { q: q[0], q_best: q[best], best: offsets[best * k..(best + 1) * k].to_vec() }
     }
 
     /// The critics' targets y = r + γ·not_done·min(Q'₁, Q'₂)(u', a'), with a' the target

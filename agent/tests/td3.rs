@@ -474,3 +474,74 @@ fn noisy_height_offsets_stay_within_their_bound() {
     assert!(at_bound > 200, "height offsets at the bound: {at_bound}");
     assert!(beyond > 150, "x-y offsets beyond ±1, unclipped: {beyond} of 800");
 }
+
+/// The critic probe of a traced goal: min(Q₁, Q₂) at the offset set, and the best of the 21 × 21
+/// grid, each against the critics computed column by column; the height (k = 3) keeps the
+/// offset's own. With `greedy_grid` the mean policy sets that best offset, the noisy one f's.
+#[test]
+fn the_critic_probe_finds_the_grids_best_offset() {
+    for k in [2, 3] {
+        let cfg = Td3Config { hidden: 6, max_offset: 4.0, max_offset_height: 0.5, ..Default::default() };
+        let (layout, s) = setter_k(cfg, k);
+        let t = s.td3.as_ref().unwrap();
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+        let mut p = vec![0.0f32; layout.len];
+        s.init(&mut p, &mut rng);
+        // f's output layer starts at zero: move it so that f's offset is off the grid.
+        for v in &mut p[layout.find("setter.mlp2.bias").unwrap().slot.range()] {
+            *v = rng.random_range(-0.5..0.5);
+        }
+        let z = [1.0, -2.0, 4.75];
+        let context = [0.3, -0.7];
+        let act = s.act(&p, &z[..k], &context, true, &mut rng);
+        let probe = s.critic_probe(&p, &act, &context, 21).expect("a TD3 πS");
+        let mut u = nalgebra::DMatrix::zeros(0, 0);
+        s.input(&z[..k], &context, &mut u);
+        let q1 = |a: &[f32]| {
+            let [q1, q2] = t.q_values(&p, u.as_slice(), a);
+            q1[0].min(q2[0])
+        };
+        let offset: Vec<f32> = act.goal.iter().zip(&z).map(|(g, z)| g - z).collect();
+        assert!((probe.q - q1(&offset)).abs() < 1e-5, "k {k}: the value at f's offset");
+        let mut best = f32::NEG_INFINITY;
+        for i in 0..21 {
+            for j in 0..21 {
+                let mut a = vec![-4.0 + 0.4 * i as f32, -4.0 + 0.4 * j as f32];
+                a.extend_from_slice(&offset[2..]);
+                best = best.max(q1(&a));
+            }
+        }
+        assert!((probe.q_best - best).abs() < 1e-5, "k {k}: {} against the grid's {best}", probe.q_best);
+        assert!((probe.q_best - q1(&probe.best)).abs() < 1e-5, "k {k}: the best offset's own Q₁");
+        assert_eq!(probe.best[2..], offset[2..], "k {k}: the height stays f's");
+        assert!(
+            probe.best[..2].iter().all(|v| v.abs() <= 4.0 + 1e-6),
+            "k {k}: {:?} within the bound",
+            probe.best
+        );
+        assert!(probe.q_best > probe.q, "k {k}: f's offset, off the grid, is not the best here");
+        let mut greedy = s.clone();
+        greedy.td3.as_mut().unwrap().cfg.greedy_grid = 21;
+        let g = greedy.act(&p, &z[..k], &context, true, &mut rng);
+        let set: Vec<f32> = g.goal.iter().zip(&z).map(|(g, z)| g - z).collect();
+        assert!(
+            set.iter().zip(&probe.best).all(|(a, b)| (a - b).abs() < 1e-5),
+            "k {k}: {set:?} is the grid's best"
+        );
+        assert_eq!(g.mean, act.mean, "k {k}: f itself is unchanged");
+        let noisy = greedy.act(&p, &z[..k], &context, false, &mut rng);
+        assert!(
+            (0..2).all(|d| noisy.goal[d] != z[d] + probe.best[d]),
+            "k {k}: training's noisy goals are f's"
+        );
+    }
+    let (layout, a3c) = {
+        let mut layout = Layout::default();
+        let cfg = SetterConfig { kind: SetterKind::Mlp, hidden: 5, ..Default::default() };
+        let s = Setter::new(&mut layout, "setter", K, CTX, &cfg, None, None);
+        (layout, s)
+    };
+    let p = vec![0.0f32; layout.len];
+    let act = a3c.act(&p, &[0.0; K], &[0.0; CTX], true, &mut rand_pcg::Pcg64Mcg::seed_from_u64(1));
+    assert!(a3c.critic_probe(&p, &act, &[0.0; CTX], 21).is_none(), "no probe without TD3");
+}
