@@ -242,6 +242,13 @@ pub struct SetterAction {
     pub value: f32,
 }
 
+impl SetterAction {
+    /// The goal's offset g − z from where it was set.
+    pub fn offset(&self) -> Vec<f32> {
+        self.goal.iter().zip(&self.z).map(|(g, z)| g - z).collect()
+    }
+}
+
 /// A batch of B fragments of T goal-steps, time-major (index t·B + b); the columns T·B..
 /// (T+1)·B are the states the fragments end in (bootstrap).
 #[derive(Clone, Copy, Debug)]
@@ -487,8 +494,7 @@ impl Setter {
             out.goal[2] = out.z[2] + (out.goal[2] - out.z[2]).clamp(-b, b);
         }
         if let Some(t) = self.td3.as_ref().filter(|t| mean && t.cfg.greedy_grid >= 2) {
-            let offset: Vec<f32> = out.goal.iter().zip(&out.z).map(|(g, z)| g - z).collect();
-            let b = t.grid_best(p, ws.u.as_slice(), &offset, t.cfg.greedy_grid);
+            let b = t.grid_best(p, ws.u.as_slice(), &out.offset(), t.cfg.greedy_grid);
             if b.q_best > b.q {
                 out.goal = out.z.iter().zip(&b.best).map(|(z, a)| z + a).collect();
             }
@@ -505,8 +511,7 @@ impl Setter {
         let td3 = self.td3.as_ref()?;
         let mut u = DMatrix::zeros(0, 0);
         self.input(&action.z, &x[..self.context.min(x.len())], &mut u);
-        let offset: Vec<f32> = action.goal.iter().zip(&action.z).map(|(g, z)| g - z).collect();
-        Some(td3.grid_best(p, u.as_slice(), &offset, n))
+        Some(td3.grid_best(p, u.as_slice(), &action.offset(), n))
     }
 
     /// The behaviour log-probability of a finished goal-step: log N(target; μ, var) (+ log a_k

@@ -497,22 +497,22 @@ fn the_critic_probe_finds_the_grids_best_offset() {
         let probe = s.critic_probe(&p, &act, &context, 21).expect("a TD3 πS");
         let mut u = nalgebra::DMatrix::zeros(0, 0);
         s.input(&z[..k], &context, &mut u);
-        let q1 = |a: &[f32]| {
+        let value = |a: &[f32]| {
             let [q1, q2] = t.q_values(&p, u.as_slice(), a);
             q1[0].min(q2[0])
         };
-        let offset: Vec<f32> = act.goal.iter().zip(&z).map(|(g, z)| g - z).collect();
-        assert!((probe.q - q1(&offset)).abs() < 1e-5, "k {k}: the value at f's offset");
+        let offset = act.offset();
+        assert!((probe.q - value(&offset)).abs() < 1e-5, "k {k}: the value at f's offset");
         let mut best = f32::NEG_INFINITY;
         for i in 0..21 {
             for j in 0..21 {
                 let mut a = vec![-4.0 + 0.4 * i as f32, -4.0 + 0.4 * j as f32];
                 a.extend_from_slice(&offset[2..]);
-                best = best.max(q1(&a));
+                best = best.max(value(&a));
             }
         }
         assert!((probe.q_best - best).abs() < 1e-5, "k {k}: {} against the grid's {best}", probe.q_best);
-        assert!((probe.q_best - q1(&probe.best)).abs() < 1e-5, "k {k}: the best offset's own Q₁");
+        assert!((probe.q_best - value(&probe.best)).abs() < 1e-5, "k {k}: the best offset's own value");
         assert_eq!(probe.best[2..], offset[2..], "k {k}: the height stays f's");
         assert!(
             probe.best[..2].iter().all(|v| v.abs() <= 4.0 + 1e-6),
@@ -523,7 +523,7 @@ fn the_critic_probe_finds_the_grids_best_offset() {
         let mut greedy = s.clone();
         greedy.td3.as_mut().unwrap().cfg.greedy_grid = 21;
         let g = greedy.act(&p, &z[..k], &context, true, &mut rng);
-        let set: Vec<f32> = g.goal.iter().zip(&z).map(|(g, z)| g - z).collect();
+        let set = g.offset();
         assert!(
             set.iter().zip(&probe.best).all(|(a, b)| (a - b).abs() < 1e-5),
             "k {k}: {set:?} is the grid's best"
