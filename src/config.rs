@@ -496,6 +496,13 @@ impl Config {
                 "setter.kind = \"random\" goes with task.kind = \"random_goals\", or with agent.embedding = \"attention\" (random goals on a random part)"
             );
         }
+        if self.setter.sees_observation
+            && (self.setter.kind != SetterKind::Mlp || self.task.kind != TaskKind::Target)
+        {
+            bail!(
+                "setter.sees_observation gives the MLP πS a target task's whole observation: it needs setter.kind = \"mlp\" and task.kind = \"target\""
+            );
+        }
         if self.setter.kind == SetterKind::Mlp && (attention || self.task.context_dim(self.body.kind) == 0) {
             bail!(
                 "setter.kind = \"mlp\" reads the task's context beside a fixed embedding: it needs a task that gives one (task.kind = \"target\": the target; \"sensor_gather\": the sensors) and agent.embedding = \"position\""
@@ -625,10 +632,20 @@ impl Config {
         })
     }
 
+    /// φ for a task of the given sizes: [`Config::phi`], and with `setter.sees_observation`
+    /// the task's observation up to its context (which ends it) behind the context.
+    fn phi_for(&self, task: &TaskSpec) -> Result<Phi> {
+        let phi = self.phi()?;
+        Ok(match self.setter.sees_observation {
+            true => phi.with_observation(task.obs_dim - self.task.context_dim(self.body.kind)),
+            false => phi,
+        })
+    }
+
     /// The agent this config describes, for a task of the given sizes.
     pub fn agent_spec(&self, task: &TaskSpec) -> Result<AgentSpec> {
         let goal_dim = self.agent.embedding.dim(task.pos_dim);
-        let phi = self.phi()?;
+        let phi = self.phi_for(task)?;
         let attention = self.attention.zip(phi.attention().map(|a| a.dims()));
         Ok(AgentSpec {
             kind: self.agent.kind,
@@ -645,7 +662,8 @@ impl Config {
         })
     }
 
-    pub fn rollout(&self) -> Result<RolloutConfig> {
+    /// The actors' rollout settings, for a task of the given sizes.
+    pub fn rollout(&self, task: &TaskSpec) -> Result<RolloutConfig> {
         Ok(RolloutConfig {
             t_max: self.run.t_max,
             setter_t_max: self.run.setter_t_max,
@@ -663,7 +681,7 @@ impl Config {
                 a.warmup_env_steps.div_ceil((self.run.batch_fragments * self.run.t_max) as u64)
             }),
             warmup_var: self.attention.map_or(0.0, |a| a.warmup_var),
-            phi: self.phi()?,
+            phi: self.phi_for(task)?,
         })
     }
 
@@ -782,6 +800,33 @@ mod tests {
         assert!(e.contains("setter_td3.max_offset_height") && e.contains("position_height"), "{e}");
     }
 
+    /// `setter.sees_observation` widens the MLP πS's context from AntMaze's target to the
+    /// target ⧺ HIRO's 30 observation values (actor/tests/maze.rs checks what they hold), with
+    /// hindsight targets still on; it needs the MLP πS on a target task.
+    #[test]
+    fn the_setter_sees_the_whole_observation_only_where_asked() {
+        let text = "[body]\nkind = \"ant_maze\"\n[task]\nkind = \"target\"\n[agent]\nembedding = \"position\"\ng_max = 10\nend_goals_when_reached = false\n[setter]\nkind = \"mlp\"\n[setter_td3]\nrelabel = 0.5\n";
+        let seen = |sets: &[&str]| {
+            let c = Config::parse(text, &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>()).unwrap();
+            let task = goalrl_actor::task::make_task(&c.body, &c.task).unwrap().spec().clone();
+            let (spec, rollout) = (c.agent_spec(&task).unwrap(), c.rollout(&task).unwrap());
+            assert_eq!(rollout.phi.input_len(), spec.context_dim, "{sets:?}");
+            spec.context_dim
+        };
+        assert_eq!(seen(&[]), 2);
+        assert_eq!(seen(&["setter.sees_observation=true"]), 2 + 30);
+        let gather =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/ant_gather_hiro_mlp.toml"))
+                .unwrap();
+        let on = ["setter.sees_observation=true".to_string()];
+        let on_policy = text.replace("[setter_td3]\nrelabel = 0.5\n", "");
+        let gated = [on[0].clone(), "setter.kind=\"gated\"".into()];
+        for (text, sets) in [(&gather[..], &on[..]), (&on_policy[..], &gated[..])] {
+            let e = format!("{:#}", Config::parse(text, sets).unwrap_err());
+            assert!(e.contains("setter.sees_observation"), "{sets:?}: {e}");
+        }
+    }
+
     /// One goal rule at both levels: the task judges random goals by `agent.goal_threshold`
     /// and `agent.g_max`, and `[task]` has no keys of its own for them.
     #[test]
@@ -799,10 +844,11 @@ mod tests {
         let text =
             "[agent]\nembedding = \"attention\"\n[setter]\nkind = \"linear\"\n[attention]\nkind = \"hard\"\n";
         let c = Config::parse(text, &[]).unwrap();
-        assert_eq!(c.rollout().unwrap().warmup_updates, 0);
+        let task = goalrl_actor::task::make_task(&c.body, &c.task).unwrap().spec().clone();
+        assert_eq!(c.rollout(&task).unwrap().warmup_updates, 0);
         let c = Config::parse(text, &["attention.warmup_env_steps=100_001".into()]).unwrap();
         let per = (c.run.batch_fragments * c.run.t_max) as u64;
-        let r = c.rollout().unwrap();
+        let r = c.rollout(&task).unwrap();
         assert_eq!(r.warmup_updates, 100_001_u64.div_ceil(per));
         assert_eq!(r.warmup_var, 4.0);
         for bad in ["setter.kind=\"random\"", "attention.kind=\"soft\""] {

@@ -213,13 +213,15 @@ pub struct Phi {
     /// Values of the task's context πS sees beside z (MLP πS), carried where a learned
     /// embedding carries its input.
     context: usize,
+    /// Values of the task's observation πS sees after the context (`setter.sees_observation`).
+    observation: usize,
 }
 
 impl Phi {
     /// A fixed embedding (position or closest apple).
     pub fn fixed(embedding: Embedding) -> Self {
         assert_ne!(embedding, Embedding::Attention, "a learned embedding needs its input: Phi::new");
-        Self { embedding, attention: None, context: 0 }
+        Self { embedding, attention: None, context: 0, observation: 0 }
     }
 
     /// The same φ, with πS also given the task's `context` values (MLP πS; fixed φ only).
@@ -228,9 +230,27 @@ impl Phi {
         Self { context, ..self }
     }
 
-    /// Values of the task's context πS sees.
+    /// The same φ, with πS also given the first `observation` values of the task's
+    /// observation after its context (MLP πS; fixed φ only).
+    pub fn with_observation(self, observation: usize) -> Self {
+        assert!(self.attention.is_none() || observation == 0, "a learned embedding carries its own input");
+        Self { observation, ..self }
+    }
+
+    /// Values πS sees beside z: the task's context, then any of its observation.
     pub fn context(&self) -> usize {
-        self.context
+        self.context + self.observation
+    }
+
+    /// Writes what πS sees beside z for `task` into `out` ([`Phi::context`] values).
+    pub fn write_context(&self, task: &dyn Task, out: &mut [f32]) {
+        let (c, o) = (self.context, self.observation);
+        for (x, &v) in out[..c].iter_mut().zip(task.context()) {
+            *x = v as f32;
+        }
+        for (x, &v) in out[c..c + o].iter_mut().zip(task.observation()) {
+            *x = v as f32;
+        }
     }
 
     /// φ for a config: `attention` is its `[attention]` section, required with
@@ -255,7 +275,7 @@ impl Phi {
                 "agent.embedding = \"position_height\" reads x, y, z from a maze Ant's observation: body.kind = \"ant_maze\", \"ant_push\" or \"ant_fall\", not {body:?}"
             )));
         }
-        Ok(Self { embedding, attention, context: 0 })
+        Ok(Self { embedding, attention, context: 0, observation: 0 })
     }
 
     pub fn attention(&self) -> Option<&AttentionInput> {
@@ -265,7 +285,7 @@ impl Phi {
     /// What a πS fragment's `parts` carry per goal: the attention input, or the task's
     /// context (0 for neither).
     pub fn input_len(&self) -> usize {
-        self.attention.as_ref().map_or(self.context, AttentionInput::len)
+        self.attention.as_ref().map_or(self.context(), AttentionInput::len)
     }
 
     /// Inputs πR gets besides its body observation and g − z: the attended part's one-hot

@@ -263,10 +263,7 @@ impl Rollout {
             Some(input) => input.write(task, &mut parts),
             None => {
                 self.embed(env, &mut z);
-                let task = self.tasks[env].as_ref();
-                for (x, &c) in parts.iter_mut().zip(task.context()) {
-                    *x = c as f32;
-                }
+                self.cfg.phi.write_context(self.tasks[env].as_ref(), &mut parts);
             }
         }
         let action = match &self.agent.setter {

@@ -244,17 +244,20 @@ impl goalrl_actor::rollout::Sink for Collect {
 /// long, every one "reached" at once (threshold 100). Returns ([goals set, goals reached] in
 /// the episode, the πS fragments written).
 fn maze_episode(end_goals_when_reached: bool) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout) {
-    let (goals, frags, sl, _) = maze_episode_in(Maze::Maze, Embedding::Position, end_goals_when_reached, 1.0);
+    let (goals, frags, sl, _) =
+        maze_episode_in(Maze::Maze, Embedding::Position, end_goals_when_reached, 1.0, 0);
     (goals, frags, sl)
 }
 
-/// [`maze_episode`] in `maze` with z = φ(s) of `embedding` and c_t's costs scaled by
-/// `control_cost_scale`; also returns πR's rewards.
+/// [`maze_episode`] in `maze` with z = φ(s) of `embedding`, c_t's costs scaled by
+/// `control_cost_scale` and πS seeing `observation` values of the observation after the
+/// target (`setter.sees_observation`); also returns πR's rewards.
 fn maze_episode_in(
     maze: Maze,
     embedding: Embedding,
     end_goals_when_reached: bool,
     control_cost_scale: f32,
+    observation: usize,
 ) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout, Vec<f32>) {
     use goalrl_actor::rollout::{Rollout, RolloutConfig};
     use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
@@ -269,7 +272,7 @@ fn maze_episode_in(
         task_obs_dim: spec.obs_dim,
         act_dim: 8,
         goal_dim: embedding.dim(2),
-        context_dim: context,
+        context_dim: context + observation,
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
         setter: SetterConfig { kind: SetterKind::Mlp, hidden: 8, ..Default::default() },
         attention: None,
@@ -289,13 +292,13 @@ fn maze_episode_in(
         end_goals_when_reached,
         warmup_updates: 0,
         warmup_var: 0.0,
-        phi: Phi::fixed(embedding).with_context(context),
+        phi: Phi::fixed(embedding).with_context(context).with_observation(observation),
     };
     let p = agent.init_params(1);
     let mut ro = Rollout::new(agent, cfg, tasks, 0, 3);
     ro.trace = Some(Default::default());
     let (rl, sl) = (ro.reacher_layout, ro.setter_layout);
-    assert_eq!(sl.parts_len, context, "the πS fragment carries the target");
+    assert_eq!(sl.parts_len, context + observation, "the πS fragment carries the target");
     let mut sink =
         Collect { layout: sl, filling: vec![vec![f32::NAN; sl.len()]], done: vec![], episodes: vec![] };
     ro.start(&p, 0, &mut sink);
@@ -320,7 +323,7 @@ fn maze_episode_in(
 /// episode otherwise (the policy's noise does not depend on the reward).
 #[test]
 fn the_control_cost_scale_scales_only_the_reachers_costs() {
-    let r = |scale| maze_episode_in(Maze::Maze, Embedding::Position, false, scale).3;
+    let r = |scale| maze_episode_in(Maze::Maze, Embedding::Position, false, scale, 0).3;
     let (full, none, half) = (r(1.0), r(0.0), r(0.5));
     assert_eq!(full.len(), 500);
     for t in 0..500 {
@@ -353,6 +356,33 @@ fn the_mlp_setter_sees_the_target_and_hiros_goals_last_their_horizon() {
     assert_eq!(goals, [500, 500]);
 }
 
+/// `setter.sees_observation`: each goal is set seeing the target, then HIRO's 30 observation
+/// values as they stood when it was set (qpos[:15] ⧺ qvel[:14] ⧺ t·0.001: x-y is z, t the step).
+#[test]
+fn the_mlp_setter_can_see_the_whole_observation() {
+    let (_, frags, sl, _) = maze_episode_in(Maze::Maze, Embedding::Position, false, 1.0, 30);
+    assert_eq!(sl.parts_len, 32);
+    let mut seen = 0;
+    for (i, f) in frags.iter().enumerate() {
+        let f = sl.fields(f);
+        for t in 0..sl.t {
+            let c = &f.parts[t * 32..(t + 1) * 32];
+            let goal = i * sl.t + t;
+            assert!(c[..2].iter().all(|v| (-4.0..20.0).contains(v)), "the target first: {c:?}");
+            assert_eq!(&c[2..4], &f.z[t * 2..(t + 1) * 2], "goal {goal}: x-y is z");
+            assert!(
+                (c[31] - 0.01 * goal as f32).abs() < 1e-6,
+                "goal {goal} set at step {}: {}",
+                10 * goal,
+                c[31]
+            );
+            assert!(c[5..9].iter().map(|q| q * q).sum::<f32>() > 0.5, "qpos[3..7], a unit quaternion: {c:?}");
+            seen += 1;
+        }
+    }
+    assert_eq!(seen, 50);
+}
+
 /// The off-policy πS's hindsight targets recompute a goal-step's reward from its two ends
 /// alone (`Relabel::reward`, a straight path between them). On a real AntMaze episode (z = x-y)
 /// and a real AntFall one (z = x-y-z, its target's space), under the episode's own target, that
@@ -363,7 +393,7 @@ fn hindsight_rewards_from_a_goal_steps_ends_match_the_summed_rewards() {
     for (maze, embedding, k) in
         [(Maze::Maze, Embedding::Position, 2), (Maze::Fall, Embedding::PositionHeight, 3)]
     {
-        let (_, frags, sl, _) = maze_episode_in(maze, embedding, false, 1.0);
+        let (_, frags, sl, _) = maze_episode_in(maze, embedding, false, 1.0, 0);
         assert_eq!((sl.k, sl.parts_len), (k, k), "{maze:?}: z and the target in one space");
         if k == 3 {
             // The episode starts at the origin with the torso 0.75 above AntFall's platform (4 up).

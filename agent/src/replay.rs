@@ -164,7 +164,7 @@ impl Replay {
 
     /// The same replay, sampling part of each minibatch under hindsight targets.
     pub fn with_relabel(self, relabel: Relabel) -> Self {
-        assert_eq!(self.input, 2 * self.goal_dim, "u is z ⧺ a target in z's space");
+        assert!(self.input >= 2 * self.goal_dim, "u is z ⧺ a target in z's space ⧺ the rest");
         Self { relabel: Some(relabel), ..self }
     }
 

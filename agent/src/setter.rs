@@ -7,7 +7,8 @@
 //! network. Its critic V(z) is a 2-layer ELU network.
 //!
 //! Not in the thesis, for tasks that give a context c_t (HIRO's target): the MLP πS sees
-//! u = (z·`input_scale` ⧺ c·`context_scale`) and sets a waypoint relative to where it is, μ = z + f(u) with f
+//! u = (z·`input_scale` ⧺ c·`context_scale`; c the target, ⧺ the rest of the observation
+//! with `sees_observation`) and sets a waypoint relative to where it is, μ = z + f(u) with f
 //! a 2-layer ELU network; its critic is V(u). The thesis's linear πS in z cannot map (where
 //! the Ant is, where the target is) to a waypoint. The update rule takes log π of the goal
 //! set (`goals`) or of the point z_{t+k} actually reached (`states`, eq. 4.2).
@@ -75,6 +76,10 @@ pub struct SetterConfig {
     /// MLP πS: the scale of the context c in its input (HIRO's targets, positions: 0.1;
     /// AntGather's sensors, already in [0, 1]: 1).
     pub context_scale: f32,
+    /// MLP πS on a target task: its context is the target ⧺ the rest of the task's
+    /// observation (the body's values and t: HIRO's high level sees the whole state), all
+    /// × `context_scale`. Not in the thesis; off: the target alone.
+    pub sees_observation: bool,
 }
 
 impl Default for SetterConfig {
@@ -88,6 +93,7 @@ impl Default for SetterConfig {
             var_decay: 0.999,
             input_scale: 0.1,
             context_scale: 0.1,
+            sees_observation: false,
         }
     }
 }

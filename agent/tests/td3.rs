@@ -315,6 +315,39 @@ fn hindsight_targets_replace_the_target_and_recompute_the_reward() {
     assert!((rl.reward(&[0.0, 0.0], &[3.0, 4.0], &[3.0, 4.0]) + 5.0).abs() < 1e-5);
 }
 
+/// With `setter.sees_observation` u is z ⧺ target ⧺ the observation: hindsight targets
+/// replace the target alone, and each end keeps the observation it was set from.
+#[test]
+fn hindsight_targets_leave_the_observation_behind_the_target() {
+    const OBS: usize = 3;
+    let mut layout = Layout::default();
+    let cfg = SetterConfig { kind: SetterKind::Mlp, hidden: 5, ..Default::default() };
+    let s = Setter::new(&mut layout, "setter", K, CTX + OBS, &cfg, None, Some(&Td3Config::default()));
+    let (sz, sc) = (s.cfg.input_scale, s.cfg.context_scale);
+    let m = K + CTX + OBS;
+    // Three columns (two goal-steps and the bootstrap), each the target (1, 1) and its own
+    // observation (10 t, 10 t + 1, 10 t + 2).
+    let parts: Vec<f32> = (0..3)
+        .flat_map(|t| [1.0, 1.0].into_iter().chain((0..OBS).map(move |j| (10 * t + j) as f32)))
+        .collect();
+    let batch = SetterBatch { parts: &parts, ..two_goal_steps(&[-7.0, -7.0]) };
+    let rl = Relabel { share: 1.0, steps: 5, reward_scale: 0.5, context_scale: sc };
+    let mut r = Replay::for_td3(s.td3.as_ref().unwrap(), 0, Some(rl));
+    assert_eq!(r.push(&s, &batch), 2);
+    let (mb, _) = r.sample(32);
+    for i in 0..32 {
+        let (u, next_u) = (&mb.u[i * m..(i + 1) * m], &mb.next_u[i * m..(i + 1) * m]);
+        let step = usize::from(u[0] != 0.0);
+        assert_eq!(u[0], TWO_STEPS_Z[2 * step] * sz);
+        assert_ne!(u[K..K + CTX], [sc, sc], "column {i}: the target is another goal-step's end");
+        assert_eq!(u[K..K + CTX], next_u[K..K + CTX]);
+        for j in 0..OBS {
+            assert_eq!(u[K + CTX + j], (10 * step + j) as f32 * sc, "column {i}: its own observation");
+            assert_eq!(next_u[K + CTX + j], (10 * (step + 1) + j) as f32 * sc, "column {i}: u''s");
+        }
+    }
+}
+
 /// Hindsight offsets: at share 1 each replayed goal-step's offset is the one it achieved,
 /// reached − z, clipped to f's bound per axis; its u, r and u' stay its own. At share 0.5 about
 /// half are, and the rest keep the offset πS set.

@@ -35,7 +35,7 @@ pub struct Setup {
 pub fn setup(config: &Config, run_id: &str) -> Result<Setup> {
     let task = make_task(&config.body, &config.task)?.spec().clone();
     let agent = Agent::new(&config.agent_spec(&task)?);
-    let (reacher_layout, setter_layout) = fragment_layouts(&agent, &config.rollout()?);
+    let (reacher_layout, setter_layout) = fragment_layouts(&agent, &config.rollout(&task)?);
     let spec = RunSpec {
         protocol: PROTOCOL_VERSION,
         run_id: run_id.to_string(),
@@ -64,7 +64,8 @@ pub fn rollout(config: &Config, agent: Agent, actor_id: u32) -> Result<Rollout> 
     let tasks = (0..config.run.envs_per_actor)
         .map(|_| make_task(&config.body, &config.task))
         .collect::<Result<Vec<_>, _>>()?;
-    Ok(Rollout::new(agent, config.rollout()?, tasks, actor_id, config.run.seed))
+    let rollout = config.rollout(tasks[0].spec())?;
+    Ok(Rollout::new(agent, rollout, tasks, actor_id, config.run.seed))
 }
 
 /// The batcher that feeds `learner` the run's fragments.
