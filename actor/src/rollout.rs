@@ -578,14 +578,14 @@ impl Rollout {
         // The attention input of the state the goal ended in (before any reset).
         let mut x_end = std::mem::take(&mut self.x);
         x_end.resize(layout.parts_len, 0.0);
-        if let Some(input) = self.cfg.phi.attention() {
-            input.write(self.tasks[b].as_ref(), &mut x_end);
+        match self.cfg.phi.attention() {
+            Some(input) => input.write(self.tasks[b].as_ref(), &mut x_end),
+            None => self.cfg.phi.write_context(self.tasks[b].as_ref(), &mut x_end),
         }
         let slot = &mut self.goals[b];
         let t = slot.setter_t;
         let logp = setter.behaviour_logp(&slot.action, z_next);
-        let boot =
-            if step.truncated { setter.act(p, z_next, &x_end, true, &mut self.rng).value } else { 0.0 };
+        let boot = if step.truncated { setter.value(p, z_next, &x_end, &mut self.rng) } else { 0.0 };
         let f = layout.fields_mut(sink.setter_body(b));
         f.goals[t * k..(t + 1) * k].copy_from_slice(&slot.goal);
         f.reached[t * k..(t + 1) * k].copy_from_slice(z_next);

@@ -313,6 +313,17 @@ fn maze_episode_in(
     assert!(t.done && t.steps.len() == 500);
     assert_eq!(t.blocks_end.len(), 2 * maze.has_blocks() as usize, "{maze:?}");
     assert!(t.blocks_end.iter().all(|q| q.abs() <= 8.0), "{:?}", t.blocks_end);
+    // The goal the episode's end cut off bootstraps from V where it ended, under its target.
+    let last = sl.fields(sink.done.last().unwrap());
+    let end = (0..sl.t).rev().find(|&t| last.truncated[t] > 0.5).expect("the episode's end cuts a goal");
+    if observation == 0 {
+        let setter = ro.agent.setter.as_ref().unwrap();
+        let (reached, target) =
+            (&last.reached[end * sl.k..][..sl.k], &last.parts[end * context..][..context]);
+        let mut rng = <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(0);
+        let want = setter.value(&p, reached, target, &mut rng);
+        assert!((last.boot[end] - want).abs() < 1e-5, "bootstrap {} vs V {want}", last.boot[end]);
+    }
     let e = &sink.episodes[0];
     let shift = goalrl_actor::body::maze::block_shift(&t.blocks_end) as f32;
     assert_eq!(e.block_shift, shift, "the episode reports where it left the blocks");

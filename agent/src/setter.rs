@@ -464,6 +464,25 @@ impl Setter {
     /// `x` the attention input, or the task's context for the MLP πS; `mean` takes the mean
     /// goal and the most likely part (evaluation).
     pub fn act(&self, p: &[f32], z: &[f32], x: &[f32], mean: bool, rng: &mut impl Rng) -> SetterAction {
+        self.act_greedy(p, z, x, mean, mean, rng)
+    }
+
+    /// The critic's value V of the state (`z`, `x`) as [`Setter::act`] sees it with the mean
+    /// policy (the bootstrap of a goal cut by the episode's end), without the greedy grid.
+    pub fn value(&self, p: &[f32], z: &[f32], x: &[f32], rng: &mut impl Rng) -> f32 {
+        self.act_greedy(p, z, x, true, false, rng).value
+    }
+
+    /// [`Setter::act`], where `greedy` lets `setter_td3.greedy_grid` choose the mean goal.
+    fn act_greedy(
+        &self,
+        p: &[f32],
+        z: &[f32],
+        x: &[f32],
+        mean: bool,
+        greedy: bool,
+        rng: &mut impl Rng,
+    ) -> SetterAction {
         let k = self.goal_dim;
         let mut ws = SetterWorkspace::default();
         let mut out = SetterAction { var: p[self.var.offset], ..Default::default() };
@@ -499,7 +518,7 @@ impl Setter {
             let b = f.axis_bound(2);
             out.goal[2] = out.z[2] + (out.goal[2] - out.z[2]).clamp(-b, b);
         }
-        if let Some(t) = self.td3.as_ref().filter(|t| mean && t.cfg.greedy_grid >= 2) {
+        if let Some(t) = self.td3.as_ref().filter(|t| greedy && t.cfg.greedy_grid >= 2) {
             let b = t.grid_best(p, ws.u.as_slice(), &out.offset(), t.cfg.greedy_grid);
             if b.q_best > b.q {
                 out.goal = out.z.iter().zip(&b.best).map(|(z, a)| z + a).collect();
