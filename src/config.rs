@@ -603,6 +603,7 @@ impl Config {
             checks.push(("setter_td3.relabel", t.relabel as f64, ZeroToOne));
             checks.push(("setter_td3.achieved_offsets", t.achieved_offsets as f64, ZeroToOne));
             checks.push(("setter_td3.preact_penalty", t.preact_penalty as f64, NonNegative));
+            checks.push(("setter_td3.huber_delta", t.huber_delta as f64, NonNegative));
             if t.greedy_grid == 1 || t.greedy_grid > 101 {
                 bail!("setter_td3.greedy_grid = {} is out of range: 0 (off) or 2 to 101", t.greedy_grid);
             }
@@ -792,6 +793,10 @@ mod tests {
         let e =
             format!("{:#}", Config::parse(text, &["setter_td3.achieved_offsets=-0.5".into()]).unwrap_err());
         assert!(e.contains("setter_td3.achieved_offsets"), "{e}");
+        let e = format!("{:#}", Config::parse(text, &["setter_td3.huber_delta=-0.01".into()]).unwrap_err());
+        assert!(e.contains("setter_td3.huber_delta"), "{e}");
+        let huber = Config::parse(text, &["setter_td3.huber_delta=0.01".into()]).unwrap();
+        assert_eq!(huber.setter_td3.unwrap().huber_delta, 0.01);
         // The height's own bound, on z = x-y-z only.
         let height = ["setter_td3.max_offset_height=0.5".to_string()];
         let c = Config::parse(text, &[&fall[..], &height[..]].concat()).unwrap();

@@ -70,6 +70,11 @@ pub struct Td3Config {
     /// ([`Td3::grid_best`]), the one with the highest min(Q₁, Q₂): one step of policy
     /// improvement on f by its own critics (not in HIRO; 0: off, f's offset as it is).
     pub greedy_grid: usize,
+    /// δ of a Huber loss on the critics' TD errors (HIRO's critics: `tf.losses.huber_loss`,
+    /// δ = 1, on rewards 100 × goalrl's at `agent.setter_reward_scale` = 0.001, so 0.01 here;
+    /// 0: ½(Q − y)², TD3's). Beyond δ an error's gradient stays at ±δ: one outlying target
+    /// cannot drag the critics far.
+    pub huber_delta: f32,
 }
 
 impl Default for Td3Config {
@@ -93,6 +98,7 @@ impl Default for Td3Config {
             achieved_offsets: 0.0,
             preact_penalty: 0.0,
             greedy_grid: 0,
+            huber_delta: 0.0,
         }
     }
 }
@@ -352,7 +358,7 @@ impl Td3 {
     }
 
     /// One TD3 step's gradient into `g` (zeroed by the caller): the critics' Σ ½(Q_i − y)²
-    /// and, with `actor`, −Q₁(u, f(u)) plus the pre-activation penalty into f's tensors
+    /// (Huber's beyond `huber_delta`) and, with `actor`, −Q₁(u, f(u)) plus the pre-activation penalty into f's tensors
     /// alone. Means over the minibatch.
     /// Returns value_loss (the two critics' mean), value (critic 1's mean Q) and, with
     /// `actor`, policy_loss; the critics' gradient is that of 2·value_loss.
@@ -406,12 +412,14 @@ impl Td3 {
         }
         self.targets(p, b, rng, ws);
         self.critic_input(b.u, b.a, &mut ws.x);
+        let delta = self.cfg.huber_delta;
         for i in 0..2 {
             self.q[i].forward(p, &ws.x, &mut ws.q[i]);
+            let errors = ws.q[i].q.iter().zip(&ws.y).map(|(q, y)| q - y);
+            // Each critic's loss, averaged over the two.
+            stats.value_loss += errors.clone().map(|e| 0.5 * td_loss(e, delta)).sum::<f32>() * inv_n;
             ws.dq.clear();
-            ws.dq.extend(ws.q[i].q.iter().zip(&ws.y).map(|(q, y)| (q - y) * inv_n));
-            // Each critic's ½(Q − y)², averaged over the two.
-            stats.value_loss += ws.dq.iter().map(|d| 0.25 * (d / inv_n).powi(2)).sum::<f32>() * inv_n;
+            ws.dq.extend(errors.map(|e| td_grad(e, delta) * inv_n));
             if i == 0 {
                 stats.value = ws.q[0].q.iter().sum::<f32>() * inv_n;
             }
@@ -420,4 +428,14 @@ impl Td3 {
         }
         stats
     }
+}
+
+/// A critic's loss on a TD error e: ½e², or Huber's δ(|e| − ½δ) beyond δ > 0.
+fn td_loss(e: f32, delta: f32) -> f32 {
+    if delta > 0.0 && e.abs() > delta { delta * (e.abs() - 0.5 * delta) } else { 0.5 * e * e }
+}
+
+/// ∂td_loss/∂e: e, clamped to ±δ for δ > 0.
+fn td_grad(e: f32, delta: f32) -> f32 {
+    if delta > 0.0 { e.clamp(-delta, delta) } else { e }
 }

@@ -76,13 +76,21 @@ fn data(n: usize, k: usize, rng: &mut impl Rng) -> Data {
 
 #[test]
 fn td3_gradients_match_finite_differences() {
-    // z = x-y, with and without the penalty; z = x-y-z with a height bound of its own.
-    for (preact_penalty, k, max_offset_height) in [(0.0, 2, 0.0), (0.3, 2, 0.0), (0.3, 3, 0.5)] {
-        td3_gradients_match_finite_differences_at(preact_penalty, k, max_offset_height);
+    // z = x-y, with and without the penalty; z = x-y-z with a height bound of its own; the
+    // critics under a Huber loss whose δ puts some of the TD errors on each side of it.
+    for (preact_penalty, k, max_offset_height, huber_delta) in
+        [(0.0, 2, 0.0, 0.0), (0.3, 2, 0.0, 0.0), (0.3, 3, 0.5, 0.0), (0.0, 2, 0.0, 0.7)]
+    {
+        td3_gradients_match_finite_differences_at(preact_penalty, k, max_offset_height, huber_delta);
     }
 }
 
-fn td3_gradients_match_finite_differences_at(preact_penalty: f32, k: usize, max_offset_height: f32) {
+fn td3_gradients_match_finite_differences_at(
+    preact_penalty: f32,
+    k: usize,
+    max_offset_height: f32,
+    huber_delta: f32,
+) {
     // No target noise: the critics' targets are then a function of the parameters alone.
     let cfg = Td3Config {
         hidden: 6,
@@ -91,6 +99,7 @@ fn td3_gradients_match_finite_differences_at(preact_penalty: f32, k: usize, max_
         max_offset_height,
         gamma: 0.9,
         preact_penalty,
+        huber_delta,
         ..Default::default()
     };
     let m = k + CTX;
@@ -115,6 +124,8 @@ fn td3_gradients_match_finite_differences_at(preact_penalty: f32, k: usize, max_
     let bound = &bounds[..];
     let col =
         |v: &[f32], w: usize, i: usize| v[i * w..(i + 1) * w].iter().map(|&x| x as f64).collect::<Vec<_>>();
+    // TD errors beyond δ, and within it (both must occur where δ > 0).
+    let (beyond, within) = (std::cell::Cell::new(0), std::cell::Cell::new(0));
     let critic_loss = |q: &[f64]| {
         let mut total = 0.0;
         for i in 0..n {
@@ -130,7 +141,14 @@ fn td3_gradients_match_finite_differences_at(preact_penalty: f32, k: usize, max_
             let y = d.r[i] as f64 + cfg.gamma as f64 * d.not_done[i] as f64 * next;
             let x = x_of(&u, &a, bound);
             for name in ["setter.td3.q1", "setter.td3.q2"] {
-                total += 0.5 * (q64(q, &layout, name, &x) - y).powi(2);
+                let (e, delta) = (q64(q, &layout, name, &x) - y, huber_delta as f64);
+                total += if delta > 0.0 && e.abs() > delta {
+                    beyond.set(beyond.get() + 1);
+                    delta * (e.abs() - 0.5 * delta)
+                } else {
+                    within.set(within.get() + 1);
+                    0.5 * e * e
+                };
             }
         }
         total / n as f64
@@ -150,6 +168,9 @@ fn td3_gradients_match_finite_differences_at(preact_penalty: f32, k: usize, max_
     let q0: Vec<f64> = p.iter().map(|&v| v as f64).collect();
     assert!((stats.policy_loss as f64 - actor_loss(&q0)).abs() < 1e-4, "policy loss {}", stats.policy_loss);
     assert!((2.0 * stats.value_loss as f64 - critic_loss(&q0)).abs() < 1e-3 * critic_loss(&q0).max(1.0));
+    if huber_delta > 0.0 {
+        assert!(beyond.get() > 0 && within.get() > 0, "{} beyond δ, {} within", beyond.get(), within.get());
+    }
     let of = |prefix: &str| -> Vec<usize> {
         let e = layout.entries.iter().filter(|e| e.trainable && e.name.starts_with(prefix));
         e.flat_map(|e| e.slot.range()).collect()
