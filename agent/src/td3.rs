@@ -358,8 +358,8 @@ impl Td3 {
     }
 
     /// One TD3 step's gradient into `g` (zeroed by the caller): the critics' Σ ½(Q_i − y)²
-    /// (Huber's beyond `huber_delta`) and, with `actor`, −Q₁(u, f(u)) plus the pre-activation penalty into f's tensors
-    /// alone. Means over the minibatch.
+    /// (Huber's beyond `huber_delta`) and, with `actor`, −Q₁(u, f(u)) plus the pre-activation
+    /// penalty into f's tensors alone. Means over the minibatch.
     /// Returns value_loss (the two critics' mean), value (critic 1's mean Q) and, with
     /// `actor`, policy_loss; the critics' gradient is that of 2·value_loss.
     pub fn loss_and_grad(
