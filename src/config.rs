@@ -604,6 +604,8 @@ impl Config {
             checks.push(("setter_td3.achieved_offsets", t.achieved_offsets as f64, ZeroToOne));
             checks.push(("setter_td3.preact_penalty", t.preact_penalty as f64, NonNegative));
             checks.push(("setter_td3.huber_delta", t.huber_delta as f64, NonNegative));
+            checks.push(("setter_td3.novelty", t.novelty as f64, NonNegative));
+            checks.push(("setter_td3.novelty_cell", t.novelty_cell as f64, Distance));
             if t.greedy_grid == 1 || t.greedy_grid > 101 {
                 bail!("setter_td3.greedy_grid = {} is out of range: 0 (off) or 2 to 101", t.greedy_grid);
             }
@@ -797,6 +799,12 @@ mod tests {
         assert!(e.contains("setter_td3.huber_delta"), "{e}");
         let huber = Config::parse(text, &["setter_td3.huber_delta=0.01".into()]).unwrap();
         assert_eq!(huber.setter_td3.unwrap().huber_delta, 0.01);
+        for bad in ["setter_td3.novelty=-0.1", "setter_td3.novelty_cell=0"] {
+            let e = format!("{:#}", Config::parse(text, &[bad.into()]).unwrap_err());
+            assert!(e.contains(bad.split('=').next().unwrap()), "{bad}: {e}");
+        }
+        let nv = Config::parse(text, &["setter_td3.novelty=0.1".into()]).unwrap().setter_td3.unwrap();
+        assert_eq!((nv.novelty, nv.novelty_cell), (0.1, 2.0));
         // The height's own bound, on z = x-y-z only.
         let height = ["setter_td3.max_offset_height=0.5".to_string()];
         let c = Config::parse(text, &[&fall[..], &height[..]].concat()).unwrap();

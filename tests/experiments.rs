@@ -280,9 +280,9 @@ fn a_maze_evaluation_scores_success_and_draws_the_walls() {
 }
 
 /// `[setter_td3]`: πS learns off-policy in a real run, with hindsight targets on half of each
-/// minibatch. Once the replay holds `start` goal-steps the learner takes its TD3 steps: f's
-/// output layer (zero at the start) and the critics move, the targets follow a step behind,
-/// and evaluation runs the result.
+/// minibatch and the novelty bonus. Once the replay holds `start` goal-steps the learner takes
+/// its TD3 steps: f's output layer (zero at the start) and the critics move, the targets follow
+/// a step behind, and evaluation runs the result.
 #[test]
 fn an_off_policy_setter_trains_through_a_real_run() {
     let tmp = tempfile::tempdir().unwrap();
@@ -291,6 +291,7 @@ fn an_off_policy_setter_trains_through_a_real_run() {
         "setter_td3.batch=4",
         "setter_td3.updates_per_goal=1.0",
         "setter_td3.relabel=0.5",
+        "setter_td3.novelty=0.05",
     ];
     let ck = tiny_checkpoint(&tmp.path().join("td3"), "ant_maze_hiro_td3.toml", &sets);
     let c = goalrl_learner::checkpoint::Checkpoint::load(&ck).unwrap();
@@ -348,6 +349,11 @@ fn an_off_policy_setter_trains_through_a_real_run() {
     let second = c.off_policy.unwrap();
     assert!(second.replay.len > first.replay.len && second.steps > first.steps);
     assert_eq!(second.replay.u[..first.replay.u.len()], first.replay.u[..]);
+    // The bonus's counts went through the checkpoint too: one per goal-step ever stored.
+    let counted = |o: &goalrl_learner::learner::OffPolicyState| {
+        o.novelty.as_ref().expect("the novelty counts").counts.iter().map(|(_, n)| *n as usize).sum::<usize>()
+    };
+    assert_eq!((counted(&first), counted(&second)), (first.replay.len, second.replay.len));
 }
 
 /// `setter_td3.actor_learning_rate` reaches f alone: at 1e-12 (RMSprop moves a weight by at most

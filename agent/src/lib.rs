@@ -12,7 +12,7 @@
 //!   of the observation), [`setter`] (πS), [`attention`] (the learned
 //!   embedding's f_att and z = S·a), [`agent`] (all of them).
 //! - [`a3c`], [`returns`], [`rmsprop`], [`rewards`]: the learning math; [`td3`] and
-//!   [`replay`], the off-policy πS's (not in the thesis).
+//!   [`replay`] and [`novelty`], the off-policy πS's (not in the thesis).
 pub mod a3c;
 pub mod activation;
 pub mod agent;
@@ -23,6 +23,7 @@ pub mod gemm;
 pub mod linear;
 pub mod lstm;
 pub mod mat;
+pub mod novelty;
 pub mod obs_norm;
 pub mod params;
 pub mod reacher;

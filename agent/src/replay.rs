@@ -11,7 +11,11 @@
 //! goal-step achieved in place of the one πS set: HAC's hindsight actions (Levy et al. 2019),
 //! and one of the candidates of HIRO's off-policy correction. As πR changes, a stored offset
 //! says less about where the Ant went; the achieved one says it exactly.
+//!
+//! With [`Novelty`] (not in HIRO), every replayed goal-step's reward gains a count-based
+//! exploration bonus for the place it ended in.
 
+use crate::novelty::{Novelty, NoveltyState};
 use crate::setter::{Setter, SetterBatch};
 use crate::td3::{Td3, Td3Batch};
 use rand::{Rng, SeedableRng};
@@ -74,6 +78,7 @@ pub struct Replay {
     next: usize,
     relabel: Option<Relabel>,
     achieved: Option<Achieved>,
+    novelty: Option<Novelty>,
     z: Vec<f32>,
     reached: Vec<f32>,
     u: Vec<f32>,
@@ -131,6 +136,7 @@ impl Replay {
             next: 0,
             relabel: None,
             achieved: None,
+            novelty: None,
             z: vec![0.0; goal_dim * capacity],
             reached: vec![0.0; goal_dim * capacity],
             u: vec![0.0; input * capacity],
@@ -153,11 +159,15 @@ impl Replay {
             Some(rl) => r.with_relabel(rl),
             None => r,
         };
-        match td3.cfg.achieved_offsets {
+        let r = match td3.cfg.achieved_offsets {
             share if share > 0.0 => r.with_achieved(Achieved {
                 share,
                 bounds: (0..td3.goal_dim).map(|d| td3.axis_bound(d)).collect(),
             }),
+            _ => r,
+        };
+        match td3.cfg.novelty {
+            beta if beta > 0.0 => r.with_novelty(Novelty::new(beta, td3.cfg.novelty_cell)),
             _ => r,
         }
     }
@@ -172,6 +182,26 @@ impl Replay {
     pub fn with_achieved(self, achieved: Achieved) -> Self {
         assert_eq!(achieved.bounds.len(), self.goal_dim, "a bound per axis of z");
         Self { achieved: Some(achieved), ..self }
+    }
+
+    /// The same replay, with a count-based bonus on each replayed goal-step's reward.
+    pub fn with_novelty(self, novelty: Novelty) -> Self {
+        Self { novelty: Some(novelty), ..self }
+    }
+
+    /// The bonus's counts (`None` without one).
+    pub fn novelty(&self) -> Option<&Novelty> {
+        self.novelty.as_ref()
+    }
+
+    /// Takes over saved counts; refuses counts where this replay has no bonus, and the reverse.
+    pub fn restore_novelty(&mut self, s: Option<NoveltyState>) -> Result<(), String> {
+        match (self.novelty.as_mut(), s) {
+            (Some(nv), Some(s)) => nv.restore(s, self.goal_dim),
+            (None, None) => Ok(()),
+            (Some(_), None) => Err("it has no novelty counts, this agent has setter_td3.novelty".into()),
+            (None, Some(_)) => Err("it has novelty counts, this agent has no setter_td3.novelty".into()),
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -261,6 +291,9 @@ impl Replay {
             self.z[at * k..(at + 1) * k].copy_from_slice(&batch.z[i * k..(i + 1) * k]);
             self.reached[at * k..(at + 1) * k].copy_from_slice(&batch.reached[i * k..(i + 1) * k]);
             self.r[at] = steps.rewards[i];
+            if let Some(nv) = self.novelty.as_mut() {
+                nv.visit(&batch.reached[i * k..(i + 1) * k]);
+            }
             self.not_done[at] = if steps.terminal[i] > 0.5 { 0.0 } else { 1.0 };
             self.next = (self.next + 1) % self.capacity;
             self.len = (self.len + 1).min(self.capacity);
@@ -291,19 +324,22 @@ impl Replay {
                     a[at + d] = (self.reached[i * k + d] - self.z[i * k + d]).clamp(-b, b);
                 }
             }
-            let Some(rl) = self.relabel.filter(|rl| self.rng.random::<f32>() < rl.share) else {
-                continue;
-            };
-            // Another goal-step's end as the target, in u and u' alike.
-            let j = self.rng.random_range(0..self.len);
-            let target = &self.reached[j * k..(j + 1) * k];
-            let at = u.len() - m;
-            for (d, &c) in target.iter().enumerate() {
-                u[at + k + d] = c * rl.context_scale;
-                next_u[at + k + d] = c * rl.context_scale;
+            let reached = &self.reached[i * k..(i + 1) * k];
+            if let Some(rl) = self.relabel.filter(|rl| self.rng.random::<f32>() < rl.share) {
+                // Another goal-step's end as the target, in u and u' alike.
+                let j = self.rng.random_range(0..self.len);
+                let target = &self.reached[j * k..(j + 1) * k];
+                let at = u.len() - m;
+                for (d, &c) in target.iter().enumerate() {
+                    u[at + k + d] = c * rl.context_scale;
+                    next_u[at + k + d] = c * rl.context_scale;
+                }
+                *r.last_mut().expect("pushed above") =
+                    rl.reward(&self.z[i * k..(i + 1) * k], reached, target);
             }
-            *r.last_mut().expect("pushed above") =
-                rl.reward(&self.z[i * k..(i + 1) * k], &self.reached[i * k..(i + 1) * k], target);
+            if let Some(nv) = self.novelty.as_mut() {
+                *r.last_mut().expect("pushed above") += nv.bonus(reached);
+            }
         }
         (Td3Batch { u, a, r, next_u, not_done }, &mut self.noise)
     }

@@ -75,6 +75,12 @@ pub struct Td3Config {
     /// 0: ½(Q − y)², TD3's). Beyond δ an error's gradient stays at ±δ: one outlying target
     /// cannot drag the critics far.
     pub huber_delta: f32,
+    /// β of a count-based exploration bonus β/√n on each replayed goal-step's reward, n the
+    /// goal-steps that ended in its cube of z ([`crate::novelty::Novelty`]; not in HIRO; 0: off).
+    /// In πS's reward's units, after `agent.setter_reward_scale`.
+    pub novelty: f32,
+    /// The side of the bonus's cubes, in z's units.
+    pub novelty_cell: f32,
 }
 
 impl Default for Td3Config {
@@ -99,6 +105,8 @@ impl Default for Td3Config {
             preact_penalty: 0.0,
             greedy_grid: 0,
             huber_delta: 0.0,
+            novelty: 0.0,
+            novelty_cell: 2.0,
         }
     }
 }

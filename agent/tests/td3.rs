@@ -6,6 +6,7 @@ mod common;
 
 use common::*;
 use goalrl_agent::linear::Linear;
+use goalrl_agent::novelty::Novelty;
 use goalrl_agent::params::Layout;
 use goalrl_agent::replay::{Achieved, Relabel, Replay, ReplayState};
 use goalrl_agent::returns::StepColumns;
@@ -398,6 +399,83 @@ fn hindsight_offsets_replace_the_offset_with_the_one_achieved() {
     let n = h.a.chunks_exact(K).filter(|a| *a == [2.5, 4.0]).count();
     assert!((140..260).contains(&n), "{n} of 400 achieved");
     assert!(h.a.chunks_exact(K).all(|a| a == [2.5, 4.0] || a == [1.0, 1.0] || a == [-1.0, -2.0]));
+}
+
+/// The exploration bonus: each replayed goal-step's reward gains β/√n, n the goal-steps so far
+/// that ended in its cube of z (side `novelty_cell`, counted as they are pushed), also under a
+/// hindsight target; the counts survive a checkpoint, and counts where the agent has no bonus
+/// (or none where it has one) are refused.
+#[test]
+fn the_novelty_bonus_is_beta_over_the_root_of_the_cubes_count() {
+    let cfg = Td3Config { novelty: 0.3, novelty_cell: 2.0, ..Default::default() };
+    let (_, s) = setter(cfg);
+    let sz = s.cfg.input_scale;
+    let batch = two_goal_steps(&[-7.0, -5.0]);
+    let mut r = Replay::for_td3(s.td3.as_ref().unwrap(), 1, None);
+    let own = |r: &mut Replay, bonus: f32| {
+        let (mb, _) = r.sample(32);
+        for i in 0..32 {
+            let step = usize::from(mb.u[i * M] != 0.0);
+            let want = [-7.0, -5.0][step] + bonus;
+            assert!((mb.r[i] - want).abs() < 1e-6, "column {i}: {} vs {want}", mb.r[i]);
+        }
+    };
+    // (3, 4) and (6, 8) end in the cubes (1, 2) and (3, 4), one goal-step each: the full β.
+    r.push(&s, &batch);
+    assert_eq!(r.novelty().unwrap().cubes(), 2);
+    own(&mut r, 0.3);
+    // Four each: β/2, for the goal-steps stored first as for the new ones.
+    for _ in 0..3 {
+        r.push(&s, &batch);
+    }
+    own(&mut r, 0.15);
+    // Under hindsight targets the bonus joins the recomputed reward.
+    let rl = Relabel { share: 1.0, steps: 5, reward_scale: 0.5, context_scale: s.cfg.context_scale };
+    let mut h = Replay::for_td3(s.td3.as_ref().unwrap(), 1, Some(rl));
+    h.push(&s, &batch);
+    let (mb, _) = h.sample(32);
+    for i in 0..32 {
+        let step = usize::from(mb.u[i * M] != 0.0);
+        let from = &TWO_STEPS_Z[2 * step..2 * step + 2];
+        let to = &TWO_STEPS_REACHED[2 * step..2 * step + 2];
+        let target = [mb.u[i * M + K] / rl.context_scale, mb.u[i * M + K + 1] / rl.context_scale];
+        let want = rl.reward(from, to, &target) + 0.3;
+        assert!((mb.r[i] - want).abs() < 1e-5, "column {i}: {} vs {want}", mb.r[i]);
+        assert_eq!(mb.u[i * M], from[0] * sz);
+    }
+    // The counts through a checkpoint's bytes.
+    let state = r.novelty().unwrap().state();
+    let config = bincode::config::standard();
+    let bytes = bincode::serde::encode_to_vec(&state, config).unwrap();
+    let (back, _) = bincode::serde::decode_from_slice(&bytes, config).unwrap();
+    let mut restored = Replay::for_td3(s.td3.as_ref().unwrap(), 1, None);
+    restored.restore(r.state()).unwrap();
+    restored.restore_novelty(Some(back)).unwrap();
+    own(&mut restored, 0.15);
+    let err = Replay::new(M, K, 8, 0).restore_novelty(Some(state.clone())).unwrap_err();
+    assert!(err.contains("this agent has no setter_td3.novelty"), "{err}");
+    let err = Replay::for_td3(s.td3.as_ref().unwrap(), 1, None).restore_novelty(None).unwrap_err();
+    assert!(err.contains("it has no novelty counts"), "{err}");
+    // Without the switch the rewards are the stored ones.
+    let mut off = Replay::for_td3(setter(Td3Config::default()).1.td3.as_ref().unwrap(), 1, None);
+    off.push(&s, &batch);
+    assert!(off.novelty().is_none());
+    own(&mut off, 0.0);
+}
+
+/// Cubes are floor(z / side) per axis, negative coordinates included.
+#[test]
+fn novelty_cubes_floor_each_coordinate() {
+    let mut nv = Novelty::new(1.0, 2.0);
+    for z in [[-0.5, 0.0, 4.5], [-1.9, 1.99, 5.9], [0.5, 0.0, 4.5]] {
+        nv.visit(&z);
+    }
+    assert_eq!(nv.cubes(), 2);
+    assert!((nv.bonus(&[-0.1, 0.1, 4.0]) - 1.0 / 2f32.sqrt()).abs() < 1e-6, "(−1, 0, 2) twice");
+    assert_eq!(nv.bonus(&[1.0, 1.0, 5.0]), 1.0, "(0, 0, 2) once");
+    assert_eq!(nv.bonus(&[-2.1, 0.0, 4.5]), 1.0, "(−2, 0, 2) never");
+    let e = nv.clone().restore(nv.state(), 2).unwrap_err();
+    assert!(e.contains("has 3 coordinates, z has 2"), "{e}");
 }
 
 /// A replay saved with a checkpoint and restored into a fresh one (`--resume`) holds the same

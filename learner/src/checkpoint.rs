@@ -4,12 +4,14 @@
 
 use crate::learner::{Counters, OffPolicyState};
 use goalrl_agent::params::Layout;
+use goalrl_agent::replay::ReplayState;
 use goalrl_agent::rmsprop::RmsProp;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Bumped when the checkpoint structure changes (2: the off-policy πS's replay; 1 is still read).
-pub const FORMAT_VERSION: u32 = 2;
+/// Bumped when the checkpoint structure changes (2: the off-policy πS's replay; 3: its
+/// exploration bonus's counts; 1 and 2 are still read).
+pub const FORMAT_VERSION: u32 = 3;
 /// Checkpoints kept in a run directory.
 pub const KEEP: usize = 3;
 const MAGIC: &[u8; 8] = b"GOALRLCK";
@@ -45,6 +47,50 @@ impl From<CheckpointV1> for Checkpoint {
     fn from(c: CheckpointV1) -> Self {
         let CheckpointV1 { format_version, config_toml, layout, params, optimizer, counters, wall_s } = c;
         Self { format_version, config_toml, layout, params, optimizer, counters, wall_s, off_policy: None }
+    }
+}
+
+/// Format 2: the off-policy state without the bonus's counts.
+#[derive(Deserialize)]
+#[cfg_attr(test, derive(Serialize))]
+struct CheckpointV2 {
+    format_version: u32,
+    config_toml: String,
+    layout: Layout,
+    params: Vec<f32>,
+    optimizer: RmsProp,
+    counters: Counters,
+    wall_s: f64,
+    off_policy: Option<OffPolicyV2>,
+}
+
+#[derive(Deserialize)]
+#[cfg_attr(test, derive(Serialize))]
+struct OffPolicyV2 {
+    replay: ReplayState,
+    credit: f32,
+    steps: u64,
+}
+
+impl From<CheckpointV2> for Checkpoint {
+    fn from(c: CheckpointV2) -> Self {
+        let CheckpointV2 {
+            format_version,
+            config_toml,
+            layout,
+            params,
+            optimizer,
+            counters,
+            wall_s,
+            off_policy,
+        } = c;
+        let off_policy = off_policy.map(|o| OffPolicyState {
+            replay: o.replay,
+            credit: o.credit,
+            steps: o.steps,
+            novelty: None,
+        });
+        Self { format_version, config_toml, layout, params, optimizer, counters, wall_s, off_policy }
     }
 }
 
@@ -116,6 +162,7 @@ impl Checkpoint {
         let (version, _): (u32, _) = bincode::serde::decode_from_slice(body, std).map_err(corrupt)?;
         let ck: Checkpoint = match version {
             FORMAT_VERSION => bincode::serde::decode_from_slice(body, std).map_err(corrupt)?.0,
+            2 => bincode::serde::decode_from_slice::<CheckpointV2, _>(body, std).map_err(corrupt)?.0.into(),
             1 => bincode::serde::decode_from_slice::<CheckpointV1, _>(body, std).map_err(corrupt)?.0.into(),
             got => return Err(CheckpointError::Format { path: path.into(), got, expected: FORMAT_VERSION }),
         };
@@ -228,7 +275,34 @@ mod tests {
         assert_eq!((ck.params, ck.off_policy), (vec![0.5; 6], None));
         std::fs::write(&path, framed(&v1(9))).unwrap();
         let err = Checkpoint::load(&path).unwrap_err().to_string();
-        assert!(err.contains("format version 9, this build reads 2"), "{err}");
+        assert!(err.contains("format version 9, this build reads 3"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A run directory of format 2 (a replay, no bonus counts) resumes with its replay and no
+    /// counts.
+    #[test]
+    fn a_format_2_checkpoint_is_read_with_its_replay_and_no_counts() {
+        let dir = std::env::temp_dir().join(format!("goalrl-ckpt-v2-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("ckpt-000000000001.bin");
+        let CheckpointV1 { config_toml, layout, params, optimizer, counters, wall_s, .. } = v1(2);
+        let replay = goalrl_agent::replay::Replay::new(6, 2, 10, 3).state();
+        let off_policy = Some(OffPolicyV2 { replay: replay.clone(), credit: 0.25, steps: 11 });
+        let v2 = CheckpointV2 {
+            format_version: 2,
+            config_toml,
+            layout,
+            params,
+            optimizer,
+            counters,
+            wall_s,
+            off_policy,
+        };
+        std::fs::write(&path, framed(&v2)).unwrap();
+        let ck = Checkpoint::load(&path).unwrap();
+        let o = ck.off_policy.expect("the replay");
+        assert_eq!((ck.format_version, o.replay, o.credit, o.steps, o.novelty), (2, replay, 0.25, 11, None));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

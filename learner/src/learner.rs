@@ -7,6 +7,7 @@
 use crate::batcher::{Batch, BatcherConfig};
 use goalrl_agent::a3c::{A3cConfig, LossStats};
 use goalrl_agent::agent::Agent;
+use goalrl_agent::novelty::{Novelty, NoveltyState};
 use goalrl_agent::reacher::ReacherWorkspace;
 use goalrl_agent::replay::{Relabel, Replay, ReplayState};
 use goalrl_agent::rmsprop::{RmsProp, RmsPropConfig, clip_norm_in};
@@ -57,6 +58,8 @@ pub struct OffPolicyState {
     pub credit: f32,
     /// Gradient steps taken (the policy delay counts them).
     pub steps: u64,
+    /// The exploration bonus's counts (`setter_td3.novelty`).
+    pub novelty: Option<NoveltyState>,
 }
 
 /// What one update measured.
@@ -115,14 +118,16 @@ impl Learner {
 
     /// The off-policy πS's replay and step counters (`None` without `[setter_td3]`).
     pub fn off_policy_state(&self) -> Option<OffPolicyState> {
-        let replay = self.replay.as_ref()?.state();
-        Some(OffPolicyState { replay, credit: self.td3_credit, steps: self.td3_steps })
+        let r = self.replay.as_ref()?;
+        let novelty = r.novelty().map(Novelty::state);
+        Some(OffPolicyState { replay: r.state(), credit: self.td3_credit, steps: self.td3_steps, novelty })
     }
 
     /// Takes over a saved [`OffPolicyState`]; refuses one that does not fit this agent.
     pub fn restore_off_policy(&mut self, s: OffPolicyState) -> Result<(), String> {
         let replay = self.replay.as_mut().ok_or("it has a TD3 replay, this agent has no [setter_td3]")?;
         replay.restore(s.replay).map_err(|e| e.to_string())?;
+        replay.restore_novelty(s.novelty)?;
         (self.td3_credit, self.td3_steps) = (s.credit, s.steps);
         Ok(())
     }
@@ -130,6 +135,11 @@ impl Learner {
     /// Goal-steps in the off-policy πS's replay (`None` without `[setter_td3]`).
     pub fn replay_len(&self) -> Option<usize> {
         self.replay.as_ref().map(Replay::len)
+    }
+
+    /// Cubes of z the novelty bonus has counted (`None` without `setter_td3.novelty`).
+    pub fn novelty_cubes(&self) -> Option<usize> {
+        self.replay.as_ref()?.novelty().map(Novelty::cubes)
     }
 
     /// What a [`Batcher`](crate::batcher::Batcher) for this learner checks fragments against.

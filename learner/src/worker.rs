@@ -136,7 +136,11 @@ fn checkpoint_of(learner: &Learner, args: &LearnerArgs, wall_s: f64, replay: boo
 fn save_eval_checkpoint(learner: &Learner, args: &LearnerArgs, wall_s: f64) -> Result<u64, LearnerError> {
     let steps = learner.counters.env_steps;
     let p = checkpoint_of(learner, args, wall_s, false).write(&args.run_dir.join("evals"))?;
-    tracing::info!(path = %p.display(), steps, "evaluation checkpoint");
+    match learner.novelty_cubes() {
+        // How far πS's goal-steps have spread (`setter_td3.novelty`), every interval.
+        Some(cubes) => tracing::info!(path = %p.display(), steps, cubes, "evaluation checkpoint"),
+        None => tracing::info!(path = %p.display(), steps, "evaluation checkpoint"),
+    }
     Ok(next_eval_due(args, steps))
 }
 
