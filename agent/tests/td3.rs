@@ -463,6 +463,69 @@ fn the_novelty_bonus_is_beta_over_the_root_of_the_cubes_count() {
     own(&mut off, 0.0);
 }
 
+/// A problem whose answer the bonus alone decides: one state, every goal-step's reward 0, the
+/// replay full of goal-steps that ended at (3, 0) and a few at (−3, 0). With the bonus the
+/// critics must value the place seldom visited above the other by the bonuses' difference, and
+/// f must head for it; without it, the critics value both alike.
+#[test]
+fn the_novelty_bonus_steers_f_to_the_place_seldom_visited() {
+    let heads_for = |novelty: f32| {
+        let cfg = Td3Config { hidden: 32, max_offset: 6.0, batch: 64, novelty, ..Default::default() };
+        let (layout, s) = setter(cfg);
+        let (t, f) = (s.td3.as_ref().unwrap(), *s.offset_net().unwrap());
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+        let mut p = vec![0.0f32; layout.len];
+        s.init(&mut p, &mut rng);
+        let mut replay = Replay::for_td3(t, 3, None);
+        for i in 0..400 {
+            let end = if i % 40 == 0 { [-3.0, 0.0] } else { [3.0, 0.0] };
+            let batch = SetterBatch {
+                steps: StepColumns {
+                    t: 1,
+                    b: 1,
+                    rewards: &[0.0],
+                    terminal: &[1.0],
+                    truncated: &[0.0],
+                    boot: &[0.0],
+                    behaviour_logp: &[0.0],
+                },
+                z: &[0.0; 4],
+                parts: &[1.0; 4],
+                choice: &[],
+                goals: &end,
+                reached: &end,
+            };
+            assert_eq!(replay.push(&s, &batch), 1);
+        }
+        let mut opt = RmsProp::new(RmsPropConfig { learning_rate: 1e-3, ..Default::default() }, layout.len);
+        let (mut ws, mut g) = (Td3Workspace::default(), vec![0.0; layout.len]);
+        let mut u = Vec::new();
+        for step in 0..1500 {
+            let actor = step % 2 == 1;
+            let (mb, noise) = replay.sample(64);
+            u = mb.u[..M].to_vec();
+            g.fill(0.0);
+            t.loss_and_grad(&p, &mb, actor, noise, &mut g, &mut ws);
+            layout.mask_fixed(&mut g);
+            clip_global_norm(&mut g, 40.0, &layout).unwrap();
+            opt.step(&mut p, &g);
+            if actor {
+                t.polyak(&mut p, cfg.tau);
+            }
+        }
+        let mut out = [0.0; K];
+        f.forward(&p, &u, &mut nalgebra::DMatrix::zeros(0, 0), &mut out);
+        let [q1, _] = t.q_values(&p, &[u.clone(), u].concat(), &[-3.0, 0.0, 3.0, 0.0]);
+        (out, q1[0] - q1[1])
+    };
+    // The goal-steps end the episode, so Q is the reward: the bonus's 0.1/√10 − 0.1/√390 = 0.027.
+    let (with, gap) = heads_for(0.1);
+    assert!((gap - 0.027).abs() < 0.008, "Q(−3, 0) − Q(3, 0) = {gap} with the bonus");
+    assert!(with[0] < -1.5, "with the bonus f heads for (−3, 0), seen 10 times in 400: {with:?}");
+    let (_, gap) = heads_for(0.0);
+    assert!(gap.abs() < 0.005, "Q(−3, 0) − Q(3, 0) = {gap} without it");
+}
+
 /// Cubes are floor(z / side) per axis, negative coordinates included.
 #[test]
 fn novelty_cubes_floor_each_coordinate() {
