@@ -4,9 +4,10 @@
 //! n the count of the cube it ended in, at the time it is replayed.
 //!
 //! On a −distance reward πS settles where the straight line to the target stops (AntPush: the
-//! block pushed into the target's corridor; AntFall: beside the block, short of the chasm). The
-//! places beyond, reached only by the detour, are never visited and keep the full bonus; the
-//! ones visited all the time lose theirs.
+//! block pushed into the target's corridor; AntFall: in the chasm beside the block). The places
+//! beyond, reached only by the detour, keep the full bonus until they are reached; the ones
+//! visited all the time lose theirs. Only a place reached at least once brings its bonus to the
+//! critics (docs/RESULTS.md, seventeenth session: on AntPush the block's face was the frontier).
 //!
 //! The counts come from the Ant's own z (its position in the observation), so the bonus uses
 //! only what the protocol gives. They go into checkpoints with the replay.
