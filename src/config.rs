@@ -564,6 +564,7 @@ impl Config {
             ("setter.input_scale", self.setter.input_scale as f64, Positive),
             ("setter.context_scale", self.setter.context_scale as f64, Positive),
             ("task.success_radius", t.success_radius, Distance),
+            ("task.hiro_target_share", t.hiro_target_share, ZeroToOne),
             ("reacher_a3c.gamma", ra.gamma as f64, ZeroToOne),
             ("reacher_a3c.entropy_beta", ra.entropy_beta as f64, Finite),
             ("reacher_a3c.value_coef", ra.value_coef as f64, NonNegative),
@@ -805,6 +806,15 @@ mod tests {
         }
         let nv = Config::parse(text, &["setter_td3.novelty=0.1".into()]).unwrap().setter_td3.unwrap();
         assert_eq!((nv.novelty, nv.novelty_cell), (0.1, 2.0));
+        // A share of HIRO's targets, only beside targets of its own; refused by name otherwise.
+        for bad in ["task.hiro_target_share=-0.1", "task.hiro_target_share=0.5"] {
+            let e = format!("{:#}", Config::parse(text, &[bad.into()]).unwrap_err());
+            assert!(e.contains("task.hiro_target_share"), "{bad}: {e}");
+        }
+        let spread =
+            ["task.target_low=[-8.0, -4.0]", "task.target_high=[20.0, 20.0]", "task.hiro_target_share=0.5"];
+        let c = Config::parse(text, &spread.map(String::from)).unwrap();
+        assert_eq!(c.task.hiro_target_share, 0.5);
         // The height's own bound, on z = x-y-z only.
         let height = ["setter_td3.max_offset_height=0.5".to_string()];
         let c = Config::parse(text, &[&fall[..], &height[..]].concat()).unwrap();

@@ -219,6 +219,57 @@ fn a_target_task_needs_one_of_hiros_arenas_and_consistent_targets() {
     assert!(err.contains("above target_high"), "{err}");
 }
 
+#[test]
+fn a_share_of_spread_training_targets_stays_on_hiros() {
+    // AntPush trained on targets spread over the arena, half of its episodes on HIRO's (0, 19).
+    let spread = TaskConfig {
+        kind: TaskKind::Target,
+        target_low: Some(vec![-16.0, -4.0]),
+        target_high: Some(vec![16.0, 20.0]),
+        ..Default::default()
+    };
+    let targets = |cfg: &TaskConfig| {
+        let mut t = Target::new(ant(Maze::Push), BodyKind::AntPush, cfg, 500).unwrap();
+        (0..400u64)
+            .map(|seed| {
+                t.reset(seed);
+                t.target().to_vec()
+            })
+            .collect::<Vec<_>>()
+    };
+    let hiro = |g: &Vec<f64>| g == &[0.0, 19.0];
+    let mixed = TaskConfig { hiro_target_share: 0.5, ..spread.clone() };
+    let (without, with) = (targets(&spread), targets(&mixed));
+    assert_eq!(without.iter().filter(|g| hiro(g)).count(), 0, "without the share: none on HIRO's");
+    let on = with.iter().filter(|g| hiro(g)).count();
+    assert!((160..=240).contains(&on), "half of 400 on HIRO's target, not {on}");
+    let inside = |g: &Vec<f64>| (-16.0..16.0).contains(&g[0]) && (-4.0..20.0).contains(&g[1]);
+    assert!(with.iter().filter(|g| !hiro(g)).all(inside), "the rest from the spread box");
+    assert_eq!(with, targets(&mixed), "a function of the seed");
+    let all = TaskConfig { hiro_target_share: 1.0, ..spread.clone() };
+    assert!(targets(&all).iter().all(hiro), "share 1: the protocol's targets alone");
+    let mut e =
+        Target::new(ant(Maze::Push), BodyKind::AntPush, &TaskConfig { evaluation: true, ..mixed }, 500)
+            .unwrap();
+    e.reset(3);
+    assert_eq!(e.target(), &[0.0, 19.0], "evaluation keeps HIRO's target");
+
+    let of =
+        |cfg: TaskConfig| goalrl_actor::task::Targets::of(BodyKind::AntPush, &cfg).unwrap_err().to_string();
+    let err = of(TaskConfig { hiro_target_share: 1.5, ..spread.clone() });
+    assert!(err.contains("task.hiro_target_share: must be in [0, 1]"), "{err}");
+    let err = of(TaskConfig { hiro_target_share: 0.5, kind: TaskKind::Target, ..Default::default() });
+    assert!(err.contains("task.hiro_target_share") && err.contains("target_low"), "{err}");
+    let err = of(TaskConfig {
+        hiro_target_share: 0.5,
+        target_low: Some(vec![-16.0, -4.0, 0.0]),
+        target_high: Some(vec![16.0, 20.0, 1.0]),
+        eval_target: Some(vec![0.0, 19.0, 0.5]),
+        ..spread
+    });
+    assert!(err.contains("HIRO's targets have 2 values"), "{err}");
+}
+
 /// πS fragment bodies and finished episodes of a rollout.
 struct Collect {
     layout: goalrl_protocol::SetterLayout,

@@ -71,6 +71,10 @@ pub struct TaskConfig {
     pub target_high: Option<Vec<f64>>,
     /// Target: the evaluation target (default HIRO's).
     pub eval_target: Option<Vec<f64>>,
+    /// Target: the share of training episodes that take HIRO's own training targets when
+    /// `target_low`/`target_high` change them (a curriculum that keeps the protocol's task in
+    /// the mix; not in HIRO). 0: every episode takes [target_low, target_high].
+    pub hiro_target_share: f64,
     /// Target: an episode succeeds when it ends within this distance of the target (HIRO: 5).
     pub success_radius: f64,
     /// Target: episodes take the evaluation target (`goalrl eval` sets it; not a key).
@@ -98,6 +102,7 @@ impl Default for TaskConfig {
             target_low: None,
             target_high: None,
             eval_target: None,
+            hiro_target_share: 0.0,
             success_radius: 5.0,
             evaluation: false,
         }

@@ -5,7 +5,9 @@
 //! success when that distance is under 5 after the episode's last step.
 //!
 //! Targets: AntMaze trains on targets uniform over [−4, 20]² and is evaluated on (0, 16); AntPush
-//! trains and is evaluated on (0, 19), AntFall on (0, 27, 4.5).
+//! trains and is evaluated on (0, 19), AntFall on (0, 27, 4.5). `[task]` may spread the
+//! training targets (`target_low`, `target_high`) and keep a share of episodes on HIRO's
+//! (`hiro_target_share`): curricula, not the protocol.
 //!
 //! Observation: the body's (qpos[..15] ⧺ qvel[..14]) ⧺ t·0.001 ⧺ the target (HIRO gives its
 //! agents the target as context; [`Task::context`] hands it to πS alone).
@@ -26,17 +28,30 @@ pub struct Targets {
     pub high: Vec<f64>,
     /// The evaluation target.
     pub eval: Vec<f64>,
+    /// HIRO's training targets, and the share of training episodes that take them instead of
+    /// [low, high] (`task.hiro_target_share`).
+    pub hiro_low: Vec<f64>,
+    pub hiro_high: Vec<f64>,
+    pub hiro_share: f64,
 }
 
 impl Targets {
     /// HIRO's targets for `maze`.
     pub fn hiro(maze: Maze) -> Self {
-        let point = |p: &[f64]| Self { low: p.to_vec(), high: p.to_vec(), eval: p.to_vec() };
-        match maze {
-            Maze::Maze => Self { low: vec![-4.0, -4.0], high: vec![20.0, 20.0], eval: vec![0.0, 16.0] },
-            Maze::Push => point(&[0.0, 19.0]),
-            Maze::Fall => point(&[0.0, 27.0, 4.5]),
-        }
+        let (low, high, eval) = match maze {
+            Maze::Maze => (vec![-4.0, -4.0], vec![20.0, 20.0], vec![0.0, 16.0]),
+            Maze::Push => (vec![0.0, 19.0], vec![0.0, 19.0], vec![0.0, 19.0]),
+            Maze::Fall => (vec![0.0, 27.0, 4.5], vec![0.0, 27.0, 4.5], vec![0.0, 27.0, 4.5]),
+        };
+        Self { hiro_low: low.clone(), hiro_high: high.clone(), low, high, eval, hiro_share: 0.0 }
+    }
+
+    /// A training target for the episode of `rng`.
+    fn draw(&self, rng: &mut impl Rng) -> Vec<f64> {
+        // The share's coin only when there is one, so that without it the targets are the old ones.
+        let hiro = self.hiro_share > 0.0 && rng.random::<f64>() < self.hiro_share;
+        let (low, high) = if hiro { (&self.hiro_low, &self.hiro_high) } else { (&self.low, &self.high) };
+        low.iter().zip(high).map(|(&l, &h)| if l < h { rng.random_range(l..h) } else { l }).collect()
     }
 
     /// The targets a config gives `body`: HIRO's, with `[task]`'s overrides.
@@ -71,6 +86,22 @@ impl Targets {
         }
         if t.low.iter().zip(&t.high).any(|(l, h)| l > h) {
             return bad("target_low", format!("{:?} is above target_high {:?}", t.low, t.high));
+        }
+        t.hiro_share = cfg.hiro_target_share;
+        if !(0.0..=1.0).contains(&t.hiro_share) {
+            return bad("hiro_target_share", format!("must be in [0, 1], not {}", t.hiro_share));
+        }
+        if t.hiro_share > 0.0 && cfg.target_low.is_none() && cfg.target_high.is_none() {
+            return bad(
+                "hiro_target_share",
+                "mixes HIRO's training targets with target_low/target_high's: set those too".into(),
+            );
+        }
+        if t.hiro_share > 0.0 && t.hiro_low.len() != dims {
+            return bad(
+                "hiro_target_share",
+                format!("HIRO's targets have {} values, these {dims}", t.hiro_low.len()),
+            );
         }
         Ok(t)
     }
@@ -140,12 +171,7 @@ impl<E: Body> Task for Target<E> {
     fn reset(&mut self, seed: u64) {
         self.body.reset(seed);
         let t = &self.targets;
-        self.target = if self.evaluation {
-            t.eval.clone()
-        } else {
-            let mut rng = task_rng(seed);
-            t.low.iter().zip(&t.high).map(|(&l, &h)| if l < h { rng.random_range(l..h) } else { l }).collect()
-        };
+        self.target = if self.evaluation { t.eval.clone() } else { t.draw(&mut task_rng(seed)) };
         self.stats = EpisodeCounters::default();
         self.refresh_obs();
     }
