@@ -294,6 +294,28 @@ impl Range {
     }
 }
 
+/// The off-policy πS's numeric settings and their ranges ([`Config::check_ranges`]).
+fn td3_ranges(t: &Td3Config) -> [(&'static str, f64, Range); 15] {
+    use Range::*;
+    [
+        ("setter_td3.updates_per_goal", t.updates_per_goal as f64, Positive),
+        ("setter_td3.gamma", t.gamma as f64, ZeroToOne),
+        ("setter_td3.tau", t.tau as f64, PositiveUpToOne),
+        ("setter_td3.target_noise", t.target_noise as f64, NonNegative),
+        ("setter_td3.noise_clip", t.noise_clip as f64, NonNegative),
+        ("setter_td3.max_offset", t.max_offset as f64, Distance),
+        ("setter_td3.max_offset_height", t.max_offset_height as f64, NonNegative),
+        ("setter_td3.learning_rate", t.learning_rate as f64, PositiveUpToOne),
+        ("setter_td3.actor_learning_rate", t.actor_learning_rate as f64, ZeroToOne),
+        ("setter_td3.relabel", t.relabel as f64, ZeroToOne),
+        ("setter_td3.achieved_offsets", t.achieved_offsets as f64, ZeroToOne),
+        ("setter_td3.preact_penalty", t.preact_penalty as f64, NonNegative),
+        ("setter_td3.huber_delta", t.huber_delta as f64, NonNegative),
+        ("setter_td3.novelty", t.novelty as f64, NonNegative),
+        ("setter_td3.novelty_cell", t.novelty_cell as f64, Distance),
+    ]
+}
+
 fn positive(x: f32) -> bool {
     x > 0.0 && x.is_finite()
 }
@@ -592,21 +614,7 @@ impl Config {
             checks.push(("run.max_minutes", m, Minutes));
         }
         if let Some(t) = &self.setter_td3 {
-            checks.push(("setter_td3.updates_per_goal", t.updates_per_goal as f64, Positive));
-            checks.push(("setter_td3.gamma", t.gamma as f64, ZeroToOne));
-            checks.push(("setter_td3.tau", t.tau as f64, PositiveUpToOne));
-            checks.push(("setter_td3.target_noise", t.target_noise as f64, NonNegative));
-            checks.push(("setter_td3.noise_clip", t.noise_clip as f64, NonNegative));
-            checks.push(("setter_td3.max_offset", t.max_offset as f64, Distance));
-            checks.push(("setter_td3.max_offset_height", t.max_offset_height as f64, NonNegative));
-            checks.push(("setter_td3.learning_rate", t.learning_rate as f64, PositiveUpToOne));
-            checks.push(("setter_td3.actor_learning_rate", t.actor_learning_rate as f64, ZeroToOne));
-            checks.push(("setter_td3.relabel", t.relabel as f64, ZeroToOne));
-            checks.push(("setter_td3.achieved_offsets", t.achieved_offsets as f64, ZeroToOne));
-            checks.push(("setter_td3.preact_penalty", t.preact_penalty as f64, NonNegative));
-            checks.push(("setter_td3.huber_delta", t.huber_delta as f64, NonNegative));
-            checks.push(("setter_td3.novelty", t.novelty as f64, NonNegative));
-            checks.push(("setter_td3.novelty_cell", t.novelty_cell as f64, Distance));
+            checks.extend(td3_ranges(t));
             if t.greedy_grid == 1 || t.greedy_grid > 101 {
                 bail!("setter_td3.greedy_grid = {} is out of range: 0 (off) or 2 to 101", t.greedy_grid);
             }
