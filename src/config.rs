@@ -53,6 +53,10 @@ pub struct AgentSection {
     /// HIRO's do (a goal every 10 steps): a waypoint set next to the body would otherwise be
     /// "reached" at once and replaced every step.
     pub end_goals_when_reached: bool,
+    /// Not in the thesis (off): πR sees 0 for a maze Ant's torso x, y, the first two values of
+    /// its observation, as HIRO's low level does under its 15-d goals (efficient-hrl
+    /// `hiro_orig.gin`'s ZERO_OBS): its goal input g − z already says where to go.
+    pub reacher_hides_position: bool,
 }
 
 impl Default for AgentSection {
@@ -68,6 +72,7 @@ impl Default for AgentSection {
             survival_bonus: false,
             control_cost_scale: 1.0,
             end_goals_when_reached: true,
+            reacher_hides_position: false,
         }
     }
 }
@@ -463,6 +468,15 @@ impl Config {
         if self.agent.g_max == Some(0) {
             bail!("agent.g_max must be at least 1");
         }
+        if self.agent.reacher_hides_position
+            && (self.agent.kind != AgentKind::Hierarchical
+                || self.body.kind.maze().is_none()
+                || self.agent.embedding == Embedding::Attention)
+        {
+            bail!(
+                "agent.reacher_hides_position zeroes x, y at the head of a maze Ant's observation for πR: it needs agent.kind = \"hierarchical\", a fixed agent.embedding and body.kind = \"ant_maze\", \"ant_push\" or \"ant_fall\""
+            );
+        }
         if self.agent.kind == AgentKind::Hierarchical {
             self.validate_hierarchical()?;
         }
@@ -484,21 +498,34 @@ impl Config {
                 bail!("{key} must be at least 1");
             }
         }
-        if t.max_offset_height > 0.0 && self.agent.embedding != Embedding::PositionHeight {
+        let height = self.agent.embedding.reads_maze_observation();
+        if t.max_offset_height > 0.0 && !height {
             bail!(
-                "setter_td3.max_offset_height bounds the height of z = x-y-z: it needs agent.embedding = \"position_height\""
+                "setter_td3.max_offset_height bounds the height of z = x-y-z: it needs agent.embedding = \"position_height\" or \"qpos\""
+            );
+        }
+        if self.agent.embedding == Embedding::Qpos && t.max_offset_height == 0.0 {
+            // Axes 3-14 take HIRO's own bounds (agent/src/setter.rs QPOS_BOUNDS); the height's
+            // default, max_offset, would be twenty times HIRO's.
+            bail!(
+                "agent.embedding = \"qpos\" needs setter_td3.max_offset_height, the height's bound (HIRO's 15-d goals: 0.5)"
             );
         }
         if t.relabel > 0.0 {
             // Hindsight targets recompute the target task's reward −‖z − target‖ from where each
             // goal-step began and ended, so goals must last exactly g_max steps, and the target
-            // must be a point of z's space: x-y for AntMaze and AntPush (a maze Ant's position is
-            // x-y), x-y-z (agent.embedding = "position_height") for AntFall.
-            let target_in_z = self.task.kind == TaskKind::Target
-                && self.task.context_dim(self.body.kind) == self.agent.embedding.dim(2);
+            // must be a point in the space of z's first axes: x-y for AntMaze and AntPush (a maze
+            // Ant's position is x-y), x-y-z for AntFall (z = x-y-z or qpos[:15]).
+            let leading = match self.agent.embedding {
+                Embedding::Position => 2,
+                _ if height => 3,
+                _ => 0,
+            };
+            let c = self.task.context_dim(self.body.kind);
+            let target_in_z = self.task.kind == TaskKind::Target && (1..=leading).contains(&c);
             if !target_in_z || self.agent.end_goals_when_reached {
                 bail!(
-                    "setter_td3.relabel: hindsight targets need a target task whose target is in z's space (body.kind = \"ant_maze\" or \"ant_push\" with agent.embedding = \"position\"; \"ant_fall\" with \"position_height\") and agent.end_goals_when_reached = false"
+                    "setter_td3.relabel: hindsight targets need a target task whose target is in the space of z's first axes (body.kind = \"ant_maze\" or \"ant_push\"; \"ant_fall\" with agent.embedding = \"position_height\" or \"qpos\") and agent.end_goals_when_reached = false"
                 );
             }
         }
@@ -546,9 +573,9 @@ impl Config {
                     "agent.embedding = \"position\" is for random goals, or for setter.kind = \"mlp\" (waypoints from the task's context)"
                 )
             }
-            Embedding::PositionHeight if self.setter.kind != SetterKind::Mlp => {
+            Embedding::PositionHeight | Embedding::Qpos if self.setter.kind != SetterKind::Mlp => {
                 bail!(
-                    "agent.embedding = \"position_height\" is for setter.kind = \"mlp\" (waypoints from the task's context)"
+                    "agent.embedding = \"position_height\" or \"qpos\" is for setter.kind = \"mlp\" (waypoints from the task's context)"
                 )
             }
             Embedding::ClosestApple
@@ -647,7 +674,7 @@ impl Config {
     /// φ for a task of the given sizes: [`Config::phi`], and with `setter.sees_observation`
     /// the task's observation up to its context (which ends it) behind the context.
     fn phi_for(&self, task: &TaskSpec) -> Result<Phi> {
-        let phi = self.phi()?;
+        let phi = self.phi()?.hiding_position(self.agent.reacher_hides_position);
         Ok(match self.setter.sees_observation {
             true => phi.with_observation(task.obs_dim - self.task.context_dim(self.body.kind)),
             false => phi,
@@ -709,6 +736,7 @@ impl Config {
             seed: self.run.seed,
             relabel: self.setter_td3.filter(|t| t.relabel > 0.0).map(|t| Relabel {
                 share: t.relabel,
+                target_dim: self.task.context_dim(self.body.kind),
                 steps: self.g_max(),
                 reward_scale: self.agent.setter_reward_scale,
                 context_scale: self.setter.context_scale,
@@ -774,14 +802,15 @@ mod tests {
         assert_eq!(Config::parse(text, &[]).unwrap().learner().relabel, None);
         let on = ["setter_td3.relabel=0.5".to_string()];
         let c = Config::parse(text, &on).unwrap();
-        let want =
-            Relabel { share: 0.5, steps: 10, reward_scale: 0.01, context_scale: c.setter.context_scale };
+        let want = Relabel {
+            share: 0.5,
+            target_dim: 2,
+            steps: 10,
+            reward_scale: 0.01,
+            context_scale: c.setter.context_scale,
+        };
         assert_eq!(c.learner().relabel, Some(want));
-        for bad in [
-            &["body.kind=\"ant_fall\""][..],
-            &["agent.embedding=\"position_height\""],
-            &["agent.end_goals_when_reached=true"],
-        ] {
+        for bad in [&["body.kind=\"ant_fall\""][..], &["agent.end_goals_when_reached=true"]] {
             let sets: Vec<String> =
                 [&on[..], &bad.iter().map(|b| b.to_string()).collect::<Vec<_>>()].concat();
             let e = format!("{:#}", Config::parse(text, &sets).unwrap_err());
@@ -789,7 +818,26 @@ mod tests {
         }
         let fall = ["body.kind=\"ant_fall\"".to_string(), "agent.embedding=\"position_height\"".into()];
         let c = Config::parse(text, &[&on[..], &fall[..]].concat()).unwrap();
-        assert_eq!(c.learner().relabel, Some(want), "AntFall's x-y-z target in z = x-y-z");
+        assert_eq!(
+            c.learner().relabel,
+            Some(Relabel { target_dim: 3, ..want }),
+            "AntFall's x-y-z target in z = x-y-z"
+        );
+        // AntMaze's x-y target is z's first two axes under x-y-z too; AntFall's x-y-z the
+        // first three of qpos[:15], whose height needs its own bound.
+        let height = ["agent.embedding=\"position_height\"".to_string()];
+        let c = Config::parse(text, &[&on[..], &height[..]].concat()).unwrap();
+        assert_eq!(c.learner().relabel, Some(Relabel { target_dim: 2, ..want }));
+        let qpos = ["body.kind=\"ant_fall\"".to_string(), "agent.embedding=\"qpos\"".into()];
+        let e = format!("{:#}", Config::parse(text, &qpos).unwrap_err());
+        assert!(e.contains("qpos") && e.contains("setter_td3.max_offset_height"), "{e}");
+        let qpos = [&on[..], &qpos[..], &["setter_td3.max_offset_height=0.5".to_string()]].concat();
+        let c = Config::parse(text, &qpos).unwrap();
+        assert_eq!(
+            c.learner().relabel,
+            Some(Relabel { target_dim: 3, ..want }),
+            "AntFall's x-y-z in qpos[:15]'s first three"
+        );
         // Elsewhere x, y, z are not the observation's first values.
         let gather =
             std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/ant_gather_hiro_mlp.toml"))
@@ -829,6 +877,11 @@ mod tests {
         assert_eq!(c.setter_td3.unwrap().height_bound(), 0.5);
         let e = format!("{:#}", Config::parse(text, &height).unwrap_err());
         assert!(e.contains("setter_td3.max_offset_height") && e.contains("position_height"), "{e}");
+        // HIRO's ZERO_OBS, on a maze Ant only.
+        let hide = "agent.reacher_hides_position=true".to_string();
+        assert!(Config::parse(text, &[hide.clone()]).unwrap().agent.reacher_hides_position);
+        let e = format!("{:#}", Config::parse(&gather, &[hide]).unwrap_err());
+        assert!(e.contains("agent.reacher_hides_position"), "{e}");
     }
 
     /// `setter.sees_observation` widens the MLP πS's context from AntMaze's target to the

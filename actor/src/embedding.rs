@@ -29,6 +29,10 @@ pub enum Embedding {
     /// A maze Ant's torso x, y and height: the first three values of its observation, with
     /// which HIRO's goal space begins (AntFall's target is in x-y-z).
     PositionHeight,
+    /// A maze Ant's qpos[:15], the first fifteen values of its observation (torso x, y, z,
+    /// its quaternion, the eight joints): HIRO's own goal space (efficient-hrl's
+    /// `hiro_orig.gin`, 15-d subgoals), of which x-y is the "xy" variant.
+    Qpos,
     /// The closest uncollected apple relative to the agent.
     ClosestApple,
     /// Learned: attention over the parts of the state ([attention] section).
@@ -38,14 +42,23 @@ pub enum Embedding {
 /// Values per part of the learned embedding: every part is a point in the plane.
 pub const PART_DIM: usize = 2;
 
+/// Dimensions of z under [`Embedding::Qpos`].
+pub const QPOS_DIM: usize = 15;
+
 impl Embedding {
     /// Dimensions of z for a body whose position has `pos_dim` values.
     pub fn dim(self, pos_dim: usize) -> usize {
         match self {
             Embedding::Position => pos_dim,
             Embedding::PositionHeight => 3,
+            Embedding::Qpos => QPOS_DIM,
             Embedding::ClosestApple | Embedding::Attention => PART_DIM,
         }
+    }
+
+    /// Whether z is the first values of a maze Ant's observation (x, y, then more).
+    pub fn reads_maze_observation(self) -> bool {
+        matches!(self, Embedding::PositionHeight | Embedding::Qpos)
     }
 }
 
@@ -215,13 +228,16 @@ pub struct Phi {
     context: usize,
     /// Values of the task's observation πS sees after the context (`setter.sees_observation`).
     observation: usize,
+    /// πR sees 0 for the first two values of its body observation, a maze Ant's x, y
+    /// (`agent.reacher_hides_position`).
+    hides_position: bool,
 }
 
 impl Phi {
     /// A fixed embedding (position or closest apple).
     pub fn fixed(embedding: Embedding) -> Self {
         assert_ne!(embedding, Embedding::Attention, "a learned embedding needs its input: Phi::new");
-        Self { embedding, attention: None, context: 0, observation: 0 }
+        Self { embedding, attention: None, context: 0, observation: 0, hides_position: false }
     }
 
     /// The same φ, with πS also given the task's `context` values (MLP πS; fixed φ only).
@@ -235,6 +251,13 @@ impl Phi {
     pub fn with_observation(self, observation: usize) -> Self {
         assert!(self.attention.is_none() || observation == 0, "a learned embedding carries its own input");
         Self { observation, ..self }
+    }
+
+    /// The same φ, with πR seeing 0 for its body observation's first two values (a maze Ant's
+    /// x, y: HIRO's `ZERO_OBS` for its low level under 15-d goals; fixed φ only).
+    pub fn hiding_position(self, hides_position: bool) -> Self {
+        assert!(self.attention.is_none() || !hides_position, "a learned embedding scales the body itself");
+        Self { hides_position, ..self }
     }
 
     /// Values πS sees beside z: the task's context, then any of its observation.
@@ -270,12 +293,13 @@ impl Phi {
             }
             (_, None) => None,
         };
-        if embedding == Embedding::PositionHeight && body.maze().is_none() {
+        if embedding.reads_maze_observation() && body.maze().is_none() {
+            let name = if embedding == Embedding::Qpos { "qpos" } else { "position_height" };
             return Err(EnvError::Config(format!(
-                "agent.embedding = \"position_height\" reads x, y, z from a maze Ant's observation: body.kind = \"ant_maze\", \"ant_push\" or \"ant_fall\", not {body:?}"
+                "agent.embedding = \"{name}\" reads the first values of a maze Ant's observation (x, y, z, …): body.kind = \"ant_maze\", \"ant_push\" or \"ant_fall\", not {body:?}"
             )));
         }
-        Ok(Self { embedding, attention, context: 0, observation: 0 })
+        Ok(Self { embedding, attention, context: 0, observation: 0, hides_position: false })
     }
 
     pub fn attention(&self) -> Option<&AttentionInput> {
@@ -315,8 +339,12 @@ impl Phi {
         }
     }
 
-    /// The scale of each body observation value in πR's input (1 for a fixed embedding).
+    /// The scale of each body observation value in πR's input (1 for a fixed embedding; 0 for
+    /// a hidden position).
     pub fn body_scale(&self, i: usize) -> f32 {
+        if self.hides_position && i < 2 {
+            return 0.0;
+        }
         self.attention.as_ref().and_then(|a| a.body_scales.get(i).copied()).unwrap_or(1.0)
     }
 
@@ -337,8 +365,8 @@ impl Phi {
                     *zi = *p as f32;
                 }
             }
-            (Embedding::PositionHeight, _) => {
-                for (zi, p) in z.iter_mut().zip(&task.body().observation()[..3]) {
+            (Embedding::PositionHeight | Embedding::Qpos, _) => {
+                for (zi, p) in z.iter_mut().zip(&task.body().observation()[..self.embedding.dim(2)]) {
                     *zi = *p as f32;
                 }
             }

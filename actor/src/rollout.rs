@@ -499,7 +499,8 @@ impl Rollout {
         let pos = task.body().position().to_vec();
         let goal_world = match (self.source_of(0), self.cfg.phi.embedding) {
             (GoalSource::Flat, _) => None,
-            (GoalSource::Task, _) | (_, Embedding::Position | Embedding::PositionHeight) => {
+            (GoalSource::Task, _)
+            | (_, Embedding::Position | Embedding::PositionHeight | Embedding::Qpos) => {
                 Some(slot.goal.iter().map(|&g| g as f64).collect())
             }
             // z = apple − position, so the goal z = g is reached at apple − g.

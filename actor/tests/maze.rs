@@ -295,21 +295,22 @@ impl goalrl_actor::rollout::Sink for Collect {
 /// long, every one "reached" at once (threshold 100). Returns ([goals set, goals reached] in
 /// the episode, the πS fragments written).
 fn maze_episode(end_goals_when_reached: bool) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout) {
-    let (goals, frags, sl, _) =
-        maze_episode_in(Maze::Maze, Embedding::Position, end_goals_when_reached, 1.0, 0);
+    let (goals, frags, sl, ..) =
+        maze_episode_in(Maze::Maze, Phi::fixed(Embedding::Position), end_goals_when_reached, 1.0, 0);
     (goals, frags, sl)
 }
 
-/// [`maze_episode`] in `maze` with z = φ(s) of `embedding`, c_t's costs scaled by
+/// [`maze_episode`] in `maze` with z = φ(s) of `phi`, c_t's costs scaled by
 /// `control_cost_scale` and πS seeing `observation` values of the observation after the
-/// target (`setter.sees_observation`); also returns πR's rewards.
+/// target (`setter.sees_observation`); also returns πR's rewards and Σ|x| + |y| over the
+/// first two values of πR's inputs.
 fn maze_episode_in(
     maze: Maze,
-    embedding: Embedding,
+    phi: Phi,
     end_goals_when_reached: bool,
     control_cost_scale: f32,
     observation: usize,
-) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout, Vec<f32>) {
+) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout, Vec<f32>, f32) {
     use goalrl_actor::rollout::{Rollout, RolloutConfig};
     use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
     use goalrl_agent::setter::{SetterConfig, SetterKind};
@@ -322,7 +323,7 @@ fn maze_episode_in(
         reacher_extra_dim: 0,
         task_obs_dim: spec.obs_dim,
         act_dim: 8,
-        goal_dim: embedding.dim(2),
+        goal_dim: phi.embedding.dim(2),
         context_dim: context + observation,
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
         setter: SetterConfig { kind: SetterKind::Mlp, hidden: 8, ..Default::default() },
@@ -343,7 +344,7 @@ fn maze_episode_in(
         end_goals_when_reached,
         warmup_updates: 0,
         warmup_var: 0.0,
-        phi: Phi::fixed(embedding).with_context(context).with_observation(observation),
+        phi: phi.with_context(context).with_observation(observation),
     };
     let p = agent.init_params(1);
     let mut ro = Rollout::new(agent, cfg, tasks, 0, 3);
@@ -353,11 +354,13 @@ fn maze_episode_in(
     let mut sink =
         Collect { layout: sl, filling: vec![vec![f32::NAN; sl.len()]], done: vec![], episodes: vec![] };
     ro.start(&p, 0, &mut sink);
-    let mut rewards = vec![];
+    let (mut rewards, mut xy) = (vec![], 0.0f32);
     while sink.episodes.is_empty() {
         let mut body = vec![0.0f32; rl.len()];
         ro.fragment(&p, 0, &mut [body.as_mut_slice()], &mut sink);
-        rewards.extend_from_slice(rl.fields(&body).rewards);
+        let f = rl.fields(&body);
+        rewards.extend_from_slice(f.rewards);
+        xy += f.inputs.chunks(rl.n_in).map(|c| c[0].abs() + c[1].abs()).sum::<f32>();
     }
     // The trace keeps where the episode left the blocks (2 slide joints per block; none in AntMaze).
     let t = ro.trace.as_ref().unwrap();
@@ -378,14 +381,14 @@ fn maze_episode_in(
     let e = &sink.episodes[0];
     let shift = goalrl_actor::body::maze::block_shift(&t.blocks_end) as f32;
     assert_eq!(e.block_shift, shift, "the episode reports where it left the blocks");
-    ([e.goals_set, e.goals_reached], sink.done, sl, rewards)
+    ([e.goals_set, e.goals_reached], sink.done, sl, rewards, xy)
 }
 
 /// `agent.control_cost_scale`: πR's reward is progress + scale × the Ant's costs, the same
 /// episode otherwise (the policy's noise does not depend on the reward).
 #[test]
 fn the_control_cost_scale_scales_only_the_reachers_costs() {
-    let r = |scale| maze_episode_in(Maze::Maze, Embedding::Position, false, scale, 0).3;
+    let r = |scale| maze_episode_in(Maze::Maze, Phi::fixed(Embedding::Position), false, scale, 0).3;
     let (full, none, half) = (r(1.0), r(0.0), r(0.5));
     assert_eq!(full.len(), 500);
     for t in 0..500 {
@@ -422,7 +425,7 @@ fn the_mlp_setter_sees_the_target_and_hiros_goals_last_their_horizon() {
 /// values as they stood when it was set (qpos[:15] ⧺ qvel[:14] ⧺ t·0.001: x-y is z, t the step).
 #[test]
 fn the_mlp_setter_can_see_the_whole_observation() {
-    let (_, frags, sl, _) = maze_episode_in(Maze::Maze, Embedding::Position, false, 1.0, 30);
+    let (_, frags, sl, ..) = maze_episode_in(Maze::Maze, Phi::fixed(Embedding::Position), false, 1.0, 30);
     assert_eq!(sl.parts_len, 32);
     let mut seen = 0;
     for (i, f) in frags.iter().enumerate() {
@@ -445,31 +448,53 @@ fn the_mlp_setter_can_see_the_whole_observation() {
     assert_eq!(seen, 50);
 }
 
+/// `agent.reacher_hides_position` (HIRO's ZERO_OBS under 15-d goals): over a whole AntFall
+/// episode πR's inputs hold 0 where the Ant's x, y are, and the same episode without it shows
+/// them; z = qpos[:15] gives πR a 15-d goal input.
+#[test]
+fn the_reacher_can_be_kept_from_seeing_the_ants_x_y() {
+    let qpos = Phi::fixed(Embedding::Qpos);
+    let (_, _, sl, _, seen) = maze_episode_in(Maze::Fall, qpos.clone(), false, 1.0, 0);
+    assert_eq!(sl.k, 15);
+    assert!(seen > 1.0, "x, y in πR's inputs: Σ {seen}");
+    let (_, _, _, _, hidden) = maze_episode_in(Maze::Fall, qpos.hiding_position(true), false, 1.0, 0);
+    assert_eq!(hidden, 0.0);
+}
+
 /// The off-policy πS's hindsight targets recompute a goal-step's reward from its two ends
 /// alone (`Relabel::reward`, a straight path between them). On a real AntMaze episode (z = x-y)
-/// and a real AntFall one (z = x-y-z, its target's space), under the episode's own target, that
-/// recomputation is the reward the actor summed step by step.
+/// and real AntFall ones (z = x-y-z, its target's space; z = qpos[:15], whose first three are
+/// the target's), under the episode's own target, that recomputation is the reward the actor
+/// summed step by step.
 #[test]
 fn hindsight_rewards_from_a_goal_steps_ends_match_the_summed_rewards() {
     use goalrl_agent::replay::Relabel;
-    for (maze, embedding, k) in
-        [(Maze::Maze, Embedding::Position, 2), (Maze::Fall, Embedding::PositionHeight, 3)]
-    {
-        let (_, frags, sl, _) = maze_episode_in(maze, embedding, false, 1.0, 0);
-        assert_eq!((sl.k, sl.parts_len), (k, k), "{maze:?}: z and the target in one space");
-        if k == 3 {
+    for (maze, embedding, k, c) in [
+        (Maze::Maze, Embedding::Position, 2, 2),
+        (Maze::Fall, Embedding::PositionHeight, 3, 3),
+        (Maze::Fall, Embedding::Qpos, 15, 3),
+    ] {
+        let (_, frags, sl, ..) = maze_episode_in(maze, Phi::fixed(embedding), false, 1.0, 0);
+        assert_eq!((sl.k, sl.parts_len), (k, c), "{maze:?}: z, and the target in its first axes");
+        if k >= 3 {
             // The episode starts at the origin with the torso 0.75 above AntFall's platform (4 up).
-            let z0 = &sl.fields(&frags[0]).z[..3];
+            let z0 = &sl.fields(&frags[0]).z[..k];
             assert!(z0[0].abs() < 0.2 && z0[1].abs() < 0.2 && (4.5..5.0).contains(&z0[2]), "{z0:?}");
+            if k == 15 {
+                // qpos[3..7], the torso's quaternion (a unit one plus the reset's U(±0.1) noise,
+                // which MuJoCo normalises at the first step); the joints within their ranges.
+                let q: f32 = z0[3..7].iter().map(|q| q * q).sum();
+                assert!((0.75..1.3).contains(&q) && z0[7..].iter().all(|j| j.abs() < 1.8), "{z0:?}");
+            }
         }
-        let rl = Relabel { share: 1.0, steps: 10, reward_scale: 0.01, context_scale: 1.0 };
+        let rl = Relabel { target_dim: c, share: 1.0, steps: 10, reward_scale: 0.01, context_scale: 1.0 };
         let (mut worst, mut steps) = (0.0f32, 0);
         for f in &frags {
             let f = sl.fields(f);
             for t in 0..sl.t {
-                let at = |v: &[f32]| v[t * k..(t + 1) * k].to_vec();
-                let (z, target) = (at(f.z), at(f.parts));
-                let got = rl.reward(&z, &at(f.reached), &target);
+                let at = |v: &[f32], w: usize| v[t * w..(t + 1) * w].to_vec();
+                let (z, target) = (at(f.z, k), at(f.parts, c));
+                let got = rl.reward(&z, &at(f.reached, k), &target);
                 let want = f.rewards[t];
                 assert!(want < 0.0, "−distance per step, scaled: {want}");
                 worst = worst.max(((got - want) / want).abs());

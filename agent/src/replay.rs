@@ -22,12 +22,14 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
-/// Hindsight targets for a target task whose context is a target in z's own space and whose
-/// per-step reward is −‖z − target‖.
+/// Hindsight targets for a target task whose context is a target in the space of z's first
+/// axes and whose per-step reward is −‖z − target‖ over those axes.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Relabel {
     /// The share of each minibatch replayed under another target.
     pub share: f32,
+    /// The target's dimensions: z's first ones (all of z = x-y or x-y-z; 2 or 3 of a 15-d z).
+    pub target_dim: usize,
     /// Env steps per goal-step (g_max, for goals that end by time alone).
     pub steps: usize,
     /// πS's reward scale (`agent.setter_reward_scale`).
@@ -37,9 +39,10 @@ pub struct Relabel {
 }
 
 impl Relabel {
-    /// The goal-step's reward under `target`: −scale·Σₜ ‖zₜ − target‖ over its steps t = 1..n,
-    /// zₜ on the straight line from z (where it began) to `reached` (the actors record only a
-    /// goal-step's ends; actor/tests/maze.rs measures the error on a real episode).
+    /// The goal-step's reward under `target`: −scale·Σₜ ‖zₜ − target‖ over its steps t = 1..n
+    /// and the target's axes (z's first ones: `z` and `reached` may be longer), zₜ on the
+    /// straight line from z (where it began) to `reached` (the actors record only a goal-step's
+    /// ends; actor/tests/maze.rs measures the error on a real episode).
     pub fn reward(&self, z: &[f32], reached: &[f32], target: &[f32]) -> f32 {
         let n = self.steps as f32;
         let sum: f32 = (1..=self.steps)
@@ -174,7 +177,10 @@ impl Replay {
 
     /// The same replay, sampling part of each minibatch under hindsight targets.
     pub fn with_relabel(self, relabel: Relabel) -> Self {
-        assert!(self.input >= 2 * self.goal_dim, "u is z ⧺ a target in z's space ⧺ the rest");
+        assert!(
+            relabel.target_dim <= self.goal_dim && self.input >= self.goal_dim + relabel.target_dim,
+            "u is z ⧺ a target in the space of z's first axes ⧺ the rest"
+        );
         Self { relabel: Some(relabel), ..self }
     }
 
@@ -328,7 +334,7 @@ impl Replay {
             if let Some(rl) = self.relabel.filter(|rl| self.rng.random::<f32>() < rl.share) {
                 // Another goal-step's end as the target, in u and u' alike.
                 let j = self.rng.random_range(0..self.len);
-                let target = &self.reached[j * k..(j + 1) * k];
+                let target = &self.reached[j * k..j * k + rl.target_dim];
                 let at = u.len() - m;
                 for (d, &c) in target.iter().enumerate() {
                     u[at + k + d] = c * rl.context_scale;

@@ -114,6 +114,10 @@ enum Mean {
     Mlp(OffsetNet),
 }
 
+/// HIRO's bounds on the axes of a 15-d goal after x, y, z (efficient-hrl `hiro_orig.gin`'s
+/// CONTEXT_RANGE): the torso's quaternion ±1, then the four legs' hip ±0.5 and ankle ±0.3.
+pub const QPOS_BOUNDS: [f32; 12] = [1.0, 1.0, 1.0, 1.0, 0.5, 0.3, 0.5, 0.3, 0.5, 0.3, 0.5, 0.3];
+
 /// The MLP πS's waypoint offset f(u) = l2(elu(l1(u))), or b_d·tanh(l2(elu(l1(u)))) on axis d
 /// with bounds b > 0 (the off-policy πS's, whose critic gradient would otherwise push it
 /// without limit).
@@ -142,9 +146,14 @@ impl OffsetNet {
         }
     }
 
-    /// The bound on axis d of f.
+    /// The bound on axis d of f: x-y's, the height's, then on a 15-d goal (a maze Ant's
+    /// qpos[:15]) HIRO's own bounds.
     pub fn axis_bound(&self, d: usize) -> f32 {
-        if d == 2 { self.height_bound } else { self.bound }
+        match d {
+            2 => self.height_bound,
+            3.. => QPOS_BOUNDS.get(d - 3).copied().unwrap_or(self.bound),
+            _ => self.bound,
+        }
     }
 
     /// Accumulates the gradient of f's tensors into `g` for dL/df `d_out` (overwritten with
@@ -508,15 +517,17 @@ impl Setter {
             .iter()
             .map(|&m| if mean { m } else { m + std * rng.sample::<f32, _>(StandardNormal) })
             .collect();
-        // The height's noisy offset stays within its bound, as HIRO clips its goals to their
-        // range: that bound can be far below the exploration noise. x-y's are left as they were,
-        // so that TD3 runs before and after this rule are one configuration.
+        // The noisy offset beyond x-y (the height; a 15-d goal's quaternion and joints) stays
+        // within its bound, as HIRO clips its goals to their range: those bounds can be far below
+        // the exploration noise. x-y's are left as they were, so that TD3 runs before and after
+        // this rule are one configuration.
         if let Mean::Mlp(f) = &self.mean
             && f.bound > 0.0
-            && k == 3
         {
-            let b = f.axis_bound(2);
-            out.goal[2] = out.z[2] + (out.goal[2] - out.z[2]).clamp(-b, b);
+            for d in 2..k {
+                let b = f.axis_bound(d);
+                out.goal[d] = out.z[d] + (out.goal[d] - out.z[d]).clamp(-b, b);
+            }
         }
         if let Some(t) = self.td3.as_ref().filter(|t| greedy && t.cfg.greedy_grid >= 2) {
             let b = t.grid_best(p, ws.u.as_slice(), &out.offset(), t.cfg.greedy_grid);

@@ -75,12 +75,25 @@ fn data(n: usize, k: usize, rng: &mut impl Rng) -> Data {
     }
 }
 
+/// f's bound on axis d, from efficient-hrl's `hiro_orig.gin` beyond the height: x-y, the
+/// height, the torso's quaternion (±1), then hip (±0.5) and ankle (±0.3) of each leg.
+fn hiro_bound(cfg: &Td3Config, d: usize) -> f32 {
+    match d {
+        0 | 1 => cfg.max_offset,
+        2 => cfg.height_bound(),
+        3..=6 => 1.0,
+        _ if d % 2 == 1 => 0.5,
+        _ => 0.3,
+    }
+}
+
 #[test]
 fn td3_gradients_match_finite_differences() {
-    // z = x-y, with and without the penalty; z = x-y-z with a height bound of its own; the
-    // critics under a Huber loss whose δ puts some of the TD errors on each side of it.
+    // z = x-y, with and without the penalty; z = x-y-z with a height bound of its own; z =
+    // qpos[:15] with HIRO's bounds; the critics under a Huber loss whose δ puts some of the TD
+    // errors on each side of it.
     for (preact_penalty, k, max_offset_height, huber_delta) in
-        [(0.0, 2, 0.0, 0.0), (0.3, 2, 0.0, 0.0), (0.3, 3, 0.5, 0.0), (0.0, 2, 0.0, 0.7)]
+        [(0.0, 2, 0.0, 0.0), (0.3, 2, 0.0, 0.0), (0.3, 3, 0.5, 0.0), (0.3, 15, 0.5, 0.0), (0.0, 2, 0.0, 0.7)]
     {
         td3_gradients_match_finite_differences_at(preact_penalty, k, max_offset_height, huber_delta);
     }
@@ -120,8 +133,7 @@ fn td3_gradients_match_finite_differences_at(
     let mut g = vec![0.0f32; layout.len];
     let stats = t.loss_and_grad(&p, &b, true, &mut rng, &mut g, &mut Default::default());
 
-    let bounds: Vec<f64> =
-        (0..k).map(|d| (if d == 2 { cfg.height_bound() } else { cfg.max_offset }) as f64).collect();
+    let bounds: Vec<f64> = (0..k).map(|d| hiro_bound(&cfg, d) as f64).collect();
     let bound = &bounds[..];
     let col =
         |v: &[f32], w: usize, i: usize| v[i * w..(i + 1) * w].iter().map(|&x| x as f64).collect::<Vec<_>>();
@@ -305,7 +317,7 @@ fn hindsight_targets_replace_the_target_and_recompute_the_reward() {
     let (sz, sc) = (s.cfg.input_scale, s.cfg.context_scale);
     let (z, reached) = (TWO_STEPS_Z, TWO_STEPS_REACHED);
     let batch = two_goal_steps(&[-7.0, -7.0]);
-    let rl = Relabel { share: 1.0, steps: 5, reward_scale: 0.5, context_scale: sc };
+    let rl = Relabel { target_dim: K, share: 1.0, steps: 5, reward_scale: 0.5, context_scale: sc };
     let mut r = Replay::new(M, K, 8, 0).with_relabel(rl);
     assert_eq!(r.push(&s, &batch), 2);
     let mut seen = [[false; 2]; 2];
@@ -337,6 +349,31 @@ fn hindsight_targets_replace_the_target_and_recompute_the_reward() {
     assert!((rl.reward(&[0.0, 0.0], &[3.0, 4.0], &[3.0, 4.0]) + 5.0).abs() < 1e-5);
 }
 
+/// A target in the space of z's first axes only (AntFall's x-y-z in a 15-d z): hindsight
+/// targets replace that many values of u's context, and the reward counts those axes alone.
+#[test]
+fn hindsight_targets_of_fewer_axes_than_z_replace_and_count_only_theirs() {
+    let (_, s) = setter(Td3Config::default());
+    let (sz, sc) = (s.cfg.input_scale, s.cfg.context_scale);
+    let (z, reached) = (TWO_STEPS_Z, TWO_STEPS_REACHED);
+    let rl = Relabel { target_dim: 1, share: 1.0, steps: 5, reward_scale: 0.5, context_scale: sc };
+    let mut r = Replay::new(M, K, 8, 0).with_relabel(rl);
+    assert_eq!(r.push(&s, &two_goal_steps(&[-7.0, -7.0])), 2);
+    let (mb, _) = r.sample(32);
+    for i in 0..32 {
+        let u = &mb.u[i * M..(i + 1) * M];
+        assert_eq!(u[K + 1], sc, "the context's second value stays the stored target's (1)");
+        let target = u[K] / sc;
+        assert!([3.0, 6.0].iter().any(|x| (x - target).abs() < 1e-5), "{target} is an end's x");
+        let step = usize::from(u[0] != 0.0);
+        assert_eq!(u[0], z[2 * step] * sz);
+        let (from, to) = (z[2 * step] as f64, reached[2 * step] as f64);
+        let want: f64 =
+            (1..=5).map(|t| (from + (to - from) * t as f64 / 5.0 - target as f64).abs()).sum::<f64>() * -0.5;
+        assert!((mb.r[i] as f64 - want).abs() < 1e-4, "step {step}: {} vs {want}", mb.r[i]);
+    }
+}
+
 /// With `setter.sees_observation` u is z ⧺ target ⧺ the observation: hindsight targets
 /// replace the target alone, and each end keeps the observation it was set from.
 #[test]
@@ -353,7 +390,7 @@ fn hindsight_targets_leave_the_observation_behind_the_target() {
         .flat_map(|t| [1.0, 1.0].into_iter().chain((0..OBS).map(move |j| (10 * t + j) as f32)))
         .collect();
     let batch = SetterBatch { parts: &parts, ..two_goal_steps(&[-7.0, -7.0]) };
-    let rl = Relabel { share: 1.0, steps: 5, reward_scale: 0.5, context_scale: sc };
+    let rl = Relabel { target_dim: K, share: 1.0, steps: 5, reward_scale: 0.5, context_scale: sc };
     let mut r = Replay::for_td3(s.td3.as_ref().unwrap(), 0, Some(rl));
     assert_eq!(r.push(&s, &batch), 2);
     let (mb, _) = r.sample(32);
@@ -430,7 +467,13 @@ fn the_novelty_bonus_is_beta_over_the_root_of_the_cubes_count() {
     }
     own(&mut r, 0.15);
     // Under hindsight targets the bonus joins the recomputed reward.
-    let rl = Relabel { share: 1.0, steps: 5, reward_scale: 0.5, context_scale: s.cfg.context_scale };
+    let rl = Relabel {
+        target_dim: K,
+        share: 1.0,
+        steps: 5,
+        reward_scale: 0.5,
+        context_scale: s.cfg.context_scale,
+    };
     let mut h = Replay::for_td3(s.td3.as_ref().unwrap(), 1, Some(rl));
     h.push(&s, &batch);
     let (mb, _) = h.sample(32);
@@ -548,7 +591,7 @@ fn novelty_cubes_floor_each_coordinate() {
 fn a_restored_replay_draws_what_the_saved_one_would() {
     let (_, s) = setter(Td3Config::default());
     let batch = two_goal_steps(&[-7.0, -5.0]);
-    let rl = Relabel { share: 0.5, steps: 5, reward_scale: 0.5, context_scale: 0.1 };
+    let rl = Relabel { target_dim: K, share: 0.5, steps: 5, reward_scale: 0.5, context_scale: 0.1 };
     let mut saved = Replay::new(M, K, 8, 3).with_relabel(rl);
     saved.push(&s, &batch);
     saved.sample(5); // the generators have moved on from their seeds
@@ -645,29 +688,40 @@ fn td3_learns_an_offset_that_depends_on_the_state() {
     assert!(after < 1.0, "TD3 left the offset {after} from the best (from {before})");
 }
 
-/// The actors' goals: f's mean plus N(0, var) noise, the height's offset clipped to its bound,
-/// as HIRO clips its goals to their range. With a height bound of 0.5 and σ = 1 many height
-/// offsets sit at the bound; x-y's are not clipped (with a bound of 1, some lie beyond it).
+/// The actors' goals: f's mean plus N(0, var) noise, the offset beyond x-y (the height; a
+/// 15-d goal's quaternion and joints) clipped to its bound, as HIRO clips its goals to their
+/// range. With bounds of 0.3-1 and σ = 1 many offsets sit at the bound; x-y's are not clipped
+/// (with a bound of 1, some lie beyond it).
 #[test]
-fn noisy_height_offsets_stay_within_their_bound() {
+fn noisy_offsets_beyond_x_y_stay_within_their_bounds() {
     let cfg = Td3Config { max_offset: 1.0, max_offset_height: 0.5, ..Default::default() };
-    let (layout, s) = setter_k(cfg, 3);
-    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
-    let mut p = vec![0.0f32; layout.len];
-    s.init(&mut p, &mut rng);
-    let (z, context) = ([1.0, -2.0, 4.75], [0.3, -0.7]);
-    let (mut at_bound, mut beyond) = (0, 0);
-    for _ in 0..400 {
-        let act = s.act(&p, &z, &context, false, &mut rng);
-        let off = act.goal[2] - z[2];
-        assert!(off.abs() <= 0.5 + 1e-6, "height offset {off} beyond ±0.5");
-        at_bound += (off.abs() > 0.5 - 1e-6) as usize;
-        beyond += (0..2).filter(|&d| (act.goal[d] - z[d]).abs() > 1.0).count();
-        assert_eq!(s.act(&p, &z, &context, true, &mut rng).goal, act.mean, "evaluation takes the mean");
+    for k in [3, 15] {
+        let (layout, s) = setter_k(cfg, k);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let mut p = vec![0.0f32; layout.len];
+        s.init(&mut p, &mut rng);
+        let z: Vec<f32> = [1.0, -2.0, 4.75].into_iter().chain((3..k).map(|d| 0.1 * d as f32 - 0.8)).collect();
+        let context = [0.3, -0.7];
+        let (mut at_bound, mut beyond) = (vec![0; k], 0);
+        for _ in 0..400 {
+            let act = s.act(&p, &z, &context, false, &mut rng);
+            for d in 2..k {
+                let (off, b) = (act.goal[d] - z[d], hiro_bound(&cfg, d));
+                assert!(off.abs() <= b + 1e-6, "k {k}: axis {d}'s offset {off} beyond ±{b}");
+                at_bound[d] += (off.abs() > b - 1e-6) as usize;
+            }
+            beyond += (0..2).filter(|&d| (act.goal[d] - z[d]).abs() > 1.0).count();
+            assert_eq!(s.act(&p, &z, &context, true, &mut rng).goal, act.mean, "evaluation takes the mean");
+        }
+        // P(|N(0, 1)| > b) ≈ 0.76, 0.62, 0.32 for b = 0.3, 0.5, 1; f starts near 0 (its output
+        // layer at zero).
+        for d in 2..k {
+            let want =
+                [(0.3, 250), (0.5, 200), (1.0, 90)].iter().find(|w| w.0 == hiro_bound(&cfg, d)).unwrap().1;
+            assert!(at_bound[d] > want, "k {k}: axis {d}'s offsets at the bound: {}", at_bound[d]);
+        }
+        assert!(beyond > 150, "k {k}: x-y offsets beyond ±1, unclipped: {beyond} of 800");
     }
-    // P(|N(0, 1)| > 0.5) ≈ 0.62 and P(|N(0, 1)| > 1) ≈ 0.32; f starts near 0 (its output layer at zero).
-    assert!(at_bound > 200, "height offsets at the bound: {at_bound}");
-    assert!(beyond > 150, "x-y offsets beyond ±1, unclipped: {beyond} of 800");
 }
 
 /// The critic probe of a traced goal: min(Q₁, Q₂) at the offset set, and the best of the 21 × 21
