@@ -41,100 +41,10 @@ pub enum Command {
         seed: u64,
     },
     /// Trains an experiment: one learner and N actor processes (or --serial threads).
-    Train {
-        /// The experiment's TOML (see configs/); default: point-mass gather with thesis defaults.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Actor processes (default: the number of cores).
-        #[arg(long)]
-        actors: Option<usize>,
-        /// Environments each actor steps in lock-step (sets run.envs_per_actor; default 8).
-        #[arg(long)]
-        envs_per_actor: Option<usize>,
-        /// Where the run's files go (default: runs/<time>-<pid>).
-        #[arg(long)]
-        run_dir: Option<PathBuf>,
-        /// Stop after this many trained env steps in all (sets run.max_env_steps; default: none).
-        #[arg(long)]
-        max_env_steps: Option<u64>,
-        /// Stop after this many minutes of training in all, counting earlier sessions of a
-        /// resumed run (sets run.max_minutes; default 10).
-        #[arg(long)]
-        max_minutes: Option<f64>,
-        /// Seed of parameters, environments and sampling (sets run.seed; default 0).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Evaluate the newest checkpoint with the mean policy every this many seconds, into
-        /// eval.csv (sets run.eval_every_s; default: never; run.eval_episodes episodes each).
-        #[arg(long)]
-        eval_every_s: Option<f64>,
-        /// Evaluate at every multiple of this many trained env steps, each one, none skipped,
-        /// into eval.csv (sets run.eval_every_steps; HIRO's protocol: 100000, the interval
-        /// efficient-hrl saves its policies at, each one evaluated).
-        #[arg(long)]
-        eval_every_steps: Option<u64>,
-        /// Continue the run in this directory from its newest checkpoint; budgets are totals,
-        /// so give a larger --max-minutes / --max-env-steps than it has already used.
-        #[arg(long)]
-        resume: Option<PathBuf>,
-        /// Learner and one actor as threads of this process (iceoryx2 `local` service).
-        #[arg(long)]
-        serial: bool,
-        /// One actor that waits for each update: the run is a function of config and seed.
-        #[arg(long)]
-        deterministic: bool,
-        /// Override a config key, e.g. --set reacher.hidden=32 (repeatable).
-        #[arg(long = "set")]
-        sets: Vec<String>,
-        /// Also accept remote actor groups (`goalrl actors --connect`) on this Zenoh locator:
-        /// tls/0.0.0.0:7447 admits hosts with the run's client certificate (made in the run
-        /// directory's tls/), tcp/0.0.0.0:7447 (clear text) those with the run's `secret` file.
-        /// With --actors 0 the learner trains on remote actors only.
-        #[arg(long)]
-        listen: Option<String>,
-    },
+    Train(TrainFlags),
     /// Runs N actor processes on this host for a learner elsewhere (`goalrl train --listen`):
     /// the run's spec and config come from the learner.
-    Actors {
-        /// The learner's locator, e.g. tls/learner-host:7447 or tcp/learner-host:7447.
-        #[arg(long)]
-        connect: String,
-        /// Actor processes on this host.
-        #[arg(long, default_value_t = 1)]
-        count: usize,
-        /// A copy of the learner run directory's `secret` file (for tcp/; under tls/ the copy in
-        /// --credentials is used).
-        #[arg(long)]
-        secret_file: Option<PathBuf>,
-        /// For a tls/ locator: a copy of the learner run directory's tls/actor-host folder
-        /// (the run's CA, this host's client certificate and key, the secret).
-        #[arg(long)]
-        credentials: Option<PathBuf>,
-        /// Where this group's config, logs and traffic.json go (default: runs/remote-<time>-<pid>).
-        #[arg(long)]
-        run_dir: Option<PathBuf>,
-        /// The group's name in the learner's log; rejoining under it keeps its actor ids
-        /// (default: host name and process id).
-        #[arg(long)]
-        group: Option<String>,
-        /// Seconds to wait for the learner, and that it may stay silent before this group
-        /// joins again.
-        #[arg(long, default_value_t = 60.0)]
-        timeout_s: f64,
-        /// πR fragments each actor here may have on their way to the learner (default: the
-        /// run's run.max_in_flight; a deeper pipe keeps a slow link's learner fed, at the price
-        /// of policy lag).
-        #[arg(long)]
-        max_in_flight: Option<usize>,
-        /// How parameter snapshots cross the network: f32, or bf16 (half the bytes, each value
-        /// within 2⁻⁸ of the learner's; the learner still trains in f32).
-        #[arg(long, default_value = "f32")]
-        snapshot_encoding: String,
-        /// A synthetic group, for finding where one learner saturates: its actors step physics
-        /// for N rounds of fragments, then send those again in turn without stepping.
-        #[arg(long)]
-        synthetic_after: Option<u64>,
-    },
+    Actors(ActorsFlags),
     /// Makes a run's secret and TLS credentials in DIR before the run starts, for launchers
     /// that hand them out first (Kubernetes Secrets): the learner's side is DIR/secret and
     /// DIR/tls/{ca.pem,learner.pem,learner.key}, the actor hosts' DIR/tls/actor-host; the CA's
@@ -282,6 +192,104 @@ pub enum Command {
     },
 }
 
+/// `goalrl train`'s flags.
+#[derive(clap::Args, Debug)]
+pub struct TrainFlags {
+    /// The experiment's TOML (see configs/); default: point-mass gather with thesis defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Actor processes (default: the number of cores).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    /// Environments each actor steps in lock-step (sets run.envs_per_actor; default 8).
+    #[arg(long)]
+    pub envs_per_actor: Option<usize>,
+    /// Where the run's files go (default: runs/<time>-<pid>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Stop after this many trained env steps in all (sets run.max_env_steps; default: none).
+    #[arg(long)]
+    pub max_env_steps: Option<u64>,
+    /// Stop after this many minutes of training in all, counting earlier sessions of a
+    /// resumed run (sets run.max_minutes; default 10).
+    #[arg(long)]
+    pub max_minutes: Option<f64>,
+    /// Seed of parameters, environments and sampling (sets run.seed; default 0).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Evaluate the newest checkpoint with the mean policy every this many seconds, into
+    /// eval.csv (sets run.eval_every_s; default: never; run.eval_episodes episodes each).
+    #[arg(long)]
+    pub eval_every_s: Option<f64>,
+    /// Evaluate at every multiple of this many trained env steps, each one, none skipped,
+    /// into eval.csv (sets run.eval_every_steps; HIRO's protocol: 100000, the interval
+    /// efficient-hrl saves its policies at, each one evaluated).
+    #[arg(long)]
+    pub eval_every_steps: Option<u64>,
+    /// Continue the run in this directory from its newest checkpoint; budgets are totals,
+    /// so give a larger --max-minutes / --max-env-steps than it has already used.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Learner and one actor as threads of this process (iceoryx2 `local` service).
+    #[arg(long)]
+    pub serial: bool,
+    /// One actor that waits for each update: the run is a function of config and seed.
+    #[arg(long)]
+    pub deterministic: bool,
+    /// Override a config key, e.g. --set reacher.hidden=32 (repeatable).
+    #[arg(long = "set")]
+    pub sets: Vec<String>,
+    /// Also accept remote actor groups (`goalrl actors --connect`) on this Zenoh locator:
+    /// tls/0.0.0.0:7447 admits hosts with the run's client certificate (made in the run
+    /// directory's tls/), tcp/0.0.0.0:7447 (clear text) those with the run's `secret` file.
+    /// With --actors 0 the learner trains on remote actors only.
+    #[arg(long)]
+    pub listen: Option<String>,
+}
+
+/// `goalrl actors`' flags.
+#[derive(clap::Args, Debug)]
+pub struct ActorsFlags {
+    /// The learner's locator, e.g. tls/learner-host:7447 or tcp/learner-host:7447.
+    #[arg(long)]
+    pub connect: String,
+    /// Actor processes on this host.
+    #[arg(long, default_value_t = 1)]
+    pub count: usize,
+    /// A copy of the learner run directory's `secret` file (for tcp/; under tls/ the copy in
+    /// --credentials is used).
+    #[arg(long)]
+    pub secret_file: Option<PathBuf>,
+    /// For a tls/ locator: a copy of the learner run directory's tls/actor-host folder
+    /// (the run's CA, this host's client certificate and key, the secret).
+    #[arg(long)]
+    pub credentials: Option<PathBuf>,
+    /// Where this group's config, logs and traffic.json go (default: runs/remote-<time>-<pid>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// The group's name in the learner's log; rejoining under it keeps its actor ids
+    /// (default: host name and process id).
+    #[arg(long)]
+    pub group: Option<String>,
+    /// Seconds to wait for the learner, and that it may stay silent before this group
+    /// joins again.
+    #[arg(long, default_value_t = 60.0)]
+    pub timeout_s: f64,
+    /// πR fragments each actor here may have on their way to the learner (default: the
+    /// run's run.max_in_flight; a deeper pipe keeps a slow link's learner fed, at the price
+    /// of policy lag).
+    #[arg(long)]
+    pub max_in_flight: Option<usize>,
+    /// How parameter snapshots cross the network: f32, or bf16 (half the bytes, each value
+    /// within 2⁻⁸ of the learner's; the learner still trains in f32).
+    #[arg(long, default_value = "f32")]
+    pub snapshot_encoding: String,
+    /// A synthetic group, for finding where one learner saturates: its actors step physics
+    /// for N rounds of fragments, then send those again in turn without stepping.
+    #[arg(long)]
+    pub synthetic_after: Option<u64>,
+}
+
 /// Parses a config enum name the way the TOML configs spell it, so errors list valid names.
 fn parse_name<T: serde::de::DeserializeOwned>(what: &str, name: &str) -> Result<T> {
     T::deserialize(serde::de::value::StrDeserializer::<serde::de::value::Error>::new(name))
@@ -350,7 +358,7 @@ pub fn run(cli: Cli) -> Result<i32> {
             return process::gateway_process(&a);
         }
         #[cfg(not(feature = "remote"))]
-        Command::Actors { .. } | Command::Credentials { .. } => bail!("{}", crate::run::NO_REMOTE),
+        Command::Actors(_) | Command::Credentials { .. } => bail!("{}", crate::run::NO_REMOTE),
         #[cfg(feature = "remote")]
         Command::Credentials { dir, actor_host, days } => {
             if !(days.is_finite() && days > 0.0 && days <= 36500.0) {
@@ -359,83 +367,74 @@ pub fn run(cli: Cli) -> Result<i32> {
             crate::run::secret::make_credentials(&dir, actor_host.as_deref(), days)?
         }
         #[cfg(feature = "remote")]
-        Command::Actors {
-            connect,
-            count,
-            secret_file,
-            credentials,
-            run_dir,
-            group,
-            timeout_s,
-            max_in_flight,
-            snapshot_encoding,
-            synthetic_after,
-        } => {
-            if !(timeout_s.is_finite() && timeout_s > 0.0) {
-                bail!("--timeout-s must be a positive number of seconds, got {timeout_s}");
-            }
-            let a = group::GroupArgs {
-                connect,
-                count,
-                secret_file,
-                credentials,
-                run_dir: run_dir.unwrap_or_else(|| train::fresh_run_dir("remote-")),
-                group,
-                timeout: std::time::Duration::from_secs_f64(timeout_s),
-                max_in_flight,
-                snapshot_encoding: parse_name("--snapshot-encoding", &snapshot_encoding)?,
-                synthetic_after,
-            };
-            return group::actor_group(&a);
-        }
-        Command::Train {
-            config,
-            actors,
-            envs_per_actor,
-            run_dir,
-            max_env_steps,
-            max_minutes,
-            seed,
-            eval_every_s,
-            eval_every_steps,
-            resume,
-            serial,
-            deterministic,
-            mut sets,
-            listen,
-        } => {
-            if let Some(n) = eval_every_steps {
-                sets.push(format!("run.eval_every_steps={n}"));
-            }
-            if let Some(s) = eval_every_s {
-                sets.push(format!("run.eval_every_s={s}"));
-            }
-            #[cfg(not(feature = "remote"))]
-            if listen.is_some() {
-                bail!("{}", crate::run::NO_REMOTE);
-            }
-            if actors == Some(0) && listen.is_none() {
-                bail!("--actors must be at least 1 (0 only with --listen, for remote actors alone)");
-            }
-            if let Some(k) = envs_per_actor {
-                sets.push(format!("run.envs_per_actor={k}"));
-            }
-            if let Some(s) = max_env_steps {
-                sets.push(format!("run.max_env_steps={s}"));
-            }
-            if let Some(m) = max_minutes {
-                sets.push(format!("run.max_minutes={m}"));
-            }
-            if let Some(s) = seed {
-                sets.push(format!("run.seed={s}"));
-            }
-            let a = train::TrainArgs { config, resume, run_dir, sets, actors, serial, deterministic, listen };
-            let (code, dir) = train::train(a)?;
-            println!("{}", dir.display());
-            return Ok(code);
-        }
+        Command::Actors(f) => return actors_command(f),
+        Command::Train(f) => return train_command(f),
     }
     Ok(process::exit::OK)
+}
+
+/// `goalrl train`: the flags as config overrides, then the run.
+fn train_command(f: TrainFlags) -> Result<i32> {
+    let mut sets = f.sets;
+    if let Some(n) = f.eval_every_steps {
+        sets.push(format!("run.eval_every_steps={n}"));
+    }
+    if let Some(s) = f.eval_every_s {
+        sets.push(format!("run.eval_every_s={s}"));
+    }
+    #[cfg(not(feature = "remote"))]
+    if f.listen.is_some() {
+        bail!("{}", crate::run::NO_REMOTE);
+    }
+    if f.actors == Some(0) && f.listen.is_none() {
+        bail!("--actors must be at least 1 (0 only with --listen, for remote actors alone)");
+    }
+    if let Some(k) = f.envs_per_actor {
+        sets.push(format!("run.envs_per_actor={k}"));
+    }
+    if let Some(s) = f.max_env_steps {
+        sets.push(format!("run.max_env_steps={s}"));
+    }
+    if let Some(m) = f.max_minutes {
+        sets.push(format!("run.max_minutes={m}"));
+    }
+    if let Some(s) = f.seed {
+        sets.push(format!("run.seed={s}"));
+    }
+    let a = train::TrainArgs {
+        config: f.config,
+        resume: f.resume,
+        run_dir: f.run_dir,
+        sets,
+        actors: f.actors,
+        serial: f.serial,
+        deterministic: f.deterministic,
+        listen: f.listen,
+    };
+    let (code, dir) = train::train(a)?;
+    println!("{}", dir.display());
+    Ok(code)
+}
+
+/// `goalrl actors`: a group of actor processes for a learner elsewhere.
+#[cfg(feature = "remote")]
+fn actors_command(f: ActorsFlags) -> Result<i32> {
+    if !(f.timeout_s.is_finite() && f.timeout_s > 0.0) {
+        bail!("--timeout-s must be a positive number of seconds, got {}", f.timeout_s);
+    }
+    let a = group::GroupArgs {
+        connect: f.connect,
+        count: f.count,
+        secret_file: f.secret_file,
+        credentials: f.credentials,
+        run_dir: f.run_dir.unwrap_or_else(|| train::fresh_run_dir("remote-")),
+        group: f.group,
+        timeout: std::time::Duration::from_secs_f64(f.timeout_s),
+        max_in_flight: f.max_in_flight,
+        snapshot_encoding: parse_name("--snapshot-encoding", &f.snapshot_encoding)?,
+        synthetic_after: f.synthetic_after,
+    };
+    group::actor_group(&a)
 }
 
 /// `goalrl plot`: learning curves of runs and groups, a trace's trajectory (and attention), a

@@ -878,9 +878,9 @@ mod tests {
         let e = format!("{:#}", Config::parse(text, &height).unwrap_err());
         assert!(e.contains("setter_td3.max_offset_height") && e.contains("position_height"), "{e}");
         // HIRO's ZERO_OBS, on a maze Ant only.
-        let hide = "agent.reacher_hides_position=true".to_string();
-        assert!(Config::parse(text, &[hide.clone()]).unwrap().agent.reacher_hides_position);
-        let e = format!("{:#}", Config::parse(&gather, &[hide]).unwrap_err());
+        let hide = ["agent.reacher_hides_position=true".to_string()];
+        assert!(Config::parse(text, &hide).unwrap().agent.reacher_hides_position);
+        let e = format!("{:#}", Config::parse(&gather, &hide).unwrap_err());
         assert!(e.contains("agent.reacher_hides_position"), "{e}");
     }
 

@@ -154,7 +154,9 @@ fn kubernetes_manifests_agree_with_each_other_and_the_cli() {
         strings(&jc["args"]).iter().map(|a| a.replace("$(JOB_COMPLETION_INDEX)", "3")).collect();
     let cli = goalrl::cli::Cli::try_parse_from(strings(&jc["command"]).into_iter().chain(args))
         .unwrap_or_else(|e| panic!("the actors' command: {e}"));
-    let goalrl::cli::Command::Actors { connect, count, credentials, group, .. } = cli.command else {
+    let goalrl::cli::Command::Actors(goalrl::cli::ActorsFlags { connect, count, credentials, group, .. }) =
+        cli.command
+    else {
         panic!("the actors' command is not `goalrl actors`")
     };
     let expected = format!(

@@ -715,10 +715,10 @@ fn noisy_offsets_beyond_x_y_stay_within_their_bounds() {
         }
         // P(|N(0, 1)| > b) ≈ 0.76, 0.62, 0.32 for b = 0.3, 0.5, 1; f starts near 0 (its output
         // layer at zero).
-        for d in 2..k {
+        for (d, &n) in at_bound.iter().enumerate().skip(2) {
             let want =
                 [(0.3, 250), (0.5, 200), (1.0, 90)].iter().find(|w| w.0 == hiro_bound(&cfg, d)).unwrap().1;
-            assert!(at_bound[d] > want, "k {k}: axis {d}'s offsets at the bound: {}", at_bound[d]);
+            assert!(n > want, "k {k}: axis {d}'s offsets at the bound: {n}");
         }
         assert!(beyond > 150, "k {k}: x-y offsets beyond ±1, unclipped: {beyond} of 800");
     }
