@@ -47,8 +47,8 @@ pub struct Td3Config {
     pub policy_delay: u32,
     /// f's bound: waypoints within ±this of where the body is, per axis (HIRO: 10 in x-y).
     pub max_offset: f32,
-    /// The height's bound under `agent.embedding = "position_height"` (HIRO's 15-d goals: 0.5;
-    /// 0: `max_offset`, as on the other axes).
+    /// The height's bound under `agent.embedding = "position_height"` or `"qpos"` (HIRO's 15-d
+    /// goals: 0.5; 0: `max_offset`, as on x-y; `"qpos"` needs it set).
     pub max_offset_height: f32,
     /// The off-policy steps' learning rate (TD3's 1e-3), in the shared RMSprop; under
     /// `optimizer.anneal` it falls with the rest.
