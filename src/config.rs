@@ -749,6 +749,10 @@ impl Config {
 mod tests {
     use super::*;
 
+    /// AntMaze with the off-policy πS and goals of exactly g_max steps: where hindsight targets
+    /// may be switched on.
+    const TD3_MAZE: &str = "[body]\nkind = \"ant_maze\"\n[task]\nkind = \"target\"\n[agent]\nembedding = \"position\"\ng_max = 10\nsetter_reward_scale = 0.01\nend_goals_when_reached = false\n[setter]\nkind = \"mlp\"\n[setter_td3]\n";
+
     /// The thesis's plain A3C collapses under this runtime's policy lag (docs/RESULTS.md), so an
     /// experiment that names no correction must get V-trace at both levels.
     #[test]
@@ -798,7 +802,7 @@ mod tests {
     /// of exactly g_max steps (AntFall's x-y-z target needs z = x-y-z).
     #[test]
     fn hindsight_targets_need_a_target_in_z_and_goals_of_fixed_length() {
-        let text = "[body]\nkind = \"ant_maze\"\n[task]\nkind = \"target\"\n[agent]\nembedding = \"position\"\ng_max = 10\nsetter_reward_scale = 0.01\nend_goals_when_reached = false\n[setter]\nkind = \"mlp\"\n[setter_td3]\n";
+        let text = TD3_MAZE;
         assert_eq!(Config::parse(text, &[]).unwrap().learner().relabel, None);
         let on = ["setter_td3.relabel=0.5".to_string()];
         let c = Config::parse(text, &on).unwrap();
@@ -823,21 +827,10 @@ mod tests {
             Some(Relabel { target_dim: 3, ..want }),
             "AntFall's x-y-z target in z = x-y-z"
         );
-        // AntMaze's x-y target is z's first two axes under x-y-z too; AntFall's x-y-z the
-        // first three of qpos[:15], whose height needs its own bound.
+        // AntMaze's x-y target is z's first two axes under x-y-z too.
         let height = ["agent.embedding=\"position_height\"".to_string()];
         let c = Config::parse(text, &[&on[..], &height[..]].concat()).unwrap();
         assert_eq!(c.learner().relabel, Some(Relabel { target_dim: 2, ..want }));
-        let qpos = ["body.kind=\"ant_fall\"".to_string(), "agent.embedding=\"qpos\"".into()];
-        let e = format!("{:#}", Config::parse(text, &qpos).unwrap_err());
-        assert!(e.contains("qpos") && e.contains("setter_td3.max_offset_height"), "{e}");
-        let qpos = [&on[..], &qpos[..], &["setter_td3.max_offset_height=0.5".to_string()]].concat();
-        let c = Config::parse(text, &qpos).unwrap();
-        assert_eq!(
-            c.learner().relabel,
-            Some(Relabel { target_dim: 3, ..want }),
-            "AntFall's x-y-z in qpos[:15]'s first three"
-        );
         // Elsewhere x, y, z are not the observation's first values.
         let gather =
             std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/ant_gather_hiro_mlp.toml"))
@@ -871,6 +864,36 @@ mod tests {
             ["task.target_low=[-8.0, -4.0]", "task.target_high=[20.0, 20.0]", "task.hiro_target_share=0.5"];
         let c = Config::parse(text, &spread.map(String::from)).unwrap();
         assert_eq!(c.task.hiro_target_share, 0.5);
+    }
+
+    /// The height's own bound (z = x-y-z or qpos[:15] only; qpos needs it), hindsight targets
+    /// in qpos[:15]'s first three axes, and HIRO's ZERO_OBS on a maze Ant only.
+    #[test]
+    fn hiros_15_d_goals_take_the_heights_bound_and_hide_x_y_on_a_maze_ant() {
+        let text = TD3_MAZE;
+        let on = ["setter_td3.relabel=0.5".to_string()];
+        let c = Config::parse(text, &on).unwrap();
+        let want = Relabel {
+            share: 0.5,
+            target_dim: 2,
+            steps: 10,
+            reward_scale: 0.01,
+            context_scale: c.setter.context_scale,
+        };
+        let fall = ["body.kind=\"ant_fall\"".to_string(), "agent.embedding=\"position_height\"".into()];
+        let gather =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/ant_gather_hiro_mlp.toml"))
+                .unwrap();
+        let qpos = ["body.kind=\"ant_fall\"".to_string(), "agent.embedding=\"qpos\"".into()];
+        let e = format!("{:#}", Config::parse(text, &qpos).unwrap_err());
+        assert!(e.contains("qpos") && e.contains("setter_td3.max_offset_height"), "{e}");
+        let qpos = [&on[..], &qpos[..], &["setter_td3.max_offset_height=0.5".to_string()]].concat();
+        let c = Config::parse(text, &qpos).unwrap();
+        assert_eq!(
+            c.learner().relabel,
+            Some(Relabel { target_dim: 3, ..want }),
+            "AntFall's x-y-z in qpos[:15]'s first three"
+        );
         // The height's own bound, on z = x-y-z only.
         let height = ["setter_td3.max_offset_height=0.5".to_string()];
         let c = Config::parse(text, &[&fall[..], &height[..]].concat()).unwrap();
