@@ -139,6 +139,13 @@ pub enum Command {
         /// `task.` keys and `setter_td3.greedy_grid` only: the agent is the checkpoint's).
         #[arg(long = "set")]
         sets: Vec<String>,
+        /// A diagnostic, not the protocol: πS's x-y waypoints follow this route instead,
+        /// "x,y;x,y;…", each within πS's offset bound of the Ant (off-policy πS only).
+        #[arg(long, allow_hyphen_values = true)]
+        route: Option<String>,
+        /// With --route: move on to the next waypoint within this distance of the current one.
+        #[arg(long, default_value_t = 2.0)]
+        route_radius: f32,
     },
     /// Validates a config and prints it resolved.
     CheckConfig {
@@ -312,9 +319,12 @@ pub fn run(cli: Cli) -> Result<i32> {
             crate::bench::run(&suite, json, scale, only.as_deref())?;
         }
         Command::BenchPeer { id, peers } => crate::bench::ipc::peer(&id, peers)?,
-        Command::Eval { checkpoint, oracle, config, episodes, json, trace, sets } => {
+        Command::Eval { checkpoint, oracle, config, episodes, json, trace, sets, route, route_radius } => {
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
+            }
+            if oracle && route.is_some() {
+                bail!("--route steers a checkpoint's πS; the oracle has none");
             }
             let out = match (oracle, checkpoint, config) {
                 (true, _, Some(c)) => crate::eval::oracle(&Config::load(&c, &[])?, episodes)?,
@@ -322,7 +332,10 @@ pub fn run(cli: Cli) -> Result<i32> {
                 (false, Some(_), Some(_)) => {
                     bail!("--config goes with --oracle: a checkpoint is evaluated on its run's config.toml")
                 }
-                (false, Some(p), None) => crate::eval::checkpoint(&p, episodes, trace.as_deref(), &sets)?,
+                (false, Some(p), None) => {
+                    let route = route.as_deref().map(|r| (r, route_radius));
+                    crate::eval::checkpoint(&p, episodes, trace.as_deref(), &sets, route)?
+                }
                 (false, None, _) => bail!("give --checkpoint FILE (or --oracle --config FILE)"),
             };
             if json {

@@ -8,8 +8,11 @@ use goalrl_actor::body::BodyKind;
 use goalrl_actor::body::point_mass::{A_MAX, V_MAX};
 use goalrl_actor::embedding::Embedding;
 use goalrl_actor::rollout::Sink;
+use goalrl_actor::route::Route;
 use goalrl_actor::task::{TaskKind, make_task};
 use goalrl_actor::trace::Trace;
+use goalrl_agent::agent::AgentKind;
+use goalrl_agent::setter::SetterKind;
 use goalrl_learner::checkpoint::Checkpoint;
 use goalrl_protocol::EpisodeStats;
 use serde_json::json;
@@ -76,18 +79,23 @@ fn load(path: &Path, sets: &[String]) -> Result<(Checkpoint, Config, setup::Setu
 }
 
 /// Evaluates a checkpoint for `episodes` episodes with the mean policy; with `trace`, writes the
-/// first episode of environment 0 there as JSON ([`Trace`]).
+/// first episode of environment 0 there as JSON ([`Trace`]); with `route` ("x,y;x,y;…" and the
+/// radius at which the Ant moves on), πS's goals follow that route ([`Route`]).
 pub fn checkpoint(
     path: &Path,
     episodes: usize,
     trace: Option<&Path>,
     sets: &[String],
+    route: Option<(&str, f32)>,
 ) -> Result<serde_json::Value> {
     let (ck, mut cfg, s) = load(path, sets)?;
     // HIRO's tasks train on their training targets and are scored on their evaluation target.
     cfg.task.evaluation = true;
     let mut ro = setup::rollout(&cfg, s.agent.clone(), EVAL_ACTOR)?;
     ro.mean_policy = true;
+    if let Some((text, radius)) = route {
+        ro.route = Some(route_for(&cfg, text, radius, path)?);
+    }
     let (rl, sl) = (s.reacher_layout, s.setter_layout);
     let envs = ro.envs();
     let mut sink = Episodes { done: Vec::new(), setter: vec![vec![0.0; sl.len()]; envs] };
@@ -119,12 +127,34 @@ pub fn checkpoint(
         std::fs::write(file, text).with_context(|| format!("writing the trace {}", file.display()))?;
     }
     let mut out = summary(&sink.done);
+    if let Some(r) = &ro.route {
+        out["route"] = json!(r.points);
+        out["route_radius"] = json!(r.radius);
+    }
     out["checkpoint_version"] = json!(ck.counters.version);
     out["checkpoint_wall_s"] = json!(ck.wall_s);
     out["env_steps_trained"] = json!(ck.counters.env_steps);
     // Its own CPU time: a parent's children's rusage also counts whatever else ended meanwhile.
     out["cpu_s"] = json!(crate::run::process::self_cpu_s());
     Ok(out)
+}
+
+/// The scripted route of `--route`, for a checkpoint whose πS sets x-y waypoints off-policy
+/// (it keeps that πS's offset bound).
+fn route_for(cfg: &Config, text: &str, radius: f32, path: &Path) -> Result<Route> {
+    let xy = matches!(cfg.agent.embedding, Embedding::Position | Embedding::PositionHeight | Embedding::Qpos);
+    let off_policy = cfg.agent.kind == AgentKind::Hierarchical && cfg.setter.kind == SetterKind::Mlp;
+    let Some(td3) = cfg.setter_td3.as_ref().filter(|_| xy && off_policy) else {
+        bail!(
+            "--route steers an off-policy πS's x-y waypoints; {} has a {:?} agent, a {:?} πS{}, agent.embedding {:?}",
+            path.display(),
+            cfg.agent.kind,
+            cfg.setter.kind,
+            if cfg.setter_td3.is_some() { " with [setter_td3]" } else { " without [setter_td3]" },
+            cfg.agent.embedding,
+        );
+    };
+    Ok(Route::parse(text, radius, td3.max_offset)?)
 }
 
 /// A HIRO arena's cells, for the trajectory plot.

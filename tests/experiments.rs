@@ -273,6 +273,10 @@ fn a_maze_evaluation_scores_success_and_draws_the_walls() {
     let out = eval(&ck, &["--set", "agent.g_max=5", "--episodes", "1"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("agent.g_max") && err.contains("task"), "{err}");
+    // A scripted route steers an off-policy πS only (this one learns on-policy).
+    let out = eval(&ck, &["--route", "-8,0", "--episodes", "1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("without [setter_td3]"), "{err}");
     let figs = tmp.path().join("maze.figs");
     let out = goalrl().arg("plot").arg("--trace").arg(&trace).arg("--out").arg(&figs).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -326,6 +330,17 @@ fn an_off_policy_setter_trains_through_a_real_run() {
             assert!(v.abs() <= 10.0 + 1e-4 && (v - v.round()).abs() < 1e-4, "{c}");
         }
     }
+    // `--route` (a diagnostic): the first goal is the route's first waypoint, within f's bound
+    // of the start, and the summary names the route.
+    let routed = tmp.path().join("route.trace.json");
+    let args = ["--episodes", "1", "--json", "--route", "-8,0;-8,8", "--trace", routed.to_str().unwrap()];
+    let out = eval(&ck, &args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["route"], serde_json::json!([[-8.0, 0.0], [-8.0, 8.0]]), "{v}");
+    let t: serde_json::Value = serde_json::from_slice(&std::fs::read(&routed).unwrap()).unwrap();
+    let g = &t["steps"][0]["goal"];
+    assert!((g[0].as_f64().unwrap() + 8.0).abs() < 1e-4 && g[1].as_f64().unwrap().abs() < 1e-4, "{g}");
     // The replay is checkpointed: a resumed run goes on with it, its oldest goal-steps first.
     let first = c.off_policy.expect("the replay in the checkpoint");
     assert!(

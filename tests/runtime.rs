@@ -247,6 +247,7 @@ fn bad_configs_are_refused_naming_the_key() {
     for (args, says) in [
         (vec!["eval", "--checkpoint", m, "--config", "configs/pointmass_gather_gated.toml"], "--oracle"),
         (vec!["eval", "--oracle"], "--oracle needs --config"),
+        (vec!["eval", "--oracle", "--route", "1,2"], "the oracle has none"),
         (vec!["eval"], "--checkpoint"),
         (vec!["eval", "--checkpoint", m], "missing.bin"),
     ] {

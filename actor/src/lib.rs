@@ -7,6 +7,7 @@
 //!   [`task::Task`].
 //! - [`embedding`]: φ, the goal embedding: fixed variants and the learned one's input.
 //! - [`rollout`]: stepping environments with the agent and writing fragments (pure).
+//! - [`route`]: a scripted route of waypoints in place of πS's (an evaluation diagnostic).
 //! - [`trace`]: a recorded evaluation episode.
 //! - [`worker`]: the actor process's loop over iceoryx2 (connect, check the spec, produce
 //!   fragments within the learner's flow control, pick up parameters).
@@ -14,6 +15,7 @@
 pub mod body;
 pub mod embedding;
 pub mod rollout;
+pub mod route;
 pub mod task;
 pub mod trace;
 pub mod worker;

@@ -11,6 +11,7 @@
 
 use crate::body::EndReason;
 use crate::embedding::{Embedding, Phi};
+use crate::route::Route;
 use crate::task::Task;
 use crate::trace::{Trace, TraceObject, TraceStep};
 use goalrl_agent::agent::{Agent, AgentKind};
@@ -121,6 +122,8 @@ struct GoalSlot {
     warm: bool,
     /// Traced: the off-policy critics at the goal's offset and at their grid's best.
     probe: Option<GridBest>,
+    /// The waypoint of [`Rollout::route`] this episode is at.
+    route_at: usize,
 }
 
 impl GoalSlot {
@@ -157,6 +160,8 @@ pub struct Rollout {
     pub mean_policy: bool,
     /// Evaluation: records environment 0's current episode while set and not `done`.
     pub trace: Option<Trace>,
+    /// Evaluation: πS's goals steered along a scripted route (x-y waypoints).
+    pub route: Option<Route>,
 }
 
 impl Rollout {
@@ -200,6 +205,7 @@ impl Rollout {
             values: Vec::new(),
             mean_policy: false,
             trace: None,
+            route: None,
         };
         for env in 0..b {
             let s = ro.episode_seed(env, 0);
@@ -266,7 +272,7 @@ impl Rollout {
                 self.cfg.phi.write_context(self.tasks[env].as_ref(), &mut parts);
             }
         }
-        let action = match &self.agent.setter {
+        let mut action = match &self.agent.setter {
             Some(setter) if !self.goals[env].warm => {
                 setter.act(p, &z, &parts, self.mean_policy, &mut self.rng)
             }
@@ -274,6 +280,9 @@ impl Rollout {
             None => self.random_part(&parts, self.cfg.random_goal_var),
         };
         let random = self.source_of(env) == GoalSource::RandomPart;
+        if let (Some(route), false) = (&self.route, random) {
+            route.steer(&mut self.goals[env].route_at, &action.z, &mut action.goal);
+        }
         let traced = env == 0 && self.trace.as_ref().is_some_and(|t| !t.done);
         let probe = match &self.agent.setter {
             Some(setter) if traced && !random => setter.critic_probe(p, &action, &parts, CRITIC_GRID),
@@ -654,6 +663,7 @@ impl Rollout {
         slot.episode += 1;
         slot.goals_set = 0;
         slot.goals_reached = 0;
+        slot.route_at = 0;
         let episode = slot.episode;
         let seed = self.episode_seed(b, episode);
         self.tasks[b].reset(seed);

@@ -300,17 +300,15 @@ fn maze_episode(end_goals_when_reached: bool) -> ([u32; 2], Vec<Vec<f32>>, goalr
     (goals, frags, sl)
 }
 
-/// [`maze_episode`] in `maze` with z = φ(s) of `phi`, c_t's costs scaled by
-/// `control_cost_scale` and πS seeing `observation` values of the observation after the
-/// target (`setter.sees_observation`); also returns πR's rewards and Σ|x| + |y| over the
-/// first two values of πR's inputs.
-fn maze_episode_in(
+/// The rollout of [`maze_episode_in`] (one environment, an untrained agent with the MLP πS),
+/// tracing its first episode, and the agent's parameters.
+fn maze_rollout(
     maze: Maze,
     phi: Phi,
     end_goals_when_reached: bool,
     control_cost_scale: f32,
     observation: usize,
-) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout, Vec<f32>, f32) {
+) -> (goalrl_actor::rollout::Rollout, Vec<f32>) {
     use goalrl_actor::rollout::{Rollout, RolloutConfig};
     use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
     use goalrl_agent::setter::{SetterConfig, SetterKind};
@@ -349,8 +347,24 @@ fn maze_episode_in(
     let p = agent.init_params(1);
     let mut ro = Rollout::new(agent, cfg, tasks, 0, 3);
     ro.trace = Some(Default::default());
+    assert_eq!(ro.setter_layout.parts_len, context + observation, "the πS fragment carries the target");
+    (ro, p)
+}
+
+/// [`maze_episode`] in `maze` with z = φ(s) of `phi`, c_t's costs scaled by
+/// `control_cost_scale` and πS seeing `observation` values of the observation after the
+/// target (`setter.sees_observation`); also returns πR's rewards and Σ|x| + |y| over the
+/// first two values of πR's inputs.
+fn maze_episode_in(
+    maze: Maze,
+    phi: Phi,
+    end_goals_when_reached: bool,
+    control_cost_scale: f32,
+    observation: usize,
+) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout, Vec<f32>, f32) {
+    let (mut ro, p) = maze_rollout(maze, phi, end_goals_when_reached, control_cost_scale, observation);
+    let context = ro.setter_layout.parts_len - observation;
     let (rl, sl) = (ro.reacher_layout, ro.setter_layout);
-    assert_eq!(sl.parts_len, context + observation, "the πS fragment carries the target");
     let mut sink =
         Collect { layout: sl, filling: vec![vec![f32::NAN; sl.len()]], done: vec![], episodes: vec![] };
     ro.start(&p, 0, &mut sink);
@@ -382,6 +396,44 @@ fn maze_episode_in(
     let shift = goalrl_actor::body::maze::block_shift(&t.blocks_end) as f32;
     assert_eq!(e.block_shift, shift, "the episode reports where it left the blocks");
     ([e.goals_set, e.goals_reached], sink.done, sl, rewards, xy)
+}
+
+/// `goalrl eval --route`: on a real AntPush episode every goal πS sets is replaced, in x-y, by
+/// the route's waypoint clipped to the offset bound from where the Ant is (the waypoint moving
+/// on within the radius, as `Route::steer` does; here the untrained Ant stays near the start).
+#[test]
+fn a_scripted_route_replaces_the_setters_x_y_waypoints() {
+    use goalrl_actor::route::Route;
+    let route = Route::parse("-8,0;-8,8;4,8;0,19", 2.0, 5.0).unwrap();
+    let (mut ro, p) = maze_rollout(Maze::Push, Phi::fixed(Embedding::Position), false, 1.0, 0);
+    ro.route = Some(route.clone());
+    let rl = ro.reacher_layout;
+    let sl = ro.setter_layout;
+    let mut sink =
+        Collect { layout: sl, filling: vec![vec![f32::NAN; sl.len()]], done: vec![], episodes: vec![] };
+    ro.start(&p, 0, &mut sink);
+    while sink.episodes.is_empty() {
+        let mut body = vec![0.0f32; rl.len()];
+        ro.fragment(&p, 0, &mut [body.as_mut_slice()], &mut sink);
+    }
+    let t = ro.trace.as_ref().unwrap();
+    assert_eq!(t.steps.len(), 500);
+    let mut at = 0;
+    for (i, s) in t.steps.iter().enumerate().step_by(10) {
+        let mut want = s.goal.clone();
+        route.steer(&mut at, &s.z, &mut want);
+        assert_eq!(s.goal, want, "step {i}: z {:?}", s.z);
+        assert!(s.goal.iter().zip(&s.z).all(|(g, z)| (g - z).abs() <= 5.0 + 1e-5), "step {i}");
+    }
+    // The first goal: 5 (the bound) towards (−8, 0) from the start.
+    let first = &t.steps[0];
+    assert!(
+        (first.goal[0] - (first.z[0] - 5.0)).abs() < 1e-5 && (first.goal[1] - 0.0).abs() < 1e-5,
+        "{first:?}"
+    );
+    // The goals recorded in πS's fragments are the route's too.
+    let f = sl.fields(&sink.done[0]);
+    assert_eq!(&f.goals[..2], &t.steps[0].goal[..], "the goal-step replayed is the goal πR got");
 }
 
 /// `agent.control_cost_scale`: πR's reward is progress + scale × the Ant's costs, the same
