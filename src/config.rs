@@ -300,7 +300,7 @@ impl Range {
 }
 
 /// The off-policy πS's numeric settings and their ranges ([`Config::check_ranges`]).
-fn td3_ranges(t: &Td3Config) -> [(&'static str, f64, Range); 15] {
+fn td3_ranges(t: &Td3Config) -> [(&'static str, f64, Range); 16] {
     use Range::*;
     [
         ("setter_td3.updates_per_goal", t.updates_per_goal as f64, Positive),
@@ -318,6 +318,7 @@ fn td3_ranges(t: &Td3Config) -> [(&'static str, f64, Range); 15] {
         ("setter_td3.huber_delta", t.huber_delta as f64, NonNegative),
         ("setter_td3.novelty", t.novelty as f64, NonNegative),
         ("setter_td3.novelty_cell", t.novelty_cell as f64, Distance),
+        ("setter_td3.random_goals", t.random_goals as f64, ZeroToOne),
     ]
 }
 

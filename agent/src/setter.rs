@@ -529,6 +529,17 @@ impl Setter {
                 out.goal[d] = out.z[d] + (out.goal[d] - out.z[d]).clamp(-b, b);
             }
         }
+        // Drawn only when the switch is on: without it the rng's stream is the old one.
+        if let (Mean::Mlp(f), Some(t)) = (&self.mean, &self.td3)
+            && !mean
+            && t.cfg.random_goals > 0.0
+            && rng.random::<f32>() < t.cfg.random_goals
+        {
+            for d in 0..k {
+                let b = f.axis_bound(d);
+                out.goal[d] = out.z[d] + rng.random_range(-b..=b);
+            }
+        }
         if let Some(t) = self.td3.as_ref().filter(|t| greedy && t.cfg.greedy_grid >= 2) {
             let b = t.grid_best(p, ws.u.as_slice(), &out.offset(), t.cfg.greedy_grid);
             if b.q_best > b.q {

@@ -81,6 +81,11 @@ pub struct Td3Config {
     pub novelty: f32,
     /// The side of the bonus's cubes, in z's units.
     pub novelty_cell: f32,
+    /// The share of the training goals set uniformly at random within f's bound around the
+    /// body, per axis, in place of f's noisy offset (not in HIRO; 0: off; never in evaluation).
+    /// A πR that only ever gets the waypoints f asks for learns to walk only that way; the
+    /// replay learns from these goal-steps as from any other.
+    pub random_goals: f32,
 }
 
 impl Default for Td3Config {
@@ -107,6 +112,7 @@ impl Default for Td3Config {
             huber_delta: 0.0,
             novelty: 0.0,
             novelty_cell: 2.0,
+            random_goals: 0.0,
         }
     }
 }

@@ -724,6 +724,51 @@ fn noisy_offsets_beyond_x_y_stay_within_their_bounds() {
     }
 }
 
+/// `setter_td3.random_goals`: that share of the training goals is uniform within f's bound on
+/// every axis (x-y's 4, the height's 0.5, a 15-d goal's own), the rest f's mean plus its noise;
+/// evaluation takes f's mean.
+#[test]
+fn a_share_of_random_goals_spans_fs_bound_on_every_axis() {
+    let base = Td3Config { max_offset: 4.0, max_offset_height: 0.5, ..Default::default() };
+    for k in [2, 15] {
+        let z: Vec<f32> = [1.0, -2.0, 4.75].into_iter().chain((3..k).map(|d| 0.1 * d as f32 - 0.8)).collect();
+        let (z, context) = (&z[..k], [0.3, -0.7]);
+        // Of 2000 training goals: those with x or y beyond ±2.5, and the largest |offset| / bound per axis.
+        let goals = |share: f32| {
+            let cfg = Td3Config { random_goals: share, ..base };
+            let (layout, s) = setter_k(cfg, k);
+            let mut p = vec![0.0f32; layout.len];
+            s.init(&mut p, &mut rand_pcg::Pcg64Mcg::seed_from_u64(3));
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+            let (mut far, mut span) = (0, vec![0.0f32; k]);
+            for _ in 0..2000 {
+                let act = s.act(&p, z, &context, false, &mut rng);
+                let o = act.offset();
+                far += o[..2].iter().any(|v| v.abs() > 2.5) as usize;
+                for (d, v) in o.iter().enumerate() {
+                    let b = hiro_bound(&cfg, d);
+                    assert!(share < 1.0 || v.abs() <= b + 1e-5, "k {k}: axis {d}'s offset {v} beyond ±{b}");
+                    span[d] = span[d].max(v.abs() / b);
+                }
+                assert_eq!(
+                    s.act(&p, z, &context, true, &mut rng).goal,
+                    act.mean,
+                    "evaluation takes the mean"
+                );
+            }
+            (far, span)
+        };
+        // f starts at offset 0 (its output layer at zero). P(|N(0, 1)| > 2.5) = 0.0124 on each of
+        // x and y, P(|U(−4, 4)| > 2.5) = 0.375: 2000 × 0.0247 = 49, 2000 × (1 − 0.625²) = 1219, and
+        // a quarter random 2000 × (0.75 × 0.0247 + 0.25 × 0.609) = 342 expected.
+        let ((none, _), (all, span), (quarter, _)) = (goals(0.0), goals(1.0), goals(0.25));
+        assert!(none < 80, "k {k}: {none}");
+        assert!((1120..1320).contains(&all), "k {k}: {all}");
+        assert!(span.iter().all(|&v| v > 0.97), "k {k}: every axis's bound is spanned: {span:?}");
+        assert!((280..410).contains(&quarter), "k {k}: {quarter}");
+    }
+}
+
 /// The critic probe of a traced goal: min(Q₁, Q₂) at the offset set, and the best of the 21 × 21
 /// grid, each against the critics computed column by column; the height (k = 3) keeps the
 /// offset's own. With `greedy_grid` the mean policy sets that best offset, the noisy one f's.
