@@ -220,94 +220,133 @@ fn net_flops(input: usize, hidden: usize, output: usize) -> f64 {
 /// cases whose name contains it (names as `reacher.update.h128.b16`, `gemm.512x512x512`). A
 /// flat list of cases, each measured and pushed as a row.
 fn nn(scale: f64, only: Option<&str>) -> Vec<serde_json::Value> {
-    use goalrl_agent::a3c::A3cConfig;
-    use goalrl_agent::params::Layout;
-    use goalrl_agent::reacher::{ActOutput, ActScratch, Reacher, ReacherBatch, ReacherConfig, ReacherState};
-    use goalrl_agent::returns::StepColumns;
-    use goalrl_agent::rmsprop::{RmsProp, clip_global_norm};
     let budget = Duration::from_secs_f64(0.5 * scale);
     let wanted = |name: &str| only.is_none_or(|o| name.contains(o));
-    let (obs, goal, act) = (17, 1, 6);
     let mut rows = Vec::new();
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
-    let kernel = goalrl_agent::gemm::kernel().name;
     for hidden in [64, 128] {
-        let mut layout = Layout::default();
-        let r = Reacher::new(
-            &mut layout,
-            "reacher",
-            obs,
-            goal,
-            act,
-            &ReacherConfig { hidden, max_var: 0.1, obs_norm: false },
-        );
-        let mut p = vec![0.0; layout.len];
-        r.init(&mut p, &mut rng);
-        let n_in = r.input_dim();
-        let flops = net_flops(n_in, hidden, act + 1) + net_flops(n_in, hidden, 1);
-        for batch in [1, 8, 16] {
-            if !wanted(&format!("reacher.forward.h{hidden}.b{batch}")) {
-                continue;
-            }
-            let inputs: Vec<f32> = (0..n_in * batch).map(|i| ((i * 37) % 17) as f32 / 17.0 - 0.5).collect();
-            let mut state = ReacherState::zeros(hidden, batch);
-            let (mut scratch, mut out) = (ActScratch::default(), ActOutput::default());
-            let s = time_per_call(budget, || {
-                r.act(&p, &inputs, &mut state, &mut scratch, false, &mut rng, &mut out);
-                black_box(&out);
-            });
-            rows.push(
-                json!({"bench": "nn.reacher.forward", "hidden": hidden, "batch": batch, "kernel": kernel,
-                "us_per_call": s * 1e6, "gflops": flops * batch as f64 / s / 1e9}),
-            );
-        }
-        let t = 50;
-        for batch in [1, 16] {
-            if !wanted(&format!("reacher.update.h{hidden}.b{batch}")) {
-                continue;
-            }
-            let tb = t * batch;
-            let inputs: Vec<f32> =
-                (0..n_in * (tb + batch)).map(|i| ((i * 37) % 17) as f32 / 17.0 - 0.5).collect();
-            let actions: Vec<f32> = (0..act * tb).map(|i| ((i * 13) % 11) as f32 / 11.0 - 0.5).collect();
-            let rewards: Vec<f32> = (0..tb).map(|i| ((i * 7) % 5) as f32 / 5.0).collect();
-            let zeros = vec![0.0; tb];
-            let logp = vec![-1.0; tb];
-            let state = ReacherState::zeros(hidden, batch);
-            let b = ReacherBatch {
-                steps: StepColumns {
-                    t,
-                    b: batch,
-                    rewards: &rewards,
-                    terminal: &zeros,
-                    truncated: &zeros,
-                    boot: &zeros,
-                    behaviour_logp: &logp,
-                },
-                inputs: &inputs,
-                actions: &actions,
-                state: &state,
-            };
-            let mut g = vec![0.0; layout.len];
-            let mut ws = Default::default();
-            let mut opt = RmsProp::new(Default::default(), layout.len);
-            let cfg = A3cConfig::default();
-            let mut q = p.clone();
-            let s = time_per_call(budget, || {
-                g.fill(0.0);
-                r.loss_and_grad(&q, &b, &cfg, &mut g, &mut ws).expect("valid batch");
-                clip_global_norm(&mut g, 40.0, &layout).expect("finite");
-                opt.step(&mut q, &g);
-            });
-            // Forward over T (+1 for the critic) and a backward of about twice the forward.
-            let f = 3.0
-                * (net_flops(n_in, hidden, act + 1) * tb as f64
-                    + net_flops(n_in, hidden, 1) * (tb + batch) as f64);
-            rows.push(json!({"bench": "nn.reacher.update", "hidden": hidden, "batch": batch, "t": t, "kernel": kernel,
-                "us_per_call": s * 1e6, "gflops": f / s / 1e9}));
-        }
+        let net = BenchReacher::new(hidden, &mut rng);
+        rows.extend(reacher_forward_rows(&net, budget, &wanted, &mut rng));
+        rows.extend(reacher_update_rows(&net, budget, &wanted));
     }
     rows.extend(gemm_rows(budget, &wanted));
+    rows
+}
+
+/// The πR of `bench nn` (HalfCheetah's sizes, the goal one value) and its parameters.
+struct BenchReacher {
+    r: goalrl_agent::reacher::Reacher,
+    layout: goalrl_agent::params::Layout,
+    p: Vec<f32>,
+    hidden: usize,
+    act: usize,
+}
+
+impl BenchReacher {
+    fn new(hidden: usize, rng: &mut rand_pcg::Pcg64Mcg) -> Self {
+        use goalrl_agent::reacher::{Reacher, ReacherConfig};
+        let (obs, goal, act) = (17, 1, 6);
+        let mut layout = goalrl_agent::params::Layout::default();
+        let cfg = ReacherConfig { hidden, max_var: 0.1, obs_norm: false };
+        let r = Reacher::new(&mut layout, "reacher", obs, goal, act, &cfg);
+        let mut p = vec![0.0; layout.len];
+        r.init(&mut p, rng);
+        Self { r, layout, p, hidden, act }
+    }
+
+    /// Flops of one step's forward through the actor and the critic.
+    fn step_flops(&self, actor: bool) -> f64 {
+        let out = if actor { self.act + 1 } else { 1 };
+        net_flops(self.r.input_dim(), self.hidden, out)
+    }
+}
+
+/// A batched forward step of πR (acting), per batch size.
+fn reacher_forward_rows(
+    net: &BenchReacher,
+    budget: Duration,
+    wanted: &dyn Fn(&str) -> bool,
+    rng: &mut rand_pcg::Pcg64Mcg,
+) -> Vec<serde_json::Value> {
+    use goalrl_agent::reacher::{ActOutput, ActScratch, ReacherState};
+    let (hidden, n_in, kernel) = (net.hidden, net.r.input_dim(), goalrl_agent::gemm::kernel().name);
+    let flops = net.step_flops(true) + net.step_flops(false);
+    let mut rows = Vec::new();
+    for batch in [1, 8, 16] {
+        if !wanted(&format!("reacher.forward.h{hidden}.b{batch}")) {
+            continue;
+        }
+        let inputs: Vec<f32> = (0..n_in * batch).map(|i| ((i * 37) % 17) as f32 / 17.0 - 0.5).collect();
+        let mut state = ReacherState::zeros(hidden, batch);
+        let (mut scratch, mut out) = (ActScratch::default(), ActOutput::default());
+        let s = time_per_call(budget, || {
+            net.r.act(&net.p, &inputs, &mut state, &mut scratch, false, rng, &mut out);
+            black_box(&out);
+        });
+        rows.push(json!({"bench": "nn.reacher.forward", "hidden": hidden, "batch": batch, "kernel": kernel,
+            "us_per_call": s * 1e6, "gflops": flops * batch as f64 / s / 1e9}));
+    }
+    rows
+}
+
+/// One A3C update of πR (loss, gradient, clip, RMSprop) on a fragment of 50 steps, per batch size.
+fn reacher_update_rows(
+    net: &BenchReacher,
+    budget: Duration,
+    wanted: &dyn Fn(&str) -> bool,
+) -> Vec<serde_json::Value> {
+    use goalrl_agent::a3c::A3cConfig;
+    use goalrl_agent::reacher::{ReacherBatch, ReacherState};
+    use goalrl_agent::returns::StepColumns;
+    use goalrl_agent::rmsprop::{RmsProp, clip_global_norm};
+    let (hidden, n_in, act, kernel) =
+        (net.hidden, net.r.input_dim(), net.act, goalrl_agent::gemm::kernel().name);
+    let (t, layout) = (50, &net.layout);
+    let mut rows = Vec::new();
+    for batch in [1, 16] {
+        if !wanted(&format!("reacher.update.h{hidden}.b{batch}")) {
+            continue;
+        }
+        let tb = t * batch;
+        let inputs: Vec<f32> =
+            (0..n_in * (tb + batch)).map(|i| ((i * 37) % 17) as f32 / 17.0 - 0.5).collect();
+        let actions: Vec<f32> = (0..act * tb).map(|i| ((i * 13) % 11) as f32 / 11.0 - 0.5).collect();
+        let rewards: Vec<f32> = (0..tb).map(|i| ((i * 7) % 5) as f32 / 5.0).collect();
+        let zeros = vec![0.0; tb];
+        let logp = vec![-1.0; tb];
+        let state = ReacherState::zeros(hidden, batch);
+        let b = ReacherBatch {
+            steps: StepColumns {
+                t,
+                b: batch,
+                rewards: &rewards,
+                terminal: &zeros,
+                truncated: &zeros,
+                boot: &zeros,
+                behaviour_logp: &logp,
+            },
+            inputs: &inputs,
+            actions: &actions,
+            state: &state,
+        };
+        let mut g = vec![0.0; layout.len];
+        let mut ws = Default::default();
+        let mut opt = RmsProp::new(Default::default(), layout.len);
+        let cfg = A3cConfig::default();
+        let mut q = net.p.clone();
+        let s = time_per_call(budget, || {
+            g.fill(0.0);
+            net.r.loss_and_grad(&q, &b, &cfg, &mut g, &mut ws).expect("valid batch");
+            clip_global_norm(&mut g, 40.0, layout).expect("finite");
+            opt.step(&mut q, &g);
+        });
+        // Forward over T (+1 for the critic) and a backward of about twice the forward.
+        let f = 3.0 * (net.step_flops(true) * tb as f64 + net.step_flops(false) * (tb + batch) as f64);
+        rows.push(
+            json!({"bench": "nn.reacher.update", "hidden": hidden, "batch": batch, "t": t, "kernel": kernel,
+            "us_per_call": s * 1e6, "gflops": f / s / 1e9}),
+        );
+    }
     rows
 }
 
