@@ -427,10 +427,7 @@ fn a_scripted_route_replaces_the_setters_x_y_waypoints() {
     }
     // The first goal: 5 (the bound) towards (−8, 0) from the start.
     let first = &t.steps[0];
-    assert!(
-        (first.goal[0] - (first.z[0] - 5.0)).abs() < 1e-5 && (first.goal[1] - 0.0).abs() < 1e-5,
-        "{first:?}"
-    );
+    assert!((first.goal[0] - (first.z[0] - 5.0)).abs() < 1e-5 && first.goal[1].abs() < 1e-5, "{first:?}");
     // The goals recorded in πS's fragments are the route's too.
     let f = sl.fields(&sink.done[0]);
     assert_eq!(&f.goals[..2], &t.steps[0].goal[..], "the goal-step replayed is the goal πR got");
