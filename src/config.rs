@@ -798,6 +798,17 @@ mod tests {
         }
     }
 
+    /// The learner's hindsight terms for `setter_td3.relabel=0.5` on TD3_MAZE's x-y goals.
+    fn relabel_at_half(c: &Config) -> Relabel {
+        Relabel {
+            share: 0.5,
+            target_dim: 2,
+            steps: 10,
+            reward_scale: 0.01,
+            context_scale: c.setter.context_scale,
+        }
+    }
+
     /// `setter_td3.relabel`: off by default; on, the learner gets the reward's terms (g_max, πS's
     /// reward and context scales); refused where the reward is not −‖z − target‖ over goals
     /// of exactly g_max steps (AntFall's x-y-z target needs z = x-y-z).
@@ -807,13 +818,7 @@ mod tests {
         assert_eq!(Config::parse(text, &[]).unwrap().learner().relabel, None);
         let on = ["setter_td3.relabel=0.5".to_string()];
         let c = Config::parse(text, &on).unwrap();
-        let want = Relabel {
-            share: 0.5,
-            target_dim: 2,
-            steps: 10,
-            reward_scale: 0.01,
-            context_scale: c.setter.context_scale,
-        };
+        let want = relabel_at_half(&c);
         assert_eq!(c.learner().relabel, Some(want));
         for bad in [&["body.kind=\"ant_fall\""][..], &["agent.end_goals_when_reached=true"]] {
             let sets: Vec<String> =
@@ -873,14 +878,7 @@ mod tests {
     fn hiros_15_d_goals_take_the_heights_bound_and_hide_x_y_on_a_maze_ant() {
         let text = TD3_MAZE;
         let on = ["setter_td3.relabel=0.5".to_string()];
-        let c = Config::parse(text, &on).unwrap();
-        let want = Relabel {
-            share: 0.5,
-            target_dim: 2,
-            steps: 10,
-            reward_scale: 0.01,
-            context_scale: c.setter.context_scale,
-        };
+        let want = relabel_at_half(&Config::parse(text, &on).unwrap());
         let fall = ["body.kind=\"ant_fall\"".to_string(), "agent.embedding=\"position_height\"".into()];
         let gather =
             std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/ant_gather_hiro_mlp.toml"))
