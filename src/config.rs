@@ -512,6 +512,12 @@ impl Config {
                 "agent.embedding = \"qpos\" needs setter_td3.max_offset_height, the height's bound (HIRO's 15-d goals: 0.5)"
             );
         }
+        if t.random_goals_env_steps > 0 && t.random_goals == 0.0 {
+            bail!(
+                "setter_td3.random_goals_env_steps = {} ends random goals that are off: it needs setter_td3.random_goals > 0",
+                t.random_goals_env_steps
+            );
+        }
         if t.relabel > 0.0 {
             // Hindsight targets recompute the target task's reward −‖z − target‖ from where each
             // goal-step began and ended, so goals must last exactly g_max steps, and the target
@@ -721,6 +727,7 @@ impl Config {
                 a.warmup_env_steps.div_ceil((self.run.batch_fragments * self.run.t_max) as u64)
             }),
             warmup_var: self.attention.map_or(0.0, |a| a.warmup_var),
+            random_goals_env_steps: self.setter_td3.map_or(0, |t| t.random_goals_env_steps),
             phi: self.phi_for(task)?,
         })
     }
@@ -796,6 +803,21 @@ mod tests {
             let e = format!("{:#}", Config::parse(&with, &[bad.into()]).unwrap_err());
             assert!(e.contains(key), "{bad}: {e}");
         }
+    }
+
+    /// `setter_td3.random_goals_env_steps`: the actors' rollout gets the curriculum's end (0 by
+    /// default: random goals throughout); an end for random goals that are off is refused.
+    #[test]
+    fn random_goals_end_at_their_env_steps_in_the_actors_rollout() {
+        let c = Config::parse(TD3_MAZE, &["setter_td3.random_goals=0.5".into()]).unwrap();
+        let task = goalrl_actor::task::make_task(&c.body, &c.task).unwrap().spec().clone();
+        assert_eq!(c.rollout(&task).unwrap().random_goals_env_steps, 0);
+        let sets =
+            ["setter_td3.random_goals=0.5".into(), "setter_td3.random_goals_env_steps=2_000_000".into()];
+        let c = Config::parse(TD3_MAZE, &sets).unwrap();
+        assert_eq!(c.rollout(&task).unwrap().random_goals_env_steps, 2_000_000);
+        let e = format!("{:#}", Config::parse(TD3_MAZE, &sets[1..]).unwrap_err());
+        assert!(e.contains("setter_td3.random_goals_env_steps") && e.contains("random_goals > 0"), "{e}");
     }
 
     /// The learner's hindsight terms for `setter_td3.relabel=0.5` on TD3_MAZE's x-y goals.

@@ -55,6 +55,9 @@ pub struct RolloutConfig {
     pub warmup_updates: u64,
     /// The variance of the warm-up's goals around z.
     pub warmup_var: f32,
+    /// The end of πS's random goals (`setter_td3.random_goals_env_steps`): from this many of
+    /// the run's env steps on, f sets every goal (0: never ends).
+    pub random_goals_env_steps: u64,
     pub phi: Phi,
 }
 
@@ -367,6 +370,17 @@ impl Rollout {
                 self.set_goal(p, env, sink);
             }
             self.write_input(env);
+        }
+    }
+
+    /// Tells the rollout how many env steps the run has taken (the learner's, all actors'):
+    /// πS's random goals end at `random_goals_env_steps`.
+    pub fn run_steps(&mut self, env_steps: u64) {
+        if self.cfg.random_goals_env_steps > 0
+            && env_steps >= self.cfg.random_goals_env_steps
+            && let Some(setter) = self.agent.setter.as_mut()
+        {
+            setter.end_random_goals();
         }
     }
 

@@ -151,7 +151,8 @@ pub fn run<S: iceoryx2::service::Service>(
     } = ActorPorts::open(&services, envs, rl.len(), sl.len())?;
 
     let hash = args.expected.layout_hash;
-    let mut snap = Snapshot { params: vec![0.0f32; args.expected.param_len], version: 0 };
+    let mut snap =
+        Snapshot { params: vec![0.0f32; args.expected.param_len], version: 0, consumed_reacher: 0 };
     if !handshake(&spec_sub, &params_sub, &listener, args, &rollout.agent, stop, &mut snap)? {
         return Ok(());
     }
@@ -310,6 +311,7 @@ fn send_round<S: iceoryx2::service::Service>(
     let mut samples = loan_round(reacher_pub, shape, snap, reacher_sent, sink)?;
     {
         let mut bodies: Vec<&mut [f32]> = samples.iter_mut().map(|s| s.payload_mut()).collect();
+        rollout.run_steps(snap.consumed_reacher * rl.t as u64);
         rollout.fragment(&snap.params, snap.version, &mut bodies, sink);
     }
     let copies = match sink.recorded {
@@ -536,6 +538,8 @@ fn open_services<S: iceoryx2::service::Service>(
 struct Snapshot {
     params: Vec<f32>,
     version: u64,
+    /// πR fragments the learner had consumed, all actors': the run's env steps over T.
+    consumed_reacher: u64,
 }
 
 /// Takes every waiting snapshot, keeping the newest; with `need`, only one whose consumed
@@ -557,6 +561,7 @@ fn take_params<S: iceoryx2::service::Service>(
         }
         snap.params.copy_from_slice(s.payload());
         snap.version = h.version;
+        snap.consumed_reacher = h.consumed_reacher;
         got = true;
     }
     // A snapshot with a non-finite value would make every action NaN: refuse the run, naming

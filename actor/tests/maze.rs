@@ -300,14 +300,14 @@ fn maze_episode(end_goals_when_reached: bool) -> ([u32; 2], Vec<Vec<f32>>, goalr
     (goals, frags, sl)
 }
 
-/// The rollout of [`maze_episode_in`] (one environment, an untrained agent with the MLP πS),
-/// tracing its first episode, and the agent's parameters.
+/// The rollout of [`maze_episode_in`] (one environment, an untrained agent with the MLP πS,
+/// off-policy with `setter_td3`), tracing its first episode, and the agent's parameters.
 fn maze_rollout(
     maze: Maze,
     phi: Phi,
-    end_goals_when_reached: bool,
-    control_cost_scale: f32,
+    (end_goals_when_reached, control_cost_scale): (bool, f32),
     observation: usize,
+    setter_td3: Option<goalrl_agent::td3::Td3Config>,
 ) -> (goalrl_actor::rollout::Rollout, Vec<f32>) {
     use goalrl_actor::rollout::{Rollout, RolloutConfig};
     use goalrl_agent::agent::{Agent, AgentKind, AgentSpec};
@@ -326,7 +326,7 @@ fn maze_rollout(
         reacher: goalrl_agent::reacher::ReacherConfig { hidden: 8, max_var: 0.1, obs_norm: false },
         setter: SetterConfig { kind: SetterKind::Mlp, hidden: 8, ..Default::default() },
         attention: None,
-        setter_td3: None,
+        setter_td3,
     });
     let cfg = RolloutConfig {
         t_max: 25,
@@ -342,6 +342,7 @@ fn maze_rollout(
         end_goals_when_reached,
         warmup_updates: 0,
         warmup_var: 0.0,
+        random_goals_env_steps: setter_td3.map_or(0, |t| t.random_goals_env_steps),
         phi: phi.with_context(context).with_observation(observation),
     };
     let p = agent.init_params(1);
@@ -362,7 +363,8 @@ fn maze_episode_in(
     control_cost_scale: f32,
     observation: usize,
 ) -> ([u32; 2], Vec<Vec<f32>>, goalrl_protocol::SetterLayout, Vec<f32>, f32) {
-    let (mut ro, p) = maze_rollout(maze, phi, end_goals_when_reached, control_cost_scale, observation);
+    let (mut ro, p) =
+        maze_rollout(maze, phi, (end_goals_when_reached, control_cost_scale), observation, None);
     let context = ro.setter_layout.parts_len - observation;
     let (rl, sl) = (ro.reacher_layout, ro.setter_layout);
     let mut sink =
@@ -405,7 +407,7 @@ fn maze_episode_in(
 fn a_scripted_route_replaces_the_setters_x_y_waypoints() {
     use goalrl_actor::route::Route;
     let route = Route::parse("-8,0;-8,8;4,8;0,19", 2.0, 5.0).unwrap();
-    let (mut ro, p) = maze_rollout(Maze::Push, Phi::fixed(Embedding::Position), false, 1.0, 0);
+    let (mut ro, p) = maze_rollout(Maze::Push, Phi::fixed(Embedding::Position), (false, 1.0), 0, None);
     ro.route = Some(route.clone());
     let rl = ro.reacher_layout;
     let sl = ro.setter_layout;
@@ -431,6 +433,43 @@ fn a_scripted_route_replaces_the_setters_x_y_waypoints() {
     // The goals recorded in πS's fragments are the route's too.
     let f = sl.fields(&sink.done[0]);
     assert_eq!(&f.goals[..2], &t.steps[0].goal[..], "the goal-step replayed is the goal πR got");
+}
+
+/// `setter_td3.random_goals_env_steps`: every training goal is uniform within f's bound (±10)
+/// until the run's env steps reach the end, then f's mean plus its noise (f starts at offset 0);
+/// the rollout learns the run's steps from [`Rollout::run_steps`].
+#[test]
+fn random_goals_end_when_the_run_reaches_their_env_steps() {
+    use goalrl_agent::td3::Td3Config;
+    let td3 = Td3Config { random_goals: 1.0, random_goals_env_steps: 1_000, ..Default::default() };
+    let (mut ro, p) = maze_rollout(Maze::Push, Phi::fixed(Embedding::Position), (false, 1.0), 0, Some(td3));
+    let (rl, sl) = (ro.reacher_layout, ro.setter_layout);
+    let mut sink =
+        Collect { layout: sl, filling: vec![vec![f32::NAN; sl.len()]], done: vec![], episodes: vec![] };
+    ro.start(&p, 0, &mut sink);
+    // The x-y offsets of an episode's goals (one per 10 steps) beyond ±8, and the largest.
+    let mut episode = |ro: &mut goalrl_actor::rollout::Rollout, run_steps: u64| {
+        ro.trace = Some(Default::default());
+        let episodes = sink.episodes.len();
+        while sink.episodes.len() == episodes {
+            ro.run_steps(run_steps);
+            let mut body = vec![0.0f32; rl.len()];
+            ro.fragment(&p, 0, &mut [body.as_mut_slice()], &mut sink);
+        }
+        let t = ro.trace.as_ref().unwrap();
+        // The episode's first goal was set as the one before ended, under the steps it had.
+        let goals = t.steps.iter().step_by(10).skip(1);
+        let offsets: Vec<f32> = goals.flat_map(|s| [s.goal[0] - s.z[0], s.goal[1] - s.z[1]]).collect();
+        assert_eq!(offsets.len(), 98);
+        let beyond = offsets.iter().filter(|o| o.abs() > 8.0).count();
+        (beyond, offsets.iter().fold(0.0f32, |m, o| m.max(o.abs())))
+    };
+    // U(−10, 10): P(|o| > 8) = 0.2, 20 of 98 expected; f's noise N(0, setter.init_var = 4):
+    // P(|o| > 8) = 6·10⁻⁵.
+    let (beyond, largest) = episode(&mut ro, 999);
+    assert!((8..35).contains(&beyond) && largest <= 10.0 + 1e-4, "random goals: {beyond}, {largest}");
+    let (beyond, largest) = episode(&mut ro, 1_000);
+    assert_eq!(beyond, 0, "f's goals once the run has its 1000 steps: largest offset {largest}");
 }
 
 /// `agent.control_cost_scale`: πR's reward is progress + scale × the Ant's costs, the same

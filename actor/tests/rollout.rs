@@ -183,6 +183,7 @@ fn flat_rollout() -> (Agent, Vec<f32>, Rollout) {
         end_goals_when_reached: true,
         warmup_updates: 0,
         warmup_var: 0.0,
+        random_goals_env_steps: 0,
         phi: Phi::fixed(Embedding::Position),
     };
     (agent.clone(), p, Rollout::new(agent, cfg, tasks, 0, 9))

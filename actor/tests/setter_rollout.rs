@@ -207,6 +207,7 @@ fn config(phi: Phi) -> RolloutConfig {
         end_goals_when_reached: true,
         warmup_updates: 0,
         warmup_var: 0.0,
+        random_goals_env_steps: 0,
         phi,
     }
 }

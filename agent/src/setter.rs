@@ -476,6 +476,14 @@ impl Setter {
         self.act_greedy(p, z, x, mean, mean, rng)
     }
 
+    /// Ends `setter_td3.random_goals`' share: from here f's noisy offset sets every training
+    /// goal (the curriculum's end, `setter_td3.random_goals_env_steps`).
+    pub fn end_random_goals(&mut self) {
+        if let Some(t) = self.td3.as_mut() {
+            t.cfg.random_goals = 0.0;
+        }
+    }
+
     /// The critic's value V of the state (`z`, `x`) as [`Setter::act`] sees it with the mean
     /// policy (the bootstrap of a goal cut by the episode's end), without the greedy grid.
     pub fn value(&self, p: &[f32], z: &[f32], x: &[f32], rng: &mut impl Rng) -> f32 {

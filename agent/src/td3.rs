@@ -86,6 +86,10 @@ pub struct Td3Config {
     /// A πR that only ever gets the waypoints f asks for learns to walk only that way; the
     /// replay learns from these goal-steps as from any other.
     pub random_goals: f32,
+    /// Random goals (`random_goals`) only in the first this many env steps of training, a
+    /// curriculum on πR: its gait learns every direction before f alone sets the waypoints
+    /// (not in HIRO; 0: throughout).
+    pub random_goals_env_steps: u64,
 }
 
 impl Default for Td3Config {
@@ -113,6 +117,7 @@ impl Default for Td3Config {
             novelty: 0.0,
             novelty_cell: 2.0,
             random_goals: 0.0,
+            random_goals_env_steps: 0,
         }
     }
 }
